@@ -1,0 +1,116 @@
+//! Flags shared by every subcommand that runs the pipeline (`serve`,
+//! `densify`): models, limits and batching. Each flag can also be set by an
+//! environment variable, for containers.
+
+use crate::config::{BatchConfig, CoreConfig, Limits};
+use clap::Args;
+use std::path::PathBuf;
+use std::time::Duration;
+
+#[derive(Args, Debug, Clone)]
+pub struct CoreArgs {
+    /// Folder with ifst.onnx and mdcnet.onnx (default: the bundled models in the repository's models/).
+    #[arg(long, env = "WYSIWYD_MODELS")]
+    pub models: Option<PathBuf>,
+
+    /// Path of libonnxruntime.so (default: $ORT_DYLIB_PATH, else .ort/ from scripts/setup-ort.sh).
+    #[arg(long, env = "WYSIWYD_ORT_LIB")]
+    pub ort_lib: Option<PathBuf>,
+
+    /// Most lidar points accepted in one frame.
+    #[arg(long, env = "WYSIWYD_MAX_POINTS", default_value_t = Limits::default().max_points)]
+    pub max_points: usize,
+
+    /// Most instances accepted in one frame.
+    #[arg(long, env = "WYSIWYD_MAX_INSTANCES", default_value_t = Limits::default().max_instances)]
+    pub max_instances: usize,
+
+    /// Most pixels accepted in one instance mask.
+    #[arg(long, env = "WYSIWYD_MAX_MASK_PIXELS", default_value_t = Limits::default().max_mask_pixels)]
+    pub max_mask_pixels: usize,
+
+    /// IFST batcher: most padded points in one batch.
+    #[arg(long, env = "WYSIWYD_IFST_MAX_BATCH_COST", default_value_t = BatchConfig::ifst_default().max_batch_cost)]
+    pub ifst_max_batch_cost: usize,
+
+    /// IFST batcher: longest wait (ms) of a batch's first instance for company.
+    #[arg(long, env = "WYSIWYD_IFST_MAX_DELAY_MS", default_value_t = 2.0)]
+    pub ifst_max_delay_ms: f64,
+
+    /// IFST batcher: waiting instances beyond which requests get RESOURCE_EXHAUSTED.
+    #[arg(long, env = "WYSIWYD_IFST_QUEUE", default_value_t = BatchConfig::ifst_default().queue_capacity)]
+    pub ifst_queue: usize,
+
+    /// IFST: session worker threads (one ONNX session each).
+    #[arg(long, env = "WYSIWYD_IFST_WORKERS", default_value_t = BatchConfig::ifst_default().workers)]
+    pub ifst_workers: usize,
+
+    /// IFST: ONNX Runtime intra-op threads per session.
+    #[arg(long, env = "WYSIWYD_IFST_THREADS", default_value_t = BatchConfig::ifst_default().intra_threads)]
+    pub ifst_threads: usize,
+
+    /// MDCNet batcher: most padded vertices in one batch.
+    #[arg(long, env = "WYSIWYD_MDCNET_MAX_BATCH_COST", default_value_t = BatchConfig::mdcnet_default().max_batch_cost)]
+    pub mdcnet_max_batch_cost: usize,
+
+    /// MDCNet batcher: longest wait (ms) of a batch's first instance for company.
+    #[arg(long, env = "WYSIWYD_MDCNET_MAX_DELAY_MS", default_value_t = 2.0)]
+    pub mdcnet_max_delay_ms: f64,
+
+    /// MDCNet batcher: waiting instances beyond which requests get RESOURCE_EXHAUSTED.
+    #[arg(long, env = "WYSIWYD_MDCNET_QUEUE", default_value_t = BatchConfig::mdcnet_default().queue_capacity)]
+    pub mdcnet_queue: usize,
+
+    /// MDCNet: session worker threads (one ONNX session each).
+    #[arg(long, env = "WYSIWYD_MDCNET_WORKERS", default_value_t = BatchConfig::mdcnet_default().workers)]
+    pub mdcnet_workers: usize,
+
+    /// MDCNet: ONNX Runtime intra-op threads per session.
+    #[arg(long, env = "WYSIWYD_MDCNET_THREADS", default_value_t = BatchConfig::mdcnet_default().intra_threads)]
+    pub mdcnet_threads: usize,
+
+    /// Intensity written on virtual points.
+    #[arg(long, env = "WYSIWYD_VIRTUAL_INTENSITY", default_value_t = 0.0)]
+    pub virtual_intensity: f32,
+
+    /// Instances with fewer IFST-kept points fall back to the `nearest` method.
+    #[arg(long, env = "WYSIWYD_MIN_KEPT_POINTS", default_value_t = CoreConfig::default().min_kept_points)]
+    pub min_kept_points: usize,
+}
+
+fn millis(ms: f64) -> Duration {
+    Duration::from_secs_f64(ms.max(0.0) / 1000.0)
+}
+
+impl CoreArgs {
+    pub fn to_config(&self) -> CoreConfig {
+        let d = CoreConfig::default();
+        CoreConfig {
+            models_dir: self.models.clone().unwrap_or(d.models_dir),
+            ort_lib: self.ort_lib.clone(),
+            limits: Limits {
+                max_points: self.max_points,
+                max_instances: self.max_instances,
+                max_mask_pixels: self.max_mask_pixels,
+                ..d.limits
+            },
+            ifst: BatchConfig {
+                max_batch_cost: self.ifst_max_batch_cost,
+                max_queue_delay: millis(self.ifst_max_delay_ms),
+                queue_capacity: self.ifst_queue,
+                workers: self.ifst_workers.max(1),
+                intra_threads: self.ifst_threads.max(1),
+            },
+            mdcnet: BatchConfig {
+                max_batch_cost: self.mdcnet_max_batch_cost,
+                max_queue_delay: millis(self.mdcnet_max_delay_ms),
+                queue_capacity: self.mdcnet_queue,
+                workers: self.mdcnet_workers.max(1),
+                intra_threads: self.mdcnet_threads.max(1),
+            },
+            virtual_intensity: self.virtual_intensity,
+            min_kept_points: self.min_kept_points,
+            drain_timeout: d.drain_timeout,
+        }
+    }
+}

@@ -1,0 +1,47 @@
+//! The `wysiwyd` command line: one binary, one subcommand per job.
+
+pub mod core_args;
+pub mod densify;
+pub mod report;
+pub mod send;
+pub mod serve;
+
+use clap::{Parser, Subcommand};
+
+/// Densify lidar point clouds on foreground objects (WYSIWYD: IFST + MDCNet).
+#[derive(Parser, Debug)]
+#[command(name = "wysiwyd", version, about, long_about = None)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum Command {
+    /// Run the gRPC + HTTP service.
+    Serve(serve::ServeArgs),
+    /// Densify one KITTI frame offline and write a KITTI-style .bin.
+    Densify(densify::DensifyArgs),
+    /// Send a frame to a running service over gRPC and print the result.
+    Send(send::SendArgs),
+    /// Write synthetic KITTI-like frames with exact visible-part ground truth.
+    Synth(crate::synth::SynthArgs),
+}
+
+pub fn init_tracing() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).try_init();
+}
+
+pub fn main() -> anyhow::Result<()> {
+    let cli = Cli::parse();
+    init_tracing();
+    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
+    match cli.command {
+        Command::Serve(a) => runtime.block_on(serve::run(a)),
+        Command::Densify(a) => runtime.block_on(densify::run(a)),
+        Command::Send(a) => runtime.block_on(send::run(a)),
+        Command::Synth(a) => crate::synth::run_cli(a),
+    }
+}

@@ -1,0 +1,43 @@
+//! Human-readable output shared by `densify` and `send`: per-instance lines
+//! and median stage timings over repeated runs.
+
+use crate::frame::{InstanceResult, StageTimings};
+
+/// Median of each stage over `runs` (microseconds), in stage order.
+pub fn median_stages(runs: &[StageTimings]) -> Vec<(&'static str, u64)> {
+    let Some(first) = runs.first() else { return Vec::new() };
+    first
+        .stages()
+        .iter()
+        .enumerate()
+        .map(|(i, (name, _))| {
+            let mut v: Vec<u64> = runs.iter().filter_map(|t| t.stages().get(i).map(|s| s.1)).collect();
+            v.sort_unstable();
+            (*name, v.get(v.len() / 2).copied().unwrap_or(0))
+        })
+        .collect()
+}
+
+pub fn print_timings(runs: &[StageTimings]) {
+    let label = if runs.len() > 1 { format!("median of {} runs", runs.len()) } else { "one run".to_string() };
+    println!("stage timings ({label}):");
+    for (name, us) in median_stages(runs) {
+        println!("  {name:<15} {:>9.3} ms", us as f64 / 1000.0);
+    }
+}
+
+pub fn print_instances(instances: &[InstanceResult]) {
+    println!("{:>4}  {:<12} {:>8} {:>6} {:>8}  {:<8} note", "id", "class", "frustum", "kept", "virtual", "method");
+    for i in instances {
+        println!(
+            "{:>4}  {:<12} {:>8} {:>6} {:>8}  {:<8} {}",
+            i.id,
+            i.class_name,
+            i.frustum_count,
+            i.kept_count,
+            i.virtual_points.len(),
+            i.method.name(),
+            i.fallback_reason.as_deref().unwrap_or("")
+        );
+    }
+}

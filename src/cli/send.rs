@@ -1,0 +1,147 @@
+//! `wysiwyd send`: a small gRPC client that sends frames to a running
+//! service and prints what came back (the README's demo uses it).
+
+use crate::client::SourceArgs;
+use crate::frame::Method;
+use crate::proto::{self, densifier_client::DensifierClient};
+use clap::Args;
+use std::time::{Duration, Instant};
+
+#[derive(Args, Debug)]
+pub struct SendArgs {
+    /// The service's gRPC address.
+    #[arg(long, env = "WYSIWYD_GRPC_URL", default_value = "http://127.0.0.1:50051")]
+    pub grpc: String,
+
+    #[command(flatten)]
+    pub source: SourceArgs,
+
+    /// Method: wysiwyd (IFST + MDCNet), nearest or ipbasic.
+    #[arg(long, env = "WYSIWYD_METHOD", default_value = "wysiwyd")]
+    pub method: String,
+
+    /// Send the frame this many times (unary calls one after another, or one stream).
+    #[arg(long, env = "WYSIWYD_COUNT", default_value_t = 1)]
+    pub count: usize,
+
+    /// Use the bidirectional DensifyStream instead of unary calls.
+    #[arg(long, env = "WYSIWYD_STREAM")]
+    pub stream: bool,
+
+    /// Wait up to this many seconds for the service to become reachable.
+    #[arg(long, env = "WYSIWYD_CONNECT_TIMEOUT_S", default_value_t = 60.0)]
+    pub connect_timeout_s: f64,
+}
+
+fn method_to_proto(m: Method) -> proto::Method {
+    match m {
+        Method::Wysiwyd => proto::Method::Wysiwyd,
+        Method::Nearest => proto::Method::Nearest,
+        Method::IpBasic => proto::Method::Ipbasic,
+    }
+}
+
+async fn connect(url: &str, timeout: Duration) -> anyhow::Result<DensifierClient<tonic::transport::Channel>> {
+    let until = Instant::now() + timeout;
+    loop {
+        match DensifierClient::connect(url.to_string()).await {
+            Ok(c) => return Ok(c.max_decoding_message_size(256 << 20).max_encoding_message_size(256 << 20)),
+            Err(e) if Instant::now() >= until => anyhow::bail!("cannot reach {url}: {e}"),
+            Err(_) => tokio::time::sleep(Duration::from_millis(250)).await,
+        }
+    }
+}
+
+pub async fn run(args: SendArgs) -> anyhow::Result<()> {
+    let method = Method::parse(&args.method)
+        .ok_or_else(|| anyhow::anyhow!("unknown --method {:?}: use wysiwyd, nearest or ipbasic", args.method))?;
+    let source = args.source.load()?;
+    let options = proto::Options { method: method_to_proto(method) as i32, ..proto::Options::default() };
+    let request = source.to_request(options);
+    let mut client = connect(&args.grpc, Duration::from_secs_f64(args.connect_timeout_s.max(0.0))).await?;
+    println!(
+        "sending frame {} ({} points, {} instances) to {} x{} ({})",
+        source.id,
+        source.points.len(),
+        source.instances.len(),
+        args.grpc,
+        args.count.max(1),
+        if args.stream { "stream" } else { "unary" }
+    );
+    let mut responses = Vec::new();
+    let mut latencies = Vec::new();
+    if args.stream {
+        let frames: Vec<_> = (0..args.count.max(1)).map(|_| request.clone()).collect();
+        let started = Instant::now();
+        let mut stream = client.densify_stream(tokio_stream::iter(frames)).await?.into_inner();
+        while let Some(msg) = stream.message().await? {
+            match msg.outcome {
+                Some(proto::densify_stream_response::Outcome::Result(r)) => responses.push(r),
+                Some(proto::densify_stream_response::Outcome::Error(e)) => {
+                    anyhow::bail!("frame {}: {} {}: {}", msg.frame_id, e.code, e.field, e.message)
+                }
+                None => anyhow::bail!("frame {}: empty stream message", msg.frame_id),
+            }
+        }
+        latencies.push(started.elapsed() / (responses.len().max(1) as u32));
+    } else {
+        for _ in 0..args.count.max(1) {
+            let started = Instant::now();
+            let r = client.densify(request.clone()).await.map_err(|s| {
+                anyhow::anyhow!("{:?}: {}", s.code(), s.message())
+            })?;
+            latencies.push(started.elapsed());
+            responses.push(r.into_inner());
+        }
+    }
+    let Some(last) = responses.last() else { anyhow::bail!("no response") };
+    print_response(last);
+    let timings: Vec<_> = responses.iter().filter_map(|r| r.timings).map(timings_from_proto).collect();
+    super::report::print_timings(&timings);
+    latencies.sort_unstable();
+    if let Some(p50) = latencies.get(latencies.len() / 2) {
+        println!("client round trip: {:.3} ms (median)", p50.as_secs_f64() * 1000.0);
+    }
+    Ok(())
+}
+
+fn print_response(r: &proto::DensifyResponse) {
+    println!("frame {} served by {}", r.frame_id, r.contract);
+    println!("{:>4}  {:<12} {:>8} {:>6} {:>8}  {:<8} note", "id", "class", "frustum", "kept", "virtual", "method");
+    let mut total = 0;
+    for i in &r.instances {
+        let method = proto::Method::try_from(i.method).map(|m| m.as_str_name()).unwrap_or("?");
+        println!(
+            "{:>4}  {:<12} {:>8} {:>6} {:>8}  {:<8} {}",
+            i.id,
+            i.class_name,
+            i.frustum_count,
+            i.kept_count,
+            i.virtual_count,
+            method.trim_start_matches("METHOD_").to_lowercase(),
+            i.fallback_reason
+        );
+        total += i.virtual_count;
+        if let Some(p) = i.virtual_points.chunks_exact(16).next() {
+            let f = |k: usize| p.get(k * 4..k * 4 + 4).and_then(|b| b.try_into().ok()).map_or(f32::NAN, f32::from_le_bytes);
+            println!("      first virtual point: x {:.2} y {:.2} z {:.2} (lidar frame)", f(0), f(1), f(2));
+        }
+    }
+    println!("{total} virtual points in all");
+}
+
+fn timings_from_proto(t: proto::StageTimings) -> crate::frame::StageTimings {
+    crate::frame::StageTimings {
+        decode_us: t.decode_us,
+        frustum_us: t.frustum_us,
+        split_us: t.split_us,
+        ifst_queue_us: t.ifst_queue_us,
+        ifst_compute_us: t.ifst_compute_us,
+        mesh_us: t.mesh_us,
+        mdcnet_queue_us: t.mdcnet_queue_us,
+        mdcnet_compute_us: t.mdcnet_compute_us,
+        unproject_us: t.unproject_us,
+        encode_us: t.encode_us,
+        total_us: t.total_us,
+    }
+}

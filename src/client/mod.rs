@@ -1,0 +1,143 @@
+//! Client-side helpers shared by `wysiwyd send`, `wysiwyd densify` and the
+//! bench client: load a frame from KITTI files or the synthetic generator,
+//! and turn it into a core [`Frame`] or a wire [`proto::DensifyRequest`].
+
+use crate::error::Result;
+use crate::frame::{Frame, Instance, Options, Point};
+use crate::geometry::kitti::{points_to_bytes, KittiCalib, KittiFrame};
+use crate::masks::{coco, encode_compressed, from_boxes};
+use crate::proto;
+use anyhow::Context;
+use clap::Args;
+use std::path::PathBuf;
+
+/// A frame as a client has it: points, KITTI calibration, image size, masks.
+#[derive(Clone, Debug)]
+pub struct SourceFrame {
+    pub id: String,
+    pub points: Vec<Point>,
+    pub calib: KittiCalib,
+    pub image_width: u32,
+    pub image_height: u32,
+    pub instances: Vec<Instance>,
+}
+
+/// Where frames come from: a KITTI folder with masks, or the synthetic generator.
+#[derive(Args, Debug, Clone)]
+pub struct SourceArgs {
+    /// KITTI folder holding velodyne/, calib/, label_2/, image_2/ (e.g. ../shared/data/kitti/training).
+    #[arg(long, env = "WYSIWYD_KITTI", conflicts_with = "reference")]
+    pub kitti: Option<PathBuf>,
+
+    /// KITTI frame id, e.g. 000001.
+    #[arg(long, env = "WYSIWYD_FRAME", requires = "kitti")]
+    pub frame: Option<String>,
+
+    /// COCO instances JSON with the frame's masks (the image whose file_name stem is the frame id).
+    #[arg(long, env = "WYSIWYD_MASKS", conflicts_with = "masks_from_boxes")]
+    pub masks: Option<PathBuf>,
+
+    /// Derive masks from the labelled 3D boxes (projected in-box lidar points, convex hull, dilated 2 px).
+    /// These are derived masks, not segmenter output.
+    #[arg(long, env = "WYSIWYD_MASKS_FROM_BOXES")]
+    pub masks_from_boxes: bool,
+
+    /// Use the canonical synthetic reference frame (~120k points, ~12 instances).
+    #[arg(long, env = "WYSIWYD_REFERENCE")]
+    pub reference: bool,
+}
+
+impl SourceArgs {
+    pub fn load(&self) -> anyhow::Result<SourceFrame> {
+        if self.reference {
+            return Ok(reference());
+        }
+        let Some(root) = &self.kitti else {
+            anyhow::bail!("give --reference, or --kitti <dir> --frame <id> with --masks <coco.json> or --masks-from-boxes");
+        };
+        let id = self.frame.as_deref().context("--kitti needs --frame <id>")?;
+        let kf = KittiFrame::load(root, id)?;
+        let instances = if let Some(path) = &self.masks {
+            let file = coco::read_coco(path)?;
+            coco::instances_for_image(&file, id).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?
+        } else if self.masks_from_boxes {
+            from_boxes::masks_from_boxes(&kf, from_boxes::DEFAULT_DILATE_PX).map_err(|e| anyhow::anyhow!("{e}"))?
+        } else {
+            anyhow::bail!("--kitti needs --masks <coco.json> or --masks-from-boxes");
+        };
+        Ok(SourceFrame {
+            id: kf.id,
+            points: kf.points,
+            calib: kf.calib,
+            image_width: kf.image_width,
+            image_height: kf.image_height,
+            instances,
+        })
+    }
+}
+
+/// The synthetic reference frame, with its segmenter-like (noisy) masks.
+pub fn reference() -> SourceFrame {
+    from_synth(crate::synth::reference_frame())
+}
+
+/// A synthetic frame as a client sees it: noisy masks, no ground truth.
+pub fn from_synth(f: crate::synth::SynthFrame) -> SourceFrame {
+    let instances = f
+        .instances
+        .iter()
+        .map(|i| Instance { id: u64::from(i.id), class_name: i.label.kind.clone(), score: i.score, mask: i.noisy.clone() })
+        .collect();
+    SourceFrame { id: f.id, points: f.points, calib: f.calib, image_width: f.image_w, image_height: f.image_h, instances }
+}
+
+impl SourceFrame {
+    /// The core's frame (what `densify` runs offline).
+    pub fn to_frame(&self, options: Options) -> Result<Frame> {
+        Ok(Frame {
+            frame_id: self.id.clone(),
+            points: self.points.clone(),
+            calib: self.calib.to_calibration()?,
+            image_width: self.image_width,
+            image_height: self.image_height,
+            instances: self.instances.clone(),
+            options,
+        })
+    }
+
+    /// The wire request: packed points, KITTI calibration, masks as compressed COCO RLE.
+    pub fn to_request(&self, options: proto::Options) -> proto::DensifyRequest {
+        let (w, h) = (self.image_width, self.image_height);
+        let instances = self
+            .instances
+            .iter()
+            .map(|i| proto::Instance {
+                id: i.id,
+                class_name: i.class_name.clone(),
+                score: i.score,
+                mask: Some(proto::Mask {
+                    kind: Some(proto::mask::Kind::Rle(proto::CocoRle {
+                        size: vec![h, w],
+                        counts_compressed: encode_compressed(&i.mask, w, h),
+                        counts: vec![],
+                    })),
+                }),
+            })
+            .collect();
+        proto::DensifyRequest {
+            frame_id: self.id.clone(),
+            points: points_to_bytes(&self.points).into(),
+            calibration: Some(proto::Calibration {
+                kind: Some(proto::calibration::Kind::Kitti(proto::KittiCalibration {
+                    p2: self.calib.p2.to_vec(),
+                    r0_rect: self.calib.r0_rect.to_vec(),
+                    tr_velo_to_cam: self.calib.tr_velo_to_cam.to_vec(),
+                })),
+            }),
+            image_width: w,
+            image_height: h,
+            instances,
+            options: Some(options),
+        }
+    }
+}

@@ -1,0 +1,360 @@
+//! Batcher policy tests on tokio's paused clock with a fake model that
+//! records every batch it is given.
+
+use super::*;
+use crate::error::ErrorKind;
+use std::sync::Mutex;
+
+#[derive(Clone, Copy, Debug)]
+struct Item {
+    id: u32,
+    cost: usize,
+}
+
+/// One recorded batch: the bucket and the item ids, in order.
+type Log = Arc<Mutex<Vec<(usize, Vec<u32>)>>>;
+
+struct Fake {
+    log: Log,
+    /// A batch containing this id fails with an error.
+    poison: Option<u32>,
+    /// A batch containing this id panics.
+    bomb: Option<u32>,
+}
+
+impl BatchModel for Fake {
+    type Item = Item;
+    type Output = u32;
+    fn cost(item: &Item) -> usize {
+        item.cost
+    }
+    fn run(&mut self, items: &[Item], bucket: usize) -> Result<Vec<u32>> {
+        let ids: Vec<u32> = items.iter().map(|i| i.id).collect();
+        self.log.lock().unwrap().push((bucket, ids.clone()));
+        if self.bomb.is_some_and(|b| ids.contains(&b)) {
+            panic!("fake model exploded");
+        }
+        if self.poison.is_some_and(|p| ids.contains(&p)) {
+            return Err(Error::internal("fake model failed"));
+        }
+        Ok(ids.iter().map(|id| id * 10).collect())
+    }
+}
+
+fn cfg(max_batch_cost: usize, delay_ms: u64, capacity: usize) -> BatchConfig {
+    BatchConfig {
+        max_batch_cost,
+        max_queue_delay: Duration::from_millis(delay_ms),
+        queue_capacity: capacity,
+        workers: 1,
+        intra_threads: 1,
+    }
+}
+
+fn fake(cfg: &BatchConfig, buckets: &[usize]) -> (Arc<Batcher<Fake>>, Log) {
+    let log: Log = Arc::default();
+    let l = log.clone();
+    let b = Batcher::new("fake", cfg, buckets, move |_| Ok(Fake { log: l.clone(), poison: None, bomb: None })).unwrap();
+    (Arc::new(b), log)
+}
+
+fn item(id: u32, cost: usize) -> Item {
+    Item { id, cost }
+}
+
+fn batches(log: &Log) -> Vec<(usize, Vec<u32>)> {
+    log.lock().unwrap().clone()
+}
+
+#[tokio::test(start_paused = true)]
+async fn lone_item_waits_max_delay_then_runs() {
+    let (b, log) = fake(&cfg(8192, 2, 16), &[128]);
+    let t0 = Instant::now();
+    let task = tokio::spawn({
+        let b = b.clone();
+        async move { b.submit(item(7, 10), None).await }
+    });
+    tokio::time::sleep(Duration::from_micros(1900)).await;
+    assert!(batches(&log).is_empty(), "ran before max_queue_delay");
+    let done = task.await.unwrap().unwrap();
+    assert_eq!(done.output, 70);
+    assert_eq!(done.batch_size, 1);
+    assert_eq!(done.queue, Duration::from_millis(2));
+    assert!(t0.elapsed() >= Duration::from_millis(2) && t0.elapsed() < Duration::from_millis(3));
+    assert_eq!(batches(&log), vec![(128, vec![7])]);
+}
+
+#[tokio::test(start_paused = true)]
+async fn max_cost_splits_batches_and_a_full_batch_goes_at_once() {
+    // cap = 256 / 128 = 2 items per batch.
+    let (b, log) = fake(&cfg(256, 5, 16), &[128]);
+    let dones = futures::future::join_all((0..5).map(|id| b.submit(item(id, 100), None))).await;
+    let dones: Vec<_> = dones.into_iter().map(|d| d.unwrap()).collect();
+    assert_eq!(batches(&log), vec![(128, vec![0, 1]), (128, vec![2, 3]), (128, vec![4])]);
+    // Full batches did not wait for the delay; the leftover did.
+    assert_eq!(dones[0].queue, Duration::ZERO);
+    assert_eq!(dones[3].queue, Duration::ZERO);
+    assert_eq!(dones[4].queue, Duration::from_millis(5));
+    assert_eq!(dones.iter().map(|d| d.batch_size).collect::<Vec<_>>(), vec![2, 2, 2, 2, 1]);
+}
+
+#[tokio::test(start_paused = true)]
+async fn buckets_do_not_share_a_batch() {
+    let (b, log) = fake(&cfg(8192, 2, 16), &[64, 128, 256]);
+    let costs = [50, 100, 60, 120, 64, 0];
+    let dones =
+        futures::future::join_all(costs.iter().enumerate().map(|(i, &c)| b.submit(item(i as u32, c), None))).await;
+    assert!(dones.iter().all(|d| d.is_ok()));
+    let mut got = batches(&log);
+    got.sort();
+    assert_eq!(got, vec![(64, vec![0, 2, 4, 5]), (128, vec![1, 3])]);
+    let err = b.submit(item(9, 257), None).await.unwrap_err();
+    assert_eq!(err.kind, ErrorKind::InvalidArgument);
+    assert!(err.message.contains("257"), "{err}");
+}
+
+#[tokio::test(start_paused = true)]
+async fn full_queue_is_refused_at_once() {
+    let (b, log) = fake(&cfg(8192, 10, 2), &[128]);
+    let waiting: Vec<_> = (0..2)
+        .map(|id| {
+            let b = b.clone();
+            tokio::spawn(async move { b.submit(item(id, 10), None).await })
+        })
+        .collect();
+    while b.queue_depth() < 2 {
+        tokio::task::yield_now().await;
+    }
+    let t = Instant::now();
+    let err = b.submit(item(99, 10), None).await.unwrap_err();
+    assert_eq!(err.kind, ErrorKind::ResourceExhausted);
+    assert_eq!(t.elapsed(), Duration::ZERO);
+    for w in waiting {
+        w.await.unwrap().unwrap();
+    }
+    assert_eq!(batches(&log), vec![(128, vec![0, 1])]);
+    assert_eq!(b.queue_depth(), 0);
+    // Room again once the queue drained.
+    b.submit(item(3, 10), None).await.unwrap();
+}
+
+#[tokio::test(start_paused = true)]
+async fn expired_deadlines_are_answered_without_compute() {
+    let (b, log) = fake(&cfg(8192, 2, 16), &[128]);
+    let now = Instant::now().into_std();
+    // Already past at submit.
+    let err = b.submit(item(1, 10), Some(now)).await.unwrap_err();
+    assert_eq!(err.kind, ErrorKind::DeadlineExceeded);
+    // Passes while waiting for company: answered at the deadline, not later.
+    let t = Instant::now();
+    let err = b.submit(item(2, 10), Some(now + Duration::from_millis(1))).await.unwrap_err();
+    assert_eq!(err.kind, ErrorKind::DeadlineExceeded);
+    assert_eq!(t.elapsed(), Duration::from_millis(1));
+    // An item with time to spare in the same bucket still runs, alone.
+    let ok = b.submit(item(3, 10), Some(Instant::now().into_std() + Duration::from_secs(1))).await.unwrap();
+    assert_eq!(ok.output, 30);
+    assert_eq!(batches(&log), vec![(128, vec![3])]);
+    assert_eq!(b.queue_depth(), 0);
+}
+
+#[tokio::test(start_paused = true)]
+async fn deadline_passing_behind_a_busy_worker_is_not_computed() {
+    /// Blocks in `run` until the test opens the gate.
+    struct Gated(Log, std::sync::mpsc::Receiver<()>);
+    impl BatchModel for Gated {
+        type Item = Item;
+        type Output = u32;
+        fn cost(item: &Item) -> usize {
+            item.cost
+        }
+        fn run(&mut self, items: &[Item], bucket: usize) -> Result<Vec<u32>> {
+            self.0.lock().unwrap().push((bucket, items.iter().map(|i| i.id).collect()));
+            let _ = self.1.recv();
+            Ok(items.iter().map(|i| i.id).collect())
+        }
+    }
+    let log: Log = Arc::default();
+    let (gate, gate_rx) = std::sync::mpsc::channel();
+    let slot = Mutex::new(Some(gate_rx));
+    let l = log.clone();
+    let b = Arc::new(
+        Batcher::new("gated", &cfg(128, 2, 16), &[128], move |_| {
+            let rx = slot.lock().unwrap().take().ok_or_else(|| Error::internal("one worker only"))?;
+            Ok(Gated(l.clone(), rx))
+        })
+        .unwrap(),
+    );
+    // cap 1: item 0 starts at once and holds the only worker.
+    let first = tokio::spawn({
+        let b = b.clone();
+        async move { b.submit(item(0, 100), None).await }
+    });
+    while batches(&log).is_empty() {
+        tokio::task::yield_now().await;
+    }
+    let second = tokio::spawn({
+        let b = b.clone();
+        let deadline = Instant::now().into_std() + Duration::from_micros(500);
+        async move { b.submit(item(1, 100), Some(deadline)).await }
+    });
+    // The clock does not run by itself while a blocking task computes.
+    tokio::time::advance(Duration::from_millis(1)).await;
+    let second = second.await.unwrap();
+    assert_eq!(second.unwrap_err().kind, ErrorKind::DeadlineExceeded);
+    gate.send(()).unwrap();
+    assert!(first.await.unwrap().is_ok());
+    assert_eq!(batches(&log), vec![(128, vec![0])]);
+}
+
+#[tokio::test(start_paused = true)]
+async fn dropped_caller_is_not_computed() {
+    let (b, log) = fake(&cfg(8192, 2, 16), &[128]);
+    // The caller gives up after 1 ms (its future is dropped), before the batch forms at 2 ms.
+    let gone = tokio::time::timeout(Duration::from_millis(1), b.submit(item(1, 10), None)).await;
+    assert!(gone.is_err());
+    let stays = b.submit(item(2, 10), None).await.unwrap();
+    assert_eq!(stays.batch_size, 1);
+    assert_eq!(batches(&log), vec![(128, vec![2])]);
+    assert_eq!(b.queue_depth(), 0);
+}
+
+#[tokio::test(start_paused = true)]
+async fn instances_of_many_frames_share_batches() {
+    let (b, log) = fake(&cfg(8192, 2, 1024), &[128, 256]);
+    // 8 frames arrive within the queue delay, 3 instances each.
+    let frames: Vec<_> = (0..8u32)
+        .map(|f| {
+            let b = b.clone();
+            tokio::spawn(async move {
+                tokio::time::sleep(Duration::from_micros(100 * u64::from(f))).await;
+                let subs = (0..3).map(|k| b.submit(item(f * 10 + k, 100), None));
+                futures::future::join_all(subs).await
+            })
+        })
+        .collect();
+    for f in frames {
+        for done in f.await.unwrap() {
+            assert_eq!(done.unwrap().batch_size, 24);
+        }
+    }
+    let got = batches(&log);
+    assert_eq!(got.len(), 1, "{got:?}");
+    assert_eq!(got[0].1.len(), 24);
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_model_error_fails_only_its_batch() {
+    let log: Log = Arc::default();
+    let l = log.clone();
+    let b = Batcher::new("fake", &cfg(8192, 2, 16), &[64, 128], move |_| {
+        Ok(Fake { log: l.clone(), poison: Some(1), bomb: None })
+    })
+    .unwrap();
+    let (bad, bad2, good) =
+        tokio::join!(b.submit(item(1, 10), None), b.submit(item(2, 20), None), b.submit(item(3, 100), None));
+    assert_eq!(bad.unwrap_err().message, "fake model failed");
+    assert_eq!(bad2.unwrap_err().message, "fake model failed");
+    assert_eq!(good.unwrap().output, 30);
+    // The worker survives its error.
+    assert_eq!(b.submit(item(4, 10), None).await.unwrap().output, 40);
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_panicking_worker_fails_its_batch_and_is_rebuilt() {
+    let log: Log = Arc::default();
+    let builds = Arc::new(AtomicUsize::new(0));
+    let (l, n) = (log.clone(), builds.clone());
+    let b = Batcher::new("fake", &cfg(8192, 2, 16), &[128], move |_| {
+        n.fetch_add(1, Ordering::SeqCst);
+        Ok(Fake { log: l.clone(), poison: None, bomb: Some(1) })
+    })
+    .unwrap();
+    let err = b.submit(item(1, 10), None).await.unwrap_err();
+    assert_eq!(err.kind, ErrorKind::Internal);
+    assert_eq!(b.submit(item(2, 10), None).await.unwrap().output, 20);
+    assert_eq!(builds.load(Ordering::SeqCst), 2);
+    assert_eq!(b.alive_workers(), 1);
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_dead_worker_does_not_hang_callers() {
+    let log: Log = Arc::default();
+    let builds = Arc::new(AtomicUsize::new(0));
+    let (l, n) = (log.clone(), builds.clone());
+    let b = Arc::new(
+        Batcher::new("fake", &cfg(8192, 2, 16), &[64, 128], move |_| {
+            if n.fetch_add(1, Ordering::SeqCst) > 0 {
+                return Err(Error::internal("cannot rebuild"));
+            }
+            Ok(Fake { log: l.clone(), poison: None, bomb: Some(1) })
+        })
+        .unwrap(),
+    );
+    // Item 1 blows the only worker up; item 2, waiting in another bucket
+    // behind it, must be answered too.
+    let (first, second) = tokio::join!(b.submit(item(1, 10), None), b.submit(item(2, 100), None));
+    assert_eq!(first.unwrap_err().kind, ErrorKind::Internal);
+    assert_eq!(second.unwrap_err().kind, ErrorKind::Unavailable);
+    assert_eq!(b.alive_workers(), 0);
+    assert_eq!(b.submit(item(3, 10), None).await.unwrap_err().kind, ErrorKind::Unavailable);
+}
+
+#[tokio::test(start_paused = true)]
+async fn shutdown_drains_then_refuses() {
+    let (b, log) = fake(&cfg(8192, 50, 16), &[128]);
+    let waiting: Vec<_> = (0..3)
+        .map(|id| {
+            let b = b.clone();
+            tokio::spawn(async move { b.submit(item(id, 10), None).await })
+        })
+        .collect();
+    while b.queue_depth() < 3 {
+        tokio::task::yield_now().await;
+    }
+    let t = Instant::now();
+    b.shutdown().await;
+    // Drained at once, without waiting out the 50 ms delay.
+    assert!(t.elapsed() < Duration::from_millis(50));
+    for w in waiting {
+        assert_eq!(w.await.unwrap().unwrap().batch_size, 3);
+    }
+    assert_eq!(batches(&log), vec![(128, vec![0, 1, 2])]);
+    assert_eq!(b.submit(item(5, 10), None).await.unwrap_err().kind, ErrorKind::Unavailable);
+}
+
+#[tokio::test]
+async fn bad_configuration_is_an_error() {
+    let mk = |_| Ok(Fake { log: Arc::default(), poison: None, bomb: None });
+    assert!(Batcher::new("fake", &cfg(8192, 2, 16), &[], mk).is_err());
+    assert!(Batcher::new("fake", &cfg(8192, 2, 16), &[128, 64], mk).is_err());
+    let mut c = cfg(8192, 2, 16);
+    c.workers = 0;
+    assert!(Batcher::new("fake", &c, &[128], mk).is_err());
+}
+
+#[test]
+fn starting_outside_a_runtime_is_an_error_not_a_panic() {
+    let mk = |_| Ok(Fake { log: Arc::default(), poison: None, bomb: None });
+    assert!(Batcher::new("fake", &cfg(8192, 2, 16), &[128], mk).is_err());
+}
+
+#[tokio::test(start_paused = true)]
+async fn an_unbounded_delay_does_not_overflow() {
+    let mut c = cfg(256, 0, 16);
+    c.max_queue_delay = Duration::MAX;
+    let (b, log) = fake(&c, &[128]);
+    // A full batch (cap 2) still goes at once.
+    let (x, y) = tokio::join!(b.submit(item(1, 100), None), b.submit(item(2, 100), None));
+    assert_eq!((x.unwrap().queue, y.unwrap().queue), (Duration::ZERO, Duration::ZERO));
+    // A lone item would wait forever; shutdown drains it.
+    let waiting = tokio::spawn({
+        let b = b.clone();
+        async move { b.submit(item(3, 100), None).await }
+    });
+    while b.queue_depth() < 1 {
+        tokio::task::yield_now().await;
+    }
+    b.shutdown().await;
+    assert!(waiting.await.unwrap().is_ok());
+    assert_eq!(batches(&log), vec![(128, vec![1, 2]), (128, vec![3])]);
+}

@@ -1,0 +1,25 @@
+//! Model inference: ONNX Runtime sessions (contract-checked) behind dynamic batchers.
+//!
+//! `runtime` loads ONNX Runtime once; `session` checks a model file against
+//! the contract and runs it; `batcher` groups instances from many frames into
+//! padded batches; `ifst` and `mdcnet` pack the pipeline's per-instance items
+//! into the contract's tensors (`pad`) and split the outputs back; `warmup`
+//! runs every bucket shape once before the service reports ready; `start`
+//! puts it together for `serve`.
+
+pub mod batcher;
+pub mod ifst;
+pub mod mdcnet;
+pub mod pad;
+pub mod runtime;
+pub mod session;
+pub mod start;
+pub mod warmup;
+
+pub use batcher::{BatchModel, Batcher, Done};
+pub use ifst::IfstModel;
+pub use mdcnet::{MdcnetModel, MdcnetOutput};
+pub use runtime::{environment, init_runtime};
+pub use session::{ModelSession, Outputs, TensorData};
+pub use start::{start, ContractModel, ModelMeta, Started};
+pub use warmup::{warm_up, warm_up_ifst, warm_up_mdcnet, WarmUpRun};

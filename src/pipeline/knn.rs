@@ -1,0 +1,268 @@
+//! Exact k-nearest-neighbour queries for the per-instance point sets
+//! (IFST: <= 2048 points in 3D; MDCNet: <= 512 lidar pixels in 2D; the
+//! baselines: a frustum's pixels). A brute-force scan would be O(n^2) per
+//! instance (4M distances for a full IFST item), a uniform grid degrades on
+//! the surface-like, depth-stretched frustums, so this is a small static
+//! kd-tree: median splits on the widest axis, leaves of up to 16 points,
+//! pruning by the distance to each node's bounding box.
+//!
+//! Results are exact and deterministic: ascending squared distance, ties
+//! broken by the lower original index, so Rust and any re-implementation
+//! agree on the neighbour lists the models are fed.
+//!
+//! Cost (measured on the project's 2-core VM): a 16-NN query among 2048
+//! frustum points takes about 1.5 us, ~90 distance evaluations and ~35
+//! result updates; the updates' unpredictable branches dominate, which is
+//! why they are a branch-free merge on packed `(distance, index)` keys.
+//! Sharing the search between the points of a leaf was tried and was slower
+//! (its candidate sets are several times larger than the answers).
+
+const LEAF: usize = 16;
+
+#[derive(Clone, Copy, Debug)]
+struct Node<const D: usize> {
+    start: u32,
+    end: u32,
+    /// Children, `None` for a leaf.
+    children: Option<(u32, u32)>,
+    /// Bounding box of the node's points: pruning by the distance to it,
+    /// not just to the splitting plane, keeps the sparse background points
+    /// of a frustum (whose neighbours are metres away) from visiting the
+    /// whole dense object.
+    lo: [f32; D],
+    hi: [f32; D],
+}
+
+/// A kd-tree over `D`-dimensional points, indexed by their input position.
+#[derive(Clone, Debug)]
+pub struct KdTree<const D: usize> {
+    /// Point coordinates in tree order (leaves are contiguous ranges), one
+    /// array per axis so that a leaf's distances vectorise.
+    axes: [Vec<f32>; D],
+    /// Input index of each tree slot.
+    ids: Vec<u32>,
+    nodes: Vec<Node<D>>,
+}
+
+#[cfg(test)]
+fn dist2<const D: usize>(a: &[f32; D], b: &[f32; D]) -> f32 {
+    let mut s = 0.0;
+    for k in 0..D {
+        let d = a[k] - b[k];
+        s += d * d;
+    }
+    s
+}
+
+/// Squared distance from `q` to a box (0 inside).
+fn box_dist2<const D: usize>(q: &[f32; D], lo: &[f32; D], hi: &[f32; D]) -> f32 {
+    let mut s = 0.0;
+    for k in 0..D {
+        let d = (lo[k] - q[k]).max(q[k] - hi[k]).max(0.0);
+        s += d * d;
+    }
+    s
+}
+
+impl<const D: usize> KdTree<D> {
+    pub fn new(points: &[[f32; D]]) -> Self {
+        let mut ids: Vec<u32> = (0..points.len() as u32).collect();
+        let mut nodes = Vec::with_capacity(2 * points.len() / LEAF + 1);
+        if !points.is_empty() {
+            build(points, &mut ids, 0, &mut nodes);
+        }
+        let axes = std::array::from_fn(|a| ids.iter().map(|&i| points.get(i as usize).map_or(0.0, |p| p[a])).collect());
+        KdTree { axes, ids, nodes }
+    }
+
+    pub fn len(&self) -> usize {
+        self.ids.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.ids.is_empty()
+    }
+
+    /// The `K` nearest points to `q` as `(squared distance, index)`,
+    /// ascending; fewer when the tree holds fewer. `out` is cleared and reused.
+    pub fn nearest_k<const K: usize>(&self, q: &[f32; D], out: &mut Vec<(f32, u32)>) {
+        out.clear();
+        if K == 0 || self.nodes.is_empty() {
+            return;
+        }
+        let mut best = [EMPTY; K];
+        self.search(0, q, &mut best);
+        out.extend(best.iter().take_while(|&&k| k != EMPTY).map(|&k| (f32::from_bits((k >> 32) as u32), k as u32)));
+    }
+
+    /// Index of the nearest point, `None` for an empty tree.
+    pub fn nearest(&self, q: &[f32; D]) -> Option<u32> {
+        let mut best = [EMPTY; 1];
+        if !self.nodes.is_empty() {
+            self.search(0, q, &mut best);
+        }
+        (best[0] != EMPTY).then_some(best[0] as u32)
+    }
+
+    fn search<const K: usize>(&self, node: u32, q: &[f32; D], best: &mut [u64; K]) {
+        let Some(n) = self.nodes.get(node as usize) else { return };
+        let Some((left, right)) = n.children else {
+            let (start, end) = (n.start as usize, n.end as usize);
+            let ids = self.ids.get(start..end).unwrap_or(&[]);
+            let mut d = [0.0f32; LEAF];
+            for (a, axis) in self.axes.iter().enumerate() {
+                for (dj, &c) in d.iter_mut().zip(axis.get(start..end).unwrap_or(&[])) {
+                    let t = c - q[a];
+                    *dj += t * t;
+                }
+            }
+            for (&dj, &id) in d.iter().zip(ids) {
+                let cand = pack(dj, id);
+                if best.last().is_some_and(|&worst| cand < worst) {
+                    insert(best, cand);
+                }
+            }
+            return;
+        };
+        let dist = |c: u32| self.nodes.get(c as usize).map_or(f32::INFINITY, |c| box_dist2(q, &c.lo, &c.hi));
+        let (dl, dr) = (dist(left), dist(right));
+        let ((near, dn), (far, df)) = if dl <= dr { ((left, dl), (right, dr)) } else { ((right, dr), (left, dl)) };
+        // `<=` keeps equal-distance candidates, which the index tie-break may prefer.
+        let bound = |best: &[u64; K]| {
+            best.last()
+                .map_or(f32::INFINITY, |&w| if w == EMPTY { f32::INFINITY } else { f32::from_bits((w >> 32) as u32) })
+        };
+        if dn <= bound(best) {
+            self.search(near, q, best);
+        }
+        if df <= bound(best) {
+            self.search(far, q, best);
+        }
+    }
+}
+
+/// An unfilled result slot; above every packed key.
+const EMPTY: u64 = u64::MAX;
+
+/// `(d2, id)` as one integer whose order is the result order: for `d2 >= 0`
+/// the IEEE bits sort like the values (NaN after infinity).
+fn pack(d2: f32, id: u32) -> u64 {
+    ((d2.to_bits() as u64) << 32) | id as u64
+}
+
+/// Inserts `c` into the sorted `best`, dropping the last: `b[0] = min(a[0], c)`,
+/// `b[j] = max(a[j-1], min(a[j], c))`. Branch-free, so the unpredictable
+/// insert position costs no mispredictions (it was half the query time).
+fn insert<const K: usize>(best: &mut [u64; K], c: u64) {
+    let mut prev = EMPTY;
+    for (j, slot) in best.iter_mut().enumerate() {
+        let a = *slot;
+        *slot = if j == 0 { a.min(c) } else { prev.max(a.min(c)) };
+        prev = a;
+    }
+}
+
+fn build<const D: usize>(points: &[[f32; D]], ids: &mut [u32], offset: usize, nodes: &mut Vec<Node<D>>) -> u32 {
+    let me = nodes.len();
+    let coord = |i: u32, a: usize| points.get(i as usize).map_or(0.0, |p| p[a]);
+    let (mut lo, mut hi) = ([f32::INFINITY; D], [f32::NEG_INFINITY; D]);
+    for &i in ids.iter() {
+        if let Some(p) = points.get(i as usize) {
+            for a in 0..D {
+                lo[a] = lo[a].min(p[a]);
+                hi[a] = hi[a].max(p[a]);
+            }
+        }
+    }
+    let (start, end) = (offset as u32, (offset + ids.len()) as u32);
+    nodes.push(Node { start, end, children: None, lo, hi });
+    if ids.len() <= LEAF {
+        return me as u32;
+    }
+    let axis = (0..D).fold(0, |best, a| if hi[a] - lo[a] > hi[best] - lo[best] { a } else { best });
+    let mid = ids.len() / 2;
+    ids.select_nth_unstable_by(mid, |&a, &b| coord(a, axis).total_cmp(&coord(b, axis)).then(a.cmp(&b)));
+    let (left_ids, right_ids) = ids.split_at_mut(mid);
+    let left = build(points, left_ids, offset, nodes);
+    let right = build(points, right_ids, offset + mid, nodes);
+    if let Some(n) = nodes.get_mut(me) {
+        n.children = Some((left, right));
+    }
+    me as u32
+}
+
+/// `K` indices from an ascending neighbour list, cycling through it when it
+/// holds fewer than `K` (the contract's "repeated when fewer exist"); all
+/// `fallback` when it is empty.
+pub fn repeat_to<const K: usize>(found: &[(f32, u32)], fallback: i64) -> [i64; K] {
+    let mut out = [fallback; K];
+    if !found.is_empty() {
+        for (k, slot) in out.iter_mut().enumerate() {
+            *slot = found.get(k % found.len()).map_or(fallback, |r| r.1 as i64);
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    fn key_cmp(a: (f32, u32), b: (f32, u32)) -> std::cmp::Ordering {
+        a.0.total_cmp(&b.0).then(a.1.cmp(&b.1))
+    }
+
+    fn brute<const D: usize>(pts: &[[f32; D]], q: &[f32; D], k: usize) -> Vec<(f32, u32)> {
+        let mut all: Vec<(f32, u32)> = pts.iter().enumerate().map(|(i, p)| (dist2(p, q), i as u32)).collect();
+        all.sort_by(|a, b| key_cmp(*a, *b));
+        all.truncate(k);
+        all
+    }
+
+    #[test]
+    fn matches_brute_force_in_3d_and_2d() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        // Points on a few planes with duplicates, like a frustum.
+        let pts: Vec<[f32; 3]> = (0..700)
+            .map(|i| {
+                let z = [10.0, 10.5, 25.0][i % 3];
+                [rng.random_range(-2.0..2.0f32), (rng.random_range(0..20) as f32) * 0.1, z]
+            })
+            .collect();
+        let tree = KdTree::new(&pts);
+        let mut out = Vec::new();
+        for q in pts.iter().take(100) {
+            tree.nearest_k::<16>(q, &mut out);
+            assert_eq!(out, brute(&pts, q, 16));
+        }
+        let px: Vec<[f32; 2]> = (0..300).map(|i| [(i % 17) as f32, (i / 17) as f32]).collect();
+        let tree = KdTree::new(&px);
+        for q in [[3.5f32, 2.5], [0.0, 0.0], [100.0, -4.0]] {
+            tree.nearest_k::<16>(&q, &mut out);
+            assert_eq!(out, brute(&px, &q, 16));
+        }
+    }
+
+    #[test]
+    fn small_and_empty_sets() {
+        let tree = KdTree::<2>::new(&[]);
+        assert!(tree.is_empty() && tree.nearest(&[0.0, 0.0]).is_none());
+        let tree = KdTree::new(&[[0.0f32, 0.0], [3.0, 4.0]]);
+        let mut out = Vec::new();
+        tree.nearest_k::<16>(&[0.0, 0.0], &mut out);
+        assert_eq!(out, vec![(0.0, 0), (25.0, 1)]);
+        assert_eq!(repeat_to::<5>(&out, 9), [0, 1, 0, 1, 0]);
+        assert_eq!(repeat_to::<3>(&[], 9), [9, 9, 9]);
+    }
+
+    #[test]
+    fn ties_prefer_lower_index() {
+        let pts = vec![[1.0f32, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]];
+        let tree = KdTree::new(&pts);
+        let mut out = Vec::new();
+        tree.nearest_k::<2>(&[0.0, 0.0], &mut out);
+        assert_eq!(out, vec![(1.0, 0), (1.0, 1)]);
+        assert_eq!(tree.nearest(&[0.0, 0.1]), Some(2));
+    }
+}

@@ -1,0 +1,13 @@
+//! Pipeline stages, one module per stage, and the core that runs them:
+//! decode (transport) -> frustum -> split -> IFST -> mesh -> MDCNet -> unproject -> encode (transport).
+
+pub mod core;
+pub mod frustum;
+pub mod ifst_input;
+pub mod knn;
+pub mod mesh;
+pub mod sampling;
+pub mod split;
+pub mod unproject;
+
+pub use self::core::{Core, Info, LimitsInfo, ModelInfo, RequestTiming};

@@ -1,0 +1,57 @@
+//! `wysiwyd synth`: write a synthetic dataset or the reference frame.
+
+use super::seeds::Split;
+use super::write::{write_dataset, write_reference, SynthConfig};
+use std::path::PathBuf;
+
+/// Generate synthetic KITTI-like frames with exact visible-part ground truth.
+///
+/// Writes velodyne/, calib/, label_2/ (KITTI), masks/ (COCO JSON with noisy
+/// `segmentation` and exact `clean_segmentation`), depth_2/ (uint16 PNG,
+/// metres x 256, 0 = none), instance_2/ (uint16 PNG of instance ids),
+/// velodyne_instance/ (uint16 per point), optionally image_2/, and synth.json.
+/// Same arguments, same bytes.
+#[derive(clap::Args, Clone, Debug)]
+pub struct SynthArgs {
+    /// Output folder (created if missing).
+    #[arg(long, env = "WYSIWYD_SYNTH_OUT")]
+    pub out: PathBuf,
+    /// Number of frames (ids 000000 up).
+    #[arg(long, env = "WYSIWYD_SYNTH_FRAMES", default_value_t = 10)]
+    pub frames: u32,
+    /// Dataset seed; with the split and the frame index it fixes each frame.
+    #[arg(long, env = "WYSIWYD_SYNTH_SEED", default_value_t = 0)]
+    pub seed: u64,
+    /// Seed stream: train, val and test frames can never coincide.
+    #[arg(long, value_enum, env = "WYSIWYD_SYNTH_SPLIT", default_value_t = Split::Train)]
+    pub split: Split,
+    /// Write only the canonical reference frame (000000, with its image); ignores --frames, --seed, --split.
+    #[arg(long, env = "WYSIWYD_SYNTH_REFERENCE")]
+    pub reference: bool,
+    /// Also render image_2/NNNNNN.png (a shaded rendering; roughly doubles the time per frame).
+    #[arg(long, env = "WYSIWYD_SYNTH_IMAGES")]
+    pub images: bool,
+    /// Worker threads, 0 = one per core (the output does not depend on it).
+    #[arg(long, env = "WYSIWYD_SYNTH_JOBS", default_value_t = 0)]
+    pub jobs: usize,
+}
+
+pub fn run_cli(args: SynthArgs) -> anyhow::Result<()> {
+    let started = std::time::Instant::now();
+    if args.reference {
+        write_reference(&args.out)?;
+        println!("wrote the reference frame to {} in {:.2?}", args.out.display(), started.elapsed());
+        return Ok(());
+    }
+    let cfg = SynthConfig { frames: args.frames, seed: args.seed, split: args.split, images: args.images, jobs: args.jobs };
+    write_dataset(&args.out, &cfg)?;
+    println!(
+        "wrote {} {} frames (seed {}) to {} in {:.2?}",
+        cfg.frames,
+        cfg.split.name(),
+        cfg.seed,
+        args.out.display(),
+        started.elapsed()
+    );
+    Ok(())
+}

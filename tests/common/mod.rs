@@ -1,0 +1,445 @@
+//! Shared helpers of the server tests: real servers on 127.0.0.1 port 0,
+//! clients, a small synthetic frame, KITTI frames with box-derived masks,
+//! the JSON form of a request, and result checks.
+#![allow(dead_code)]
+
+use base64::engine::general_purpose::STANDARD as B64;
+use base64::Engine as _;
+use serde_json::{json, Value};
+use std::path::Path;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use tonic::transport::Channel;
+use wysiwyd::config::CoreConfig;
+use wysiwyd::geometry::kitti::{points_to_bytes, KittiFrame};
+use wysiwyd::geometry::Calibration;
+use wysiwyd::masks::{encode_compressed, encode_counts, Mask};
+use wysiwyd::pipeline::Core;
+use wysiwyd::proto;
+use wysiwyd::proto::densifier_client::DensifierClient;
+use wysiwyd::transport::Servers;
+
+pub const KITTI_ROOT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/kitti/training");
+pub const KITTI_IDS: [&str; 3] = ["000000", "000001", "000008"];
+
+/// KITTI frame 000001's calibration (the devkit's numbers).
+pub const P2: [f64; 12] =
+    [721.5377, 0.0, 609.5593, 44.85728, 0.0, 721.5377, 172.854, 0.2163791, 0.0, 0.0, 1.0, 0.002745884];
+pub const R0_RECT: [f64; 9] =
+    [0.9999239, 0.00983776, -0.007445048, -0.009869795, 0.9999421, -0.004278459, 0.007402527, 0.004351614, 0.9999631];
+pub const TR_VELO_TO_CAM: [f64; 12] = [
+    0.007533745,
+    -0.9999714,
+    -0.000616602,
+    -0.004069766,
+    0.01480249,
+    0.0007280733,
+    -0.9998902,
+    -0.07631618,
+    0.9998621,
+    0.00752379,
+    0.01480755,
+    -0.2717806,
+];
+pub const IMAGE_W: u32 = 1242;
+pub const IMAGE_H: u32 = 375;
+
+/// The configuration every server test runs with: the defaults, with a
+/// short drain so shutdown tests finish quickly.
+pub fn test_config() -> CoreConfig {
+    CoreConfig { drain_timeout: Duration::from_secs(3), ..CoreConfig::default() }
+}
+
+pub async fn start_core() -> Arc<Core> {
+    match Core::start(test_config()).await {
+        Ok(c) => Arc::new(c),
+        Err(e) => panic!("Core::start failed: {e}"),
+    }
+}
+
+/// Both servers on free ports over a fresh core.
+pub async fn start_servers() -> (Arc<Core>, Servers) {
+    let core = start_core().await;
+    let any = "127.0.0.1:0".parse().unwrap();
+    let servers = wysiwyd::transport::start(core.clone(), any, any).await.unwrap();
+    (core, servers)
+}
+
+/// Waits until the core reports ready; the successful-densify tests need it.
+pub async fn wait_ready(core: &Core) {
+    let t = Instant::now();
+    while !core.is_ready() {
+        assert!(t.elapsed() < Duration::from_secs(10), "the core did not become ready within 10 s");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+pub async fn grpc_client(servers: &Servers) -> DensifierClient<Channel> {
+    let channel = Channel::from_shared(format!("http://{}", servers.grpc)).unwrap().connect().await.unwrap();
+    DensifierClient::new(channel).max_decoding_message_size(256 << 20).max_encoding_message_size(256 << 20)
+}
+
+pub async fn grpc_channel(servers: &Servers) -> Channel {
+    Channel::from_shared(format!("http://{}", servers.grpc)).unwrap().connect().await.unwrap()
+}
+
+pub fn http_url(servers: &Servers, path: &str) -> String {
+    format!("http://{}{}", servers.http, path)
+}
+
+pub fn kitti_calibration() -> Calibration {
+    Calibration::kitti(&P2, &R0_RECT, &TR_VELO_TO_CAM).unwrap()
+}
+
+pub fn kitti_proto_calibration() -> proto::Calibration {
+    proto::Calibration {
+        kind: Some(proto::calibration::Kind::Kitti(proto::KittiCalibration {
+            p2: P2.to_vec(),
+            r0_rect: R0_RECT.to_vec(),
+            tr_velo_to_cam: TR_VELO_TO_CAM.to_vec(),
+        })),
+    }
+}
+
+/// An axis-aligned box in the lidar frame, `[min, max]` per axis.
+#[derive(Clone, Copy, Debug)]
+pub struct LidarBox {
+    pub min: [f32; 3],
+    pub max: [f32; 3],
+}
+
+/// Points on the faces of `b` that a sensor at the origin sees when the
+/// box is straight ahead (its near face `x = min[0]` and its top), `step`
+/// apart.
+fn box_surface(b: LidarBox, step: f32, intensity: f32) -> Vec<[f32; 4]> {
+    let mut pts = Vec::new();
+    let n = |lo: f32, hi: f32| ((hi - lo) / step).round() as usize;
+    for iy in 0..=n(b.min[1], b.max[1]) {
+        for iz in 0..=n(b.min[2], b.max[2]) {
+            pts.push([b.min[0], b.min[1] + iy as f32 * step, b.min[2] + iz as f32 * step, intensity]);
+        }
+    }
+    for ix in 0..=n(b.min[0], b.max[0]) {
+        for iy in 0..=n(b.min[1], b.max[1]) {
+            pts.push([b.min[0] + ix as f32 * step, b.min[1] + iy as f32 * step, b.max[2], intensity]);
+        }
+    }
+    pts
+}
+
+/// The rectangle covering the projection of `b`'s corners, as a mask.
+fn box_mask(calib: &Calibration, b: LidarBox) -> Mask {
+    let (mut u0, mut v0, mut u1, mut v1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
+    for i in 0..8 {
+        let c = [
+            if i & 1 == 0 { b.min[0] } else { b.max[0] },
+            if i & 2 == 0 { b.min[1] } else { b.max[1] },
+            if i & 4 == 0 { b.min[2] } else { b.max[2] },
+        ];
+        let (u, v) = calib.camera_to_pixel(calib.lidar_to_camera(c)).unwrap();
+        (u0, v0, u1, v1) = (u0.min(u), v0.min(v), u1.max(u), v1.max(v));
+    }
+    let x0 = u0.floor().max(0.0) as u32;
+    let y0 = v0.floor().max(0.0) as u32;
+    let x1 = (u1.ceil() as u32).min(IMAGE_W);
+    let y1 = (v1.ceil() as u32).min(IMAGE_H);
+    let (w, h) = (x1 - x0, y1 - y0);
+    Mask::from_crop(x0, y0, w, h, vec![true; (w * h) as usize]).unwrap()
+}
+
+/// A synthetic frame and what the checks need to judge its results.
+pub struct TestFrame {
+    pub request: proto::DensifyRequest,
+    pub calib: Calibration,
+    /// Instance id and its mask, as sent.
+    pub masks: Vec<(u64, Mask)>,
+}
+
+/// A car-sized box 10 m ahead and a pedestrian-sized one to the left, on a
+/// ground plane in front of a wall: about 8000 points. Instance 1 (the car)
+/// has a compressed COCO RLE mask, instance 2 uncompressed counts.
+pub fn synthetic_frame(frame_id: &str) -> TestFrame {
+    let calib = kitti_calibration();
+    let car = LidarBox { min: [10.0, -1.0, -1.6], max: [14.0, 1.0, -0.2] };
+    let person = LidarBox { min: [8.0, 2.5, -1.7], max: [8.6, 3.1, 0.0] };
+    let mut points = box_surface(car, 0.05, 0.4);
+    points.extend(box_surface(person, 0.04, 0.2));
+    // Ground: z = -1.73 (the sensor's height), 5..40 m ahead.
+    for ix in 0..70 {
+        for iy in 0..60 {
+            points.push([5.0 + ix as f32 * 0.5, -15.0 + iy as f32 * 0.5, -1.73, 0.1]);
+        }
+    }
+    // A wall 30 m ahead.
+    for iy in 0..100 {
+        for iz in 0..19 {
+            points.push([30.0, -10.0 + iy as f32 * 0.2, -1.7 + iz as f32 * 0.2, 0.05]);
+        }
+    }
+    let car_mask = box_mask(&calib, car);
+    let person_mask = box_mask(&calib, person);
+    let instances = vec![
+        proto::Instance {
+            id: 1,
+            class_name: "Car".into(),
+            score: 0.95,
+            mask: Some(rle_compressed(&car_mask)),
+        },
+        proto::Instance {
+            id: 2,
+            class_name: "Pedestrian".into(),
+            score: 0.8,
+            mask: Some(rle_counts(&person_mask)),
+        },
+    ];
+    let request = proto::DensifyRequest {
+        frame_id: frame_id.into(),
+        points: points_to_bytes(&points),
+        calibration: Some(kitti_proto_calibration()),
+        image_width: IMAGE_W,
+        image_height: IMAGE_H,
+        instances,
+        options: Some(proto::Options { method: 0, deadline_ms: 0, return_merged: true, return_kept: true }),
+    };
+    TestFrame { request, calib, masks: vec![(1, car_mask), (2, person_mask)] }
+}
+
+pub fn rle_compressed(mask: &Mask) -> proto::Mask {
+    proto::Mask {
+        kind: Some(proto::mask::Kind::Rle(proto::CocoRle {
+            size: vec![IMAGE_H, IMAGE_W],
+            counts_compressed: encode_compressed(mask, IMAGE_W, IMAGE_H),
+            counts: vec![],
+        })),
+    }
+}
+
+pub fn rle_counts(mask: &Mask) -> proto::Mask {
+    proto::Mask {
+        kind: Some(proto::mask::Kind::Rle(proto::CocoRle {
+            size: vec![IMAGE_H, IMAGE_W],
+            counts_compressed: String::new(),
+            counts: encode_counts(mask, IMAGE_W, IMAGE_H),
+        })),
+    }
+}
+
+pub fn bitmap(x: u32, y: u32, w: u32, h: u32, data: Vec<u8>) -> proto::Mask {
+    proto::Mask { kind: Some(proto::mask::Kind::Bitmap(proto::BitmapCrop { x, y, width: w, height: h, data })) }
+}
+
+/// A real KITTI frame with masks derived from its labelled boxes; `None`
+/// (after saying why) when the data folder is absent.
+pub fn kitti_frame(id: &str) -> Option<TestFrame> {
+    let root = Path::new(KITTI_ROOT);
+    if !root.join("velodyne").is_dir() {
+        println!("SKIP: KITTI data not found at {KITTI_ROOT}");
+        return None;
+    }
+    let frame = KittiFrame::load(root, id).unwrap();
+    let instances =
+        wysiwyd::masks::from_boxes::masks_from_boxes(&frame, wysiwyd::masks::from_boxes::DEFAULT_DILATE_PX).unwrap();
+    let calib = frame.calib.to_calibration().unwrap();
+    let (w, h) = (frame.image_width, frame.image_height);
+    let masks: Vec<(u64, Mask)> = instances.iter().map(|i| (i.id, i.mask.clone())).collect();
+    let request = proto::DensifyRequest {
+        frame_id: id.into(),
+        points: points_to_bytes(&frame.points),
+        calibration: Some(proto::Calibration {
+            kind: Some(proto::calibration::Kind::Kitti(proto::KittiCalibration {
+                p2: frame.calib.p2.to_vec(),
+                r0_rect: frame.calib.r0_rect.to_vec(),
+                tr_velo_to_cam: frame.calib.tr_velo_to_cam.to_vec(),
+            })),
+        }),
+        image_width: w,
+        image_height: h,
+        instances: instances
+            .iter()
+            .map(|i| proto::Instance {
+                id: i.id,
+                class_name: i.class_name.clone(),
+                score: i.score,
+                mask: Some(proto::Mask {
+                    kind: Some(proto::mask::Kind::Rle(proto::CocoRle {
+                        size: vec![h, w],
+                        counts_compressed: encode_compressed(&i.mask, w, h),
+                        counts: vec![],
+                    })),
+                }),
+            })
+            .collect(),
+        options: None,
+    };
+    Some(TestFrame { request, calib, masks })
+}
+
+/// Packed little-endian float32 rows.
+pub fn unpack<const N: usize>(bytes: &[u8]) -> Vec<[f32; N]> {
+    assert_eq!(bytes.len() % (4 * N), 0, "{} bytes is not a whole number of {N}-float rows", bytes.len());
+    bytes
+        .chunks_exact(4 * N)
+        .map(|row| std::array::from_fn(|i| f32::from_le_bytes(row[4 * i..4 * i + 4].try_into().unwrap())))
+        .collect()
+}
+
+/// Checks a successful response against its frame: ids echoed, timings
+/// present and consistent, counts matching the bytes, and every virtual
+/// point in front of the camera and projecting into its instance's mask
+/// (one pixel of slack for rounding at the mask's edge).
+pub fn check_response(frame: &TestFrame, resp: &proto::DensifyResponse) {
+    assert_eq!(resp.frame_id, frame.request.frame_id);
+    assert!(resp.contract.starts_with("wysiwyd-v1"), "contract {:?}", resp.contract);
+    let t = resp.timings.expect("timings missing");
+    assert!(t.total_us > 0, "total_us is 0: {t:?}");
+    assert!(t.total_us >= t.decode_us && t.total_us >= t.encode_us, "{t:?}");
+    let ids: Vec<u64> = resp.instances.iter().map(|i| i.id).collect();
+    let sent: Vec<u64> = frame.masks.iter().map(|(id, _)| *id).collect();
+    assert_eq!(ids, sent, "instances come back in request order");
+    let mut total_virtual = 0usize;
+    for inst in &resp.instances {
+        let mask = &frame.masks.iter().find(|(id, _)| *id == inst.id).unwrap().1;
+        let pts = unpack::<4>(&inst.virtual_points);
+        assert_eq!(pts.len(), inst.virtual_count as usize, "instance {} virtual_count", inst.id);
+        total_virtual += pts.len();
+        for p in &pts {
+            let cam = frame.calib.lidar_to_camera([p[0], p[1], p[2]]);
+            let (u, v) = frame
+                .calib
+                .camera_to_pixel(cam)
+                .unwrap_or_else(|| panic!("instance {}: virtual point {p:?} is behind the camera", inst.id));
+            let (x, y) = (u.floor() as i64, v.floor() as i64);
+            let near = (-1..=1).any(|dx| (-1..=1).any(|dy| mask.contains(x + dx, y + dy)));
+            assert!(near, "instance {}: virtual point {p:?} projects to ({u:.1}, {v:.1}), outside its mask", inst.id);
+        }
+        if !inst.kept_points.is_empty() {
+            assert_eq!(unpack::<4>(&inst.kept_points).len(), inst.kept_count as usize);
+        }
+    }
+    let opts = frame.request.options.unwrap_or_default();
+    if opts.return_merged {
+        let merged = unpack::<5>(&resp.merged_points);
+        let n = frame.request.points.len() / 16;
+        assert_eq!(merged.len(), n + total_virtual, "merged = real + virtual");
+        assert_eq!(merged.iter().filter(|p| p[4] == 1.0).count(), total_virtual, "virtual flags");
+    }
+}
+
+fn method_name(m: i32) -> Value {
+    match m {
+        0 => Value::Null,
+        1 => json!("wysiwyd"),
+        2 => json!("nearest"),
+        3 => json!("ipbasic"),
+        other => json!(format!("method{other}")),
+    }
+}
+
+fn numbers(v: &[f64]) -> Value {
+    // serde_json writes non-finite numbers as null, which the server refuses
+    // at the same path as the proto value.
+    Value::Array(v.iter().map(|x| json!(x)).collect())
+}
+
+/// The HTTP-JSON form of a request, written independently of the server's
+/// own converter (field names as the proto's, bytes as base64).
+pub fn request_to_json(r: &proto::DensifyRequest) -> Value {
+    let mut body = json!({
+        "frame_id": r.frame_id,
+        "points": B64.encode(&r.points),
+        "image_width": r.image_width,
+        "image_height": r.image_height,
+    });
+    if let Some(c) = &r.calibration {
+        body["calibration"] = match &c.kind {
+            Some(proto::calibration::Kind::Kitti(k)) => json!({"kitti": {
+                "p2": numbers(&k.p2), "r0_rect": numbers(&k.r0_rect), "tr_velo_to_cam": numbers(&k.tr_velo_to_cam)}}),
+            Some(proto::calibration::Kind::Generic(g)) => {
+                json!({"generic": {"k": numbers(&g.k), "lidar_to_camera": numbers(&g.lidar_to_camera)}})
+            }
+            None => json!({}),
+        };
+    }
+    let instances: Vec<Value> = r
+        .instances
+        .iter()
+        .map(|i| {
+            let mut v = json!({"id": i.id, "class_name": i.class_name, "score": i.score});
+            if let Some(m) = &i.mask {
+                v["mask"] = match &m.kind {
+                    Some(proto::mask::Kind::Rle(rle)) => {
+                        let counts = if rle.counts_compressed.is_empty() {
+                            json!(rle.counts)
+                        } else {
+                            json!(rle.counts_compressed)
+                        };
+                        json!({"rle": {"size": rle.size, "counts": counts}})
+                    }
+                    Some(proto::mask::Kind::Polygons(p)) => {
+                        json!({"polygons": p.polygons.iter().map(|p| p.xy.clone()).collect::<Vec<_>>()})
+                    }
+                    Some(proto::mask::Kind::Bitmap(b)) => json!({"bitmap": {
+                        "x": b.x, "y": b.y, "width": b.width, "height": b.height, "data_b64": B64.encode(&b.data)}}),
+                    None => json!({}),
+                };
+            }
+            v
+        })
+        .collect();
+    body["instances"] = Value::Array(instances);
+    if let Some(o) = &r.options {
+        let mut opts = json!({"deadline_ms": o.deadline_ms, "return_merged": o.return_merged, "return_kept": o.return_kept});
+        let m = method_name(o.method);
+        if !m.is_null() {
+            opts["method"] = m;
+        }
+        body["options"] = opts;
+    }
+    body
+}
+
+/// The proto response a JSON response mirrors (for `check_response`).
+pub fn response_from_json(v: &Value) -> proto::DensifyResponse {
+    let b64 = |v: &Value| B64.decode(v.as_str().unwrap_or_default()).unwrap();
+    let u = |v: &Value| v.as_u64().unwrap();
+    let t = &v["timings"];
+    proto::DensifyResponse {
+        frame_id: v["frame_id"].as_str().unwrap().into(),
+        instances: v["instances"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|i| proto::InstanceResult {
+                id: u(&i["id"]),
+                class_name: i["class_name"].as_str().unwrap().into(),
+                method: match i["method"].as_str().unwrap() {
+                    "wysiwyd" => 1,
+                    "nearest" => 2,
+                    "ipbasic" => 3,
+                    other => panic!("method {other:?}"),
+                },
+                fallback_reason: i["fallback_reason"].as_str().unwrap().into(),
+                virtual_points: b64(&i["virtual_points"]),
+                virtual_count: u(&i["virtual_count"]) as u32,
+                kept_points: b64(&i["kept_points"]),
+                kept_count: u(&i["kept_count"]) as u32,
+                frustum_count: u(&i["frustum_count"]) as u32,
+            })
+            .collect(),
+        merged_points: b64(&v["merged_points"]),
+        timings: Some(proto::StageTimings {
+            decode_us: u(&t["decode_us"]),
+            frustum_us: u(&t["frustum_us"]),
+            split_us: u(&t["split_us"]),
+            ifst_queue_us: u(&t["ifst_queue_us"]),
+            ifst_compute_us: u(&t["ifst_compute_us"]),
+            mesh_us: u(&t["mesh_us"]),
+            mdcnet_queue_us: u(&t["mdcnet_queue_us"]),
+            mdcnet_compute_us: u(&t["mdcnet_compute_us"]),
+            unproject_us: u(&t["unproject_us"]),
+            encode_us: u(&t["encode_us"]),
+            total_us: u(&t["total_us"]),
+        }),
+        contract: v["contract"].as_str().unwrap().into(),
+    }
+}

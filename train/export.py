@@ -1,0 +1,170 @@
+"""Build IFST and MDCNet, export them to ONNX (contract wysiwyd-v1) and verify the files.
+
+Usage (from the repo root):
+    /root/.venvs/torch/bin/python train/export.py [--weights-ifst ckpt.pt] [--weights-mdcnet ckpt.pt] [--out models]
+
+Without checkpoints the models are a fixed-seed random init and the files say
+`wysiwyd.weights = untrained`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import warnings
+
+import numpy as np
+import onnx
+import onnxruntime as ort
+import torch
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+from wysiwyd_models import CONTRACT, IFST, IFSTConfig, MDCNet, MDCNetConfig  # noqa: E402
+from wysiwyd_models.synth import IFST_INPUT_ORDER, MDC_INPUT_ORDER, ifst_inputs, mdcnet_inputs  # noqa: E402
+
+SEED = 20240601
+OPSET = 17
+IFST_OUTPUTS = ["fg_logit"]
+MDC_OUTPUTS = ["depth0", "depth1", "depth2"]
+
+
+def ifst_dynamic_axes():
+    ax = {
+        "xyz": {0: "B", 1: "P"},
+        "uv": {0: "B", 1: "P"},
+        "bin": {0: "B", 1: "P"},
+        "nbr": {0: "B", 1: "P"},
+        "valid": {0: "B", 1: "P"},
+        "prior": {0: "B"},
+        "fg_logit": {0: "B", 1: "P"},
+    }
+    return ax
+
+
+def mdc_dynamic_axes():
+    ax = {n: {0: "B", 1: "T"} for n in ["lidar_uv", "lidar_depth", "lidar_kde", "lidar_valid"]}
+    for k in range(3):
+        for n in ["uv", "valid", "knn", "nbr", "nbr_valid"] + (["up", "up_w"] if k else []):
+            ax[f"v{k}_{n}"] = {0: "B", 1: f"V{k}"}
+        ax[f"depth{k}"] = {0: "B", 1: f"V{k}"}
+    return ax
+
+
+def build(seed: int = SEED, ifst_ckpt: str | None = None, mdc_ckpt: str | None = None):
+    torch.manual_seed(seed)
+    ifst = IFST(IFSTConfig())
+    torch.manual_seed(seed + 1)
+    mdc = MDCNet(MDCNetConfig())
+    if ifst_ckpt:
+        ifst.load_state_dict(torch.load(ifst_ckpt, map_location="cpu"))
+    if mdc_ckpt:
+        mdc.load_state_dict(torch.load(mdc_ckpt, map_location="cpu"))
+    return ifst.eval(), mdc.eval()
+
+
+def stamp(path: str, model: str, weights: str, hparams: str):
+    m = onnx.load(path)
+    meta = {
+        "wysiwyd.contract": CONTRACT,
+        "wysiwyd.model": model,
+        "wysiwyd.weights": weights,
+        "wysiwyd.hparams": hparams,
+    }
+    del m.metadata_props[:]
+    for k, v in meta.items():
+        m.metadata_props.add(key=k, value=v)
+    m.producer_name = "wysiwyd-train"
+    onnx.checker.check_model(m, full_check=True)
+    onnx.save(m, path)
+
+
+def export_one(model, example: dict, order, outputs, axes, path):
+    args = tuple(torch.from_numpy(example[n]) for n in order)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        torch.onnx.export(
+            model,
+            args,
+            path,
+            input_names=list(order),
+            output_names=outputs,
+            dynamic_axes=axes,
+            opset_version=OPSET,
+            do_constant_folding=True,
+            dynamo=False,
+        )
+
+
+def run_torch(model, x: dict, order) -> list[np.ndarray]:
+    with torch.no_grad():
+        y = model(*[torch.from_numpy(x[n]) for n in order])
+    if isinstance(y, torch.Tensor):
+        y = (y,)
+    return [t.numpy() for t in y]
+
+
+def verify(path: str, model, cases: list[dict], order, outputs) -> float:
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = 2
+    sess = ort.InferenceSession(path, so, providers=["CPUExecutionProvider"])
+    worst = 0.0
+    for x in cases:
+        ref = run_torch(model, x, order)
+        got = sess.run(outputs, {n: x[n] for n in order})
+        for r, g in zip(ref, got):
+            assert r.shape == g.shape, (r.shape, g.shape)
+            assert np.isfinite(g).all(), "non-finite ORT output"
+            worst = max(worst, float(np.abs(r - g).max()))
+    return worst
+
+
+def ifst_cases(rng):
+    return [
+        ifst_inputs([128], 128, rng),
+        ifst_inputs([200, 17, 256], 256, rng),
+        ifst_inputs([1, 300, 512, 77], 512, rng),
+        ifst_inputs([900] + [400] * 4, 1024, rng),
+        ifst_inputs([2048], 2048, rng),
+    ]
+
+
+def mdc_cases(rng):
+    return [
+        mdcnet_inputs([64], [16], rng),
+        mdcnet_inputs([128, 40], [60, 3], rng),
+        mdcnet_inputs([500, 256, 90], [200, 120, 1], rng, v2_pad=512),
+        mdcnet_inputs([1024, 700], [512, 300], rng),
+    ]
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "..", "models"))
+    ap.add_argument("--weights-ifst")
+    ap.add_argument("--weights-mdcnet")
+    a = ap.parse_args()
+    os.makedirs(a.out, exist_ok=True)
+    ifst, mdc = build(SEED, a.weights_ifst, a.weights_mdcnet)
+    rng = np.random.default_rng(SEED)
+
+    p_ifst = os.path.join(a.out, "ifst.onnx")
+    export_one(ifst, ifst_inputs([100, 60], 128, rng), IFST_INPUT_ORDER, IFST_OUTPUTS, ifst_dynamic_axes(), p_ifst)
+    stamp(p_ifst, "ifst", "trained" if a.weights_ifst else "untrained", ifst.cfg.to_json())
+    err = verify(p_ifst, ifst, ifst_cases(rng), IFST_INPUT_ORDER, IFST_OUTPUTS)
+    print(f"ifst.onnx: {os.path.getsize(p_ifst)} bytes, max |torch - ort| = {err:.2e}")
+    assert err < 1e-4
+
+    p_mdc = os.path.join(a.out, "mdcnet.onnx")
+    export_one(mdc, mdcnet_inputs([120, 50], [40, 10], rng), MDC_INPUT_ORDER, MDC_OUTPUTS, mdc_dynamic_axes(), p_mdc)
+    stamp(p_mdc, "mdcnet", "trained" if a.weights_mdcnet else "untrained", mdc.cfg.to_json())
+    err = verify(p_mdc, mdc, mdc_cases(rng), MDC_INPUT_ORDER, MDC_OUTPUTS)
+    print(f"mdcnet.onnx: {os.path.getsize(p_mdc)} bytes, max |torch - ort| = {err:.2e}")
+    assert err < 1e-4
+    print(json.dumps({"opset": OPSET, "torch": torch.__version__, "onnx": onnx.__version__, "ort": ort.__version__}))
+
+
+if __name__ == "__main__":
+    main()
