@@ -15,7 +15,7 @@ pub const IFST_NEIGHBOURS: usize = 16;
 pub const IFST_THRESHOLD: f32 = 0.5;
 
 pub const MDC_MAX_LIDAR: usize = 512;
-pub const MDC_MAX_VERTICES: usize = 1024;
+pub const MDC_MAX_VERTICES: usize = 512;
 pub const MDC_DEPTH_SCALE_M: f32 = 2.0;
 pub const MDC_DEPTH_CLIP: f32 = 4.0;
 pub const MDC_KNN: usize = 16;
@@ -79,14 +79,8 @@ impl ModelKind {
     }
 }
 
-pub const IFST_INPUTS: &[TensorSpec] = &[
-    f32s("xyz", 3),
-    f32s("uv", 3),
-    i64s("bin", 2),
-    i64s("nbr", 3),
-    f32s("valid", 2),
-    f32s("prior", 2),
-];
+pub const IFST_INPUTS: &[TensorSpec] =
+    &[f32s("xyz", 3), f32s("uv", 3), i64s("bin", 2), i64s("nbr", 3), f32s("valid", 2), f32s("prior", 2)];
 pub const IFST_OUTPUTS: &[TensorSpec] = &[f32s("fg_logit", 2)];
 
 pub const MDC_INPUTS: &[TensorSpec] = &[

@@ -9,6 +9,7 @@ pub mod client;
 pub mod config;
 pub mod contract;
 pub mod error;
+pub mod eval;
 pub mod frame;
 pub mod geometry;
 pub mod infer;
@@ -16,6 +17,7 @@ pub mod masks;
 pub mod methods;
 pub mod metrics;
 pub mod pipeline;
+pub mod samples;
 pub mod synth;
 pub mod transport;
 

@@ -52,7 +52,12 @@ fn cases() -> Vec<Case> {
     let limits = wysiwyd::config::Limits::default();
     let case = |name, request, field, says| Case { name, request, field, json_field: None, says };
     let mut out = vec![
-        case("points not a multiple of 16", with(|r| r.points.truncate(r.points.len() - 5)), "points", "multiple of 16"),
+        case(
+            "points not a multiple of 16",
+            with(|r| r.points.truncate(r.points.len() - 5)),
+            "points",
+            "multiple of 16",
+        ),
         case("zero points", with(|r| r.points.clear()), "points", "no points"),
         case(
             "NaN coordinate",
@@ -76,7 +81,11 @@ fn cases() -> Vec<Case> {
             "too many instances",
             with(|r| {
                 r.instances = (0..limits.max_instances as u64 + 1)
-                    .map(|id| proto::Instance { id, mask: Some(bitmap(10, 10, 2, 2, vec![1; 4])), ..Default::default() })
+                    .map(|id| proto::Instance {
+                        id,
+                        mask: Some(bitmap(10, 10, 2, 2, vec![1; 4])),
+                        ..Default::default()
+                    })
                     .collect()
             }),
             "instances",
@@ -90,13 +99,24 @@ fn cases() -> Vec<Case> {
         ),
         case(
             "too many mask pixels in RLE counts",
-            with(|r| *rle_mut(r, 1) = proto::CocoRle { size: vec![IMAGE_H, IMAGE_W], counts_compressed: String::new(), counts: vec![0, IMAGE_W * IMAGE_H] }),
+            with(|r| {
+                *rle_mut(r, 1) = proto::CocoRle {
+                    size: vec![IMAGE_H, IMAGE_W],
+                    counts_compressed: String::new(),
+                    counts: vec![0, IMAGE_W * IMAGE_H],
+                }
+            }),
             "instances[1].mask",
             "limits.max_mask_pixels",
         ),
         case("image width zero", with(|r| r.image_width = 0), "image_width", "got 0"),
         case("image height zero", with(|r| r.image_height = 0), "image_height", "got 0"),
-        case("image side above the limit", with(|r| r.image_width = limits.max_image_side + 1), "image_width", "limits.max_image_side"),
+        case(
+            "image side above the limit",
+            with(|r| r.image_width = limits.max_image_side + 1),
+            "image_width",
+            "limits.max_image_side",
+        ),
         case("missing calibration", with(|r| r.calibration = None), "calibration", "missing"),
         case(
             "non-invertible calibration",
@@ -105,9 +125,14 @@ fn cases() -> Vec<Case> {
             "not invertible",
         ),
         case("non-finite calibration", with(|r| kitti_mut(r).p2[3] = f64::NAN), "calibration.kitti.p2[3]", ""),
-        case("calibration of the wrong length", with(|r| {
-            kitti_mut(r).r0_rect.pop();
-        }), "calibration.kitti.r0_rect", "expected 9"),
+        case(
+            "calibration of the wrong length",
+            with(|r| {
+                kitti_mut(r).r0_rect.pop();
+            }),
+            "calibration.kitti.r0_rect",
+            "expected 9",
+        ),
         case(
             "mask outside the image",
             with(|r| r.instances[0].mask = Some(bitmap(IMAGE_W - 5, 0, 10, 2, vec![1; 20]))),
@@ -140,9 +165,24 @@ fn cases() -> Vec<Case> {
             "instances[1].mask.rle.counts",
             "runs sum to",
         ),
-        case("unknown method", with(|r| r.options = Some(proto::Options { method: 9, ..Default::default() })), "options.method", "unknown method"),
-        case("duplicate instance id", with(|r| r.instances[1].id = r.instances[0].id), "instances[1].id", "duplicate instance id"),
-        case("empty mask", with(|r| r.instances[1].mask = Some(bitmap(5, 5, 3, 3, vec![0; 9]))), "instances[1].mask", "empty mask"),
+        case(
+            "unknown method",
+            with(|r| r.options = Some(proto::Options { method: 9, ..Default::default() })),
+            "options.method",
+            "unknown method",
+        ),
+        case(
+            "duplicate instance id",
+            with(|r| r.instances[1].id = r.instances[0].id),
+            "instances[1].id",
+            "duplicate instance id",
+        ),
+        case(
+            "empty mask",
+            with(|r| r.instances[1].mask = Some(bitmap(5, 5, 3, 3, vec![0; 9]))),
+            "instances[1].mask",
+            "empty mask",
+        ),
         case("missing mask", with(|r| r.instances[0].mask = None), "instances[0].mask", "missing"),
         case(
             "polygon with two points",
@@ -184,10 +224,21 @@ async fn every_bad_input_is_refused_the_same_way_everywhere() {
             Err(s) => {
                 let field = s.metadata().get("wysiwyd-field").and_then(|v| v.to_str().ok()).unwrap_or("");
                 if s.code() != tonic::Code::InvalidArgument || field != c.field {
-                    failures.push(format!("{}: gRPC {:?} field {field:?}, want {:?}: {}", c.name, s.code(), c.field, s.message()));
+                    failures.push(format!(
+                        "{}: gRPC {:?} field {field:?}, want {:?}: {}",
+                        c.name,
+                        s.code(),
+                        c.field,
+                        s.message()
+                    ));
                 }
                 if !s.message().starts_with(&format!("{}: ", c.field)) || !s.message().contains(c.says) {
-                    failures.push(format!("{}: gRPC message {:?} should start with the field and say {:?}", c.name, s.message(), c.says));
+                    failures.push(format!(
+                        "{}: gRPC message {:?} should start with the field and say {:?}",
+                        c.name,
+                        s.message(),
+                        c.says
+                    ));
                 }
             }
         }
@@ -240,7 +291,13 @@ async fn every_bad_input_is_an_in_band_error_in_a_stream() {
         assert_eq!(r.frame_id, format!("case-{n}"));
         match r.outcome {
             Some(Outcome::Error(e)) => {
-                assert_eq!((e.code.as_str(), e.field.as_str()), ("INVALID_ARGUMENT", c.field), "{}: {}", c.name, e.message);
+                assert_eq!(
+                    (e.code.as_str(), e.field.as_str()),
+                    ("INVALID_ARGUMENT", c.field),
+                    "{}: {}",
+                    c.name,
+                    e.message
+                );
             }
             other => panic!("{}: {other:?}", c.name),
         }

@@ -81,7 +81,9 @@ async fn reflection_lists_the_services() {
     };
     let mut responses = client.server_reflection_info(futures::stream::iter([req])).await.unwrap().into_inner();
     let resp = responses.next().await.unwrap().unwrap();
-    assert!(matches!(resp.message_response, Some(MessageResponse::FileDescriptorResponse(f)) if !f.file_descriptor_proto.is_empty()));
+    assert!(
+        matches!(resp.message_response, Some(MessageResponse::FileDescriptorResponse(f)) if !f.file_descriptor_proto.is_empty())
+    );
 }
 
 /// Waits on the core.
@@ -183,10 +185,10 @@ async fn stream_densifies_every_good_frame() {
 /// Waits on the core (KITTI data optional: skips without it).
 #[tokio::test]
 async fn kitti_frames_densify_over_a_stream() {
-    let frames: Vec<TestFrame> = KITTI_IDS.iter().filter_map(|id| kitti_frame(id)).collect();
-    if frames.is_empty() {
+    if !kitti_available() {
         return;
     }
+    let frames: Vec<TestFrame> = KITTI_IDS.iter().filter_map(|id| kitti_frame(id)).collect();
     let (core, servers) = start_servers().await;
     wait_ready(&core).await;
     let mut client = grpc_client(&servers).await;
@@ -198,7 +200,12 @@ async fn kitti_frames_densify_over_a_stream() {
                 check_response(f, res);
                 let n: u32 = res.instances.iter().map(|i| i.virtual_count).sum();
                 let t = res.timings.unwrap_or_default();
-                println!("KITTI {}: {} instances, {n} virtual points, total {} us", f.request.frame_id, res.instances.len(), t.total_us);
+                println!(
+                    "KITTI {}: {} instances, {n} virtual points, total {} us",
+                    f.request.frame_id,
+                    res.instances.len(),
+                    t.total_us
+                );
             }
             other => panic!("frame {}: {other:?}", r.frame_id),
         }

@@ -139,8 +139,12 @@ async fn metrics_have_stage_and_frame_histograms_after_a_frame() {
         assert_eq!(types.get(name).map(String::as_str), Some(kind), "{name} in\n{text}");
     }
     let s = samples(&text);
-    assert!(s.iter().any(|(k, v)| k.starts_with("wysiwyd_frame_duration_seconds_count{") && k.contains("http") && *v >= 1.0));
-    assert!(s.iter().any(|(k, _)| k.starts_with("wysiwyd_stage_duration_seconds_bucket{") && k.contains("stage=\"decode\"")));
+    assert!(s
+        .iter()
+        .any(|(k, v)| k.starts_with("wysiwyd_frame_duration_seconds_count{") && k.contains("http") && *v >= 1.0));
+    assert!(s
+        .iter()
+        .any(|(k, _)| k.starts_with("wysiwyd_stage_duration_seconds_bucket{") && k.contains("stage=\"decode\"")));
 }
 
 /// Waits on the core.

@@ -8,7 +8,8 @@ use wysiwyd::masks::coco::read_coco;
 use wysiwyd::synth::{generate_frame, reference_frame, write_dataset, write_reference, Split, SynthConfig, SynthFrame};
 
 fn summary(f: &SynthFrame) -> String {
-    let mut s = format!("frame {} seed {:#x}: {} points, {} instances\n", f.id, f.seed, f.points.len(), f.instances.len());
+    let mut s =
+        format!("frame {} seed {:#x}: {} points, {} instances\n", f.id, f.seed, f.points.len(), f.instances.len());
     for i in &f.instances {
         s += &format!(
             "  #{} {:?} px {} noisy {} vis {:.2} occ {} trunc {:.2} z {:.1} defect {:?}\n",
@@ -230,6 +231,13 @@ fn dump_overlay() {
     img.save(Path::new(&dir).join("reference_overlay.png")).unwrap();
 }
 
+/// CPU time of this thread (immune to other processes' load), from /proc.
+fn thread_cpu() -> std::time::Duration {
+    let text = std::fs::read_to_string("/proc/thread-self/schedstat").unwrap_or_default();
+    let ns: u64 = text.split_whitespace().next().and_then(|t| t.parse().ok()).unwrap_or(0);
+    std::time::Duration::from_nanos(ns)
+}
+
 /// Stage timings of the reference frame: `cargo test --release --test synth stage_timings -- --ignored --nocapture`.
 #[test]
 #[ignore = "timing"]
@@ -253,10 +261,12 @@ fn stage_timings() {
     hits.cast_box(&scene, &cam, &wysiwyd::masks::PixelBox { x_min: 0, y_min: 0, x_max: cam.width, y_max: cam.height });
     let t_image = t.elapsed();
     let t = Instant::now();
+    let c = thread_cpu();
     let f = reference_frame();
     let t_frame = t.elapsed();
+    let c_frame = thread_cpu() - c;
     println!(
-        "layout {t_layout:.2?}, build {t_build:.2?} ({} parts), lidar {t_scan:.2?} ({} points), full image cast {t_image:.2?}, whole frame {t_frame:.2?} ({} instances)",
+        "layout {t_layout:.2?}, build {t_build:.2?} ({} parts), lidar {t_scan:.2?} ({} points), full image cast {t_image:.2?}, whole frame {t_frame:.2?} wall, {c_frame:.2?} cpu ({} instances)",
         scene.parts.len(),
         s.points.len(),
         f.instances.len()

@@ -2,6 +2,8 @@
 
 pub mod core_args;
 pub mod densify;
+pub mod eval;
+pub mod export_samples;
 pub mod report;
 pub mod send;
 pub mod serve;
@@ -26,6 +28,10 @@ pub enum Command {
     Send(send::SendArgs),
     /// Write synthetic KITTI-like frames with exact visible-part ground truth.
     Synth(crate::synth::SynthArgs),
+    /// Score the pipeline against synthetic truth, or by leaving out lidar points on real frames.
+    Eval(eval::EvalArgs),
+    /// Write IFST/MDCNet training samples cut with the service's own preprocessing.
+    ExportSamples(export_samples::ExportSamplesArgs),
 }
 
 pub fn init_tracing() {
@@ -43,5 +49,7 @@ pub fn main() -> anyhow::Result<()> {
         Command::Densify(a) => runtime.block_on(densify::run(a)),
         Command::Send(a) => runtime.block_on(send::run(a)),
         Command::Synth(a) => crate::synth::run_cli(a),
+        Command::Eval(a) => runtime.block_on(eval::run(a)),
+        Command::ExportSamples(a) => export_samples::run(a),
     }
 }

@@ -24,6 +24,10 @@ pub struct SendArgs {
     #[arg(long, env = "WYSIWYD_COUNT", default_value_t = 1)]
     pub count: usize,
 
+    /// Unary calls in flight at once (each worker sends count / concurrency frames).
+    #[arg(long, env = "WYSIWYD_CONCURRENCY", default_value_t = 1)]
+    pub concurrency: usize,
+
     /// Use the bidirectional DensifyStream instead of unary calls.
     #[arg(long, env = "WYSIWYD_STREAM")]
     pub stream: bool,
@@ -85,23 +89,48 @@ pub async fn run(args: SendArgs) -> anyhow::Result<()> {
         }
         latencies.push(started.elapsed() / (responses.len().max(1) as u32));
     } else {
-        for _ in 0..args.count.max(1) {
-            let started = Instant::now();
-            let r = client.densify(request.clone()).await.map_err(|s| {
-                anyhow::anyhow!("{:?}: {}", s.code(), s.message())
-            })?;
-            latencies.push(started.elapsed());
-            responses.push(r.into_inner());
+        let workers = args.concurrency.clamp(1, args.count.max(1));
+        let started = Instant::now();
+        let mut tasks = Vec::new();
+        for w in 0..workers {
+            let n = args.count.max(1) / workers + usize::from(w < args.count.max(1) % workers);
+            let (mut client, request) = (client.clone(), request.clone());
+            tasks.push(tokio::spawn(async move {
+                let mut out = Vec::new();
+                for _ in 0..n {
+                    let t = Instant::now();
+                    let r = client.densify(request.clone()).await;
+                    out.push(r.map(|r| (t.elapsed(), r.into_inner())));
+                }
+                out
+            }));
         }
+        for task in tasks {
+            for r in task.await? {
+                let (latency, response) = r.map_err(|s| anyhow::anyhow!("{:?}: {}", s.code(), s.message()))?;
+                latencies.push(latency);
+                responses.push(response);
+            }
+        }
+        let wall = started.elapsed().as_secs_f64();
+        println!(
+            "{} frames in {:.2} s with {} in flight: {:.1} frames/s",
+            responses.len(),
+            wall,
+            workers,
+            responses.len() as f64 / wall.max(1e-9)
+        );
     }
     let Some(last) = responses.last() else { anyhow::bail!("no response") };
     print_response(last);
     let timings: Vec<_> = responses.iter().filter_map(|r| r.timings).map(timings_from_proto).collect();
     super::report::print_timings(&timings);
     latencies.sort_unstable();
-    if let Some(p50) = latencies.get(latencies.len() / 2) {
-        println!("client round trip: {:.3} ms (median)", p50.as_secs_f64() * 1000.0);
-    }
+    let pct = |q: f64| {
+        let i = ((latencies.len() as f64 - 1.0) * q).round() as usize;
+        latencies.get(i).map_or(f64::NAN, |d| d.as_secs_f64() * 1000.0)
+    };
+    println!("client round trip: p50 {:.2} ms, p90 {:.2} ms, max {:.2} ms", pct(0.5), pct(0.9), pct(1.0));
     Ok(())
 }
 
@@ -123,7 +152,8 @@ fn print_response(r: &proto::DensifyResponse) {
         );
         total += i.virtual_count;
         if let Some(p) = i.virtual_points.chunks_exact(16).next() {
-            let f = |k: usize| p.get(k * 4..k * 4 + 4).and_then(|b| b.try_into().ok()).map_or(f32::NAN, f32::from_le_bytes);
+            let f =
+                |k: usize| p.get(k * 4..k * 4 + 4).and_then(|b| b.try_into().ok()).map_or(f32::NAN, f32::from_le_bytes);
             println!("      first virtual point: x {:.2} y {:.2} z {:.2} (lidar frame)", f(0), f(1), f(2));
         }
     }

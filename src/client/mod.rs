@@ -53,7 +53,9 @@ impl SourceArgs {
             return Ok(reference());
         }
         let Some(root) = &self.kitti else {
-            anyhow::bail!("give --reference, or --kitti <dir> --frame <id> with --masks <coco.json> or --masks-from-boxes");
+            anyhow::bail!(
+                "give --reference, or --kitti <dir> --frame <id> with --masks <coco.json> or --masks-from-boxes"
+            );
         };
         let id = self.frame.as_deref().context("--kitti needs --frame <id>")?;
         let kf = KittiFrame::load(root, id)?;
@@ -86,9 +88,21 @@ pub fn from_synth(f: crate::synth::SynthFrame) -> SourceFrame {
     let instances = f
         .instances
         .iter()
-        .map(|i| Instance { id: u64::from(i.id), class_name: i.label.kind.clone(), score: i.score, mask: i.noisy.clone() })
+        .map(|i| Instance {
+            id: u64::from(i.id),
+            class_name: i.label.kind.clone(),
+            score: i.score,
+            mask: i.noisy.clone(),
+        })
         .collect();
-    SourceFrame { id: f.id, points: f.points, calib: f.calib, image_width: f.image_w, image_height: f.image_h, instances }
+    SourceFrame {
+        id: f.id,
+        points: f.points,
+        calib: f.calib,
+        image_width: f.image_w,
+        image_height: f.image_h,
+        instances,
+    }
 }
 
 impl SourceFrame {
@@ -126,7 +140,7 @@ impl SourceFrame {
             .collect();
         proto::DensifyRequest {
             frame_id: self.id.clone(),
-            points: points_to_bytes(&self.points).into(),
+            points: points_to_bytes(&self.points),
             calibration: Some(proto::Calibration {
                 kind: Some(proto::calibration::Kind::Kitti(proto::KittiCalibration {
                     p2: self.calib.p2.to_vec(),

@@ -71,8 +71,7 @@ impl Calibration {
         expect_len(lidar_to_camera, 16, "calibration.generic.lidar_to_camera")?;
         let mut p = Matrix3x4::zeros();
         p.fixed_view_mut::<3, 3>(0, 0).copy_from(&Matrix3::from_row_slice(k));
-        Self::new(p, Matrix4::from_row_slice(lidar_to_camera))
-            .map_err(|e| e.with_field_if_empty("calibration.generic"))
+        Self::new(p, Matrix4::from_row_slice(lidar_to_camera)).map_err(|e| e.with_field_if_empty("calibration.generic"))
     }
 
     pub fn projection(&self) -> &Matrix3x4<f64> {
@@ -135,13 +134,31 @@ mod tests {
 
     // KITTI frame 000001's calibration (numbers as in the public devkit files).
     fn kitti() -> Calibration {
-        let p2 = [
-            721.5377, 0.0, 609.5593, 44.85728, 0.0, 721.5377, 172.854, 0.2163791, 0.0, 0.0, 1.0, 0.002745884,
+        let p2 = [721.5377, 0.0, 609.5593, 44.85728, 0.0, 721.5377, 172.854, 0.2163791, 0.0, 0.0, 1.0, 0.002745884];
+        let r0 = [
+            0.9999239,
+            0.00983776,
+            -0.007445048,
+            -0.009869795,
+            0.9999421,
+            -0.004278459,
+            0.007402527,
+            0.004351614,
+            0.9999631,
         ];
-        let r0 = [0.9999239, 0.00983776, -0.007445048, -0.009869795, 0.9999421, -0.004278459, 0.007402527, 0.004351614, 0.9999631];
         let tr = [
-            0.007533745, -0.9999714, -0.000616602, -0.004069766, 0.01480249, 0.0007280733, -0.9998902, -0.07631618,
-            0.9998621, 0.00752379, 0.01480755, -0.2717806,
+            0.007533745,
+            -0.9999714,
+            -0.000616602,
+            -0.004069766,
+            0.01480249,
+            0.0007280733,
+            -0.9998902,
+            -0.07631618,
+            0.9998621,
+            0.00752379,
+            0.01480755,
+            -0.2717806,
         ];
         match Calibration::kitti(&p2, &r0, &tr) {
             Ok(c) => c,

@@ -119,7 +119,8 @@ impl Core {
         infer::init_runtime(config.ort_lib.as_deref())?;
         let dir = &config.models_dir;
         let ifst = infer::start::<IfstModel>(&dir.join(contract::ModelKind::Ifst.file_name()), &config.ifst).await?;
-        let mdc = infer::start::<MdcnetModel>(&dir.join(contract::ModelKind::Mdcnet.file_name()), &config.mdcnet).await?;
+        let mdc =
+            infer::start::<MdcnetModel>(&dir.join(contract::ModelKind::Mdcnet.file_name()), &config.mdcnet).await?;
         let models = vec![
             ModelInfo::new(&ifst.meta, &config.ifst, &contract::IFST_BUCKETS),
             ModelInfo::new(&mdc.meta, &config.mdcnet, &contract::MDC_BUCKETS),
@@ -295,7 +296,10 @@ impl Core {
             let kde: Vec<f32> = kept.iter().filter_map(|&i| w.kde.get(i).copied()).collect();
             match mesh::build(&inst.mask, &pixels, &depths, &kde) {
                 Some(m) => w.mesh = Some(Arc::new(m)),
-                None => w.result.fallback_reason = Some("the mask has no pixels to densify".into()),
+                // A mask too thin for the coarse lattices (e.g. a two-pixel diagonal).
+                None => {
+                    run_geometric(w, &inst.mask, Method::Nearest, Some("the mask is too small for the mesh".into()))
+                }
             }
         }
         t.mesh_us = lap(clock);

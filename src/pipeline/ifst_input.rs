@@ -21,7 +21,9 @@ pub struct IfstItem {
     pub uv: Vec<[f32; 2]>,
     /// Algorithm 1 bin (computed on the full frustum).
     pub bin: Vec<i64>,
-    /// Rows of the 16 nearest rows in 3D (camera frame), self first, ascending.
+    /// Rows of the 16 nearest rows in 3D (camera frame, metres, before the
+    /// normalisation), self first, then ascending with ties to the lower row;
+    /// cycled through again when the instance has fewer than 16 rows.
     pub nbr: Vec<[i64; IFST_NEIGHBOURS]>,
     /// `ln(1 + mask_pixels) / 10, w / image_w, h / image_h, median_depth / 80`.
     pub prior: [f32; 4],

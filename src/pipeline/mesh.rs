@@ -27,12 +27,18 @@ const AXIAL: [(i64, i64); 4] = [(0, -1), (-1, 0), (1, 0), (0, 1)];
 pub struct MeshStage {
     /// `((x + 0.5 - cx) / s, (y + 0.5 - cy) / s)`: the pixel centre, as `lidar_uv`.
     pub uv: Vec<[f32; 2]>,
-    /// Lidar rows of the `MDC_KNN` nearest kept points in pixel space, ascending.
+    /// Lidar rows of the `MDC_KNN` nearest kept points (pixel distance from
+    /// the vertex's pixel centre), ascending, ties to the lower row; cycled
+    /// through again when there are fewer than `MDC_KNN` lidar rows.
     pub knn: Vec<[i64; MDC_KNN]>,
-    /// Same-stage rows of the lattice neighbours; the vertex itself when missing.
+    /// Same-stage rows of the lattice neighbours; the vertex itself when
+    /// missing. Slot order: `RING` (stages 2 and 0, offsets scaled by 1 and 2)
+    /// or `QUINCUNX` (stage 1), both listed above in lattice units.
     pub nbr: Vec<[i64; MDC_NBR]>,
     pub nbr_valid: Vec<[f32; MDC_NBR]>,
-    /// Rows of stage `k - 1` averaged to initialise the vertex (empty for stage 0).
+    /// Rows of stage `k - 1` averaged to initialise the vertex (empty for
+    /// stage 0): itself, or its lattice parents in `DIAGONAL` / `AXIAL` order;
+    /// unused slots repeat the first parent with weight 0.
     pub up: Vec<[i64; MDC_UP]>,
     pub up_w: Vec<[f32; MDC_UP]>,
     /// Row in `V2` (and in `MeshItem::pixels`) of each vertex.

@@ -135,7 +135,14 @@ pub struct PixelHits {
 impl PixelHits {
     pub fn new(width: u32, height: u32) -> PixelHits {
         let n = width as usize * height as usize;
-        PixelHits { width, height, owner: vec![None; n], depth: vec![0.0; n], cast: vec![false; n], shade: vec![0.0; n] }
+        PixelHits {
+            width,
+            height,
+            owner: vec![None; n],
+            depth: vec![0.0; n],
+            cast: vec![false; n],
+            shade: vec![0.0; n],
+        }
     }
 
     /// Casts every pixel of `b` not cast yet.

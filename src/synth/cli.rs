@@ -43,7 +43,8 @@ pub fn run_cli(args: SynthArgs) -> anyhow::Result<()> {
         println!("wrote the reference frame to {} in {:.2?}", args.out.display(), started.elapsed());
         return Ok(());
     }
-    let cfg = SynthConfig { frames: args.frames, seed: args.seed, split: args.split, images: args.images, jobs: args.jobs };
+    let cfg =
+        SynthConfig { frames: args.frames, seed: args.seed, split: args.split, images: args.images, jobs: args.jobs };
     write_dataset(&args.out, &cfg)?;
     println!(
         "wrote {} {} frames (seed {}) to {} in {:.2?}",

@@ -106,7 +106,9 @@ pub fn tree(rng: &mut impl Rng) -> Model {
     m.ball(Point::new(0.0, 0.0, trunk_h + crown * 0.8), crown, Material::FOLIAGE);
     if rng.random_bool(0.5) {
         let r2 = crown * rng.random_range(0.5..0.8);
-        let off = Vector::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(0.0..1.0)) * crown * 0.6;
+        let off = Vector::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(0.0..1.0))
+            * crown
+            * 0.6;
         m.ball(Point::new(0.0, 0.0, trunk_h + crown * 0.8) + off, r2, Material::FOLIAGE);
     }
     m

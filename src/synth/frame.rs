@@ -281,7 +281,9 @@ fn object_truth(scene: &Scene, camera: &Camera, hits: &PixelHits, i: usize, b: &
                     visible += 1;
                     true
                 }
-                _ => scene.cast_object(i, &camera.ray(x as f64 + 0.5, y as f64 + 0.5), super::camera::MAX_CAMERA_RANGE_M).is_some(),
+                _ => scene
+                    .cast_object(i, &camera.ray(x as f64 + 0.5, y as f64 + 0.5), super::camera::MAX_CAMERA_RANGE_M)
+                    .is_some(),
             };
             if mine {
                 amodal += 1;
@@ -400,7 +402,9 @@ fn render(scene: &Scene, camera: &Camera, hits: &mut PixelHits, instance_map: &[
                 let v = base * (1.0 - fog) + 190.0 * fog;
                 let tint = match (o, instance_map.get(i).copied().unwrap_or(0)) {
                     (_, 0) => [1.0, 1.0, 1.0],
-                    (_, id) => [0.7 + 0.3 * ((id * 37 % 7) as f32 / 7.0), 0.75, 1.0 - 0.3 * ((id * 11 % 5) as f32 / 5.0)],
+                    (_, id) => {
+                        [0.7 + 0.3 * ((id * 37 % 7) as f32 / 7.0), 0.75, 1.0 - 0.3 * ((id * 11 % 5) as f32 / 5.0)]
+                    }
                 };
                 let _ = x;
                 [(v * tint[0]).min(255.0) as u8, (v * tint[1]).min(255.0) as u8, (v * tint[2]).min(255.0) as u8]

@@ -268,7 +268,12 @@ pub fn random_layout(rng: &mut impl Rng) -> Layout {
         slope_x: rng.random_range(-0.03..0.03),
         slope_y: rng.random_range(-0.015..0.015),
         bumps,
-        ripple: (rng.random_range(0.0..0.04), rng.random_range(6.0..20.0), rng.random_range(6.0..20.0), rng.random_range(0.0..6.0)),
+        ripple: (
+            rng.random_range(0.0..0.04),
+            rng.random_range(6.0..20.0),
+            rng.random_range(6.0..20.0),
+            rng.random_range(0.0..6.0),
+        ),
     };
     let lanes = rng.random_range(2..5usize);
     let lane_width = rng.random_range(3.0..3.7);

@@ -54,7 +54,13 @@ pub enum Defect {
 
 /// A noisy version of `clean` in an `image_w` x `image_h` image, the
 /// defect applied, and the 128-point contour it was rasterised from.
-pub fn noisy_mask(clean: &Mask, image_w: u32, image_h: u32, model: &NoiseModel, rng: &mut impl Rng) -> (Mask, Defect, Vec<[f32; 2]>) {
+pub fn noisy_mask(
+    clean: &Mask,
+    image_w: u32,
+    image_h: u32,
+    model: &NoiseModel,
+    rng: &mut impl Rng,
+) -> (Mask, Defect, Vec<[f32; 2]>) {
     // Draw the decisions first so every mask uses the same number of draws up to here.
     let u: f64 = rng.random();
     let defect = if u < model.p_bleed {
@@ -77,7 +83,10 @@ pub fn noisy_mask(clean: &Mask, image_w: u32, image_h: u32, model: &NoiseModel, 
     // A smooth wobble: three random Fourier modes along the contour.
     let mut modes = [(0.0f32, 0.0f32); 3];
     for (k, m) in modes.iter_mut().enumerate() {
-        *m = (rng.random_range(-1.0..1.0) * model.wobble_rel * size / (k as f32 + 1.0), rng.random_range(0.0..std::f32::consts::TAU));
+        *m = (
+            rng.random_range(-1.0..1.0) * model.wobble_rel * size / (k as f32 + 1.0),
+            rng.random_range(0.0..std::f32::consts::TAU),
+        );
     }
     let white = Normal::new(0.0f32, jitter).ok();
     let n = pts.len();
@@ -271,7 +280,8 @@ fn trace_outer(g: &Grid) -> Vec<[f32; 2]> {
     let (sx, sy) = ((start % g.w) as i64, (start / g.w) as i64);
     // Start at the top-left corner of the first pixel, heading east along its top edge.
     let (mut vx, mut vy, mut dx, mut dy) = (sx, sy, 1i64, 0i64);
-    let quadrant = |vx: i64, vy: i64, qx: i64, qy: i64| g.get(vx + if qx < 0 { -1 } else { 0 }, vy + if qy < 0 { -1 } else { 0 });
+    let quadrant =
+        |vx: i64, vy: i64, qx: i64, qy: i64| g.get(vx + if qx < 0 { -1 } else { 0 }, vy + if qy < 0 { -1 } else { 0 });
     let mut out = Vec::new();
     let limit = 4 * (g.w + 1) * (g.h + 1);
     loop {
@@ -370,10 +380,13 @@ mod tests {
         let back = rasterize_polygons(&[flat], 100, 100).unwrap();
         assert_eq!(back, m.clone().tightened());
         // Clockwise on screen: positive shoelace area with y down.
-        let area: f32 = (0..c.len()).map(|i| {
-            let (a, b) = (c[i], c[(i + 1) % c.len()]);
-            a[0] * b[1] - b[0] * a[1]
-        }).sum::<f32>() / 2.0;
+        let area: f32 = (0..c.len())
+            .map(|i| {
+                let (a, b) = (c[i], c[(i + 1) % c.len()]);
+                a[0] * b[1] - b[0] * a[1]
+            })
+            .sum::<f32>()
+            / 2.0;
         assert!((area - m.pixel_count() as f32).abs() < 1e-3, "{area}");
         let n = normals(&resample(&c, 128));
         // The first point is the top-left corner heading east; its neighbours' normal points up.
@@ -418,7 +431,8 @@ mod tests {
         let g = main_region(&m).unwrap();
         assert!(g.pixel_count() >= 83 * 30 - 10, "{}", g.pixel_count());
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
-        let (noisy, _, _) = noisy_mask(&m, 200, 100, &NoiseModel { p_bleed: 0.0, p_cut: 0.0, ..Default::default() }, &mut rng);
+        let (noisy, _, _) =
+            noisy_mask(&m, 200, 100, &NoiseModel { p_bleed: 0.0, p_cut: 0.0, ..Default::default() }, &mut rng);
         assert!(iou(&noisy, &m) > 0.75, "{}", iou(&noisy, &m));
         assert!(iou(&Mask::empty(), &Mask::empty()) == 1.0);
     }

@@ -45,7 +45,15 @@ fn cloth(r: Real) -> Material {
 
 /// A two-segment limb from `root` swinging by `angle` (radians, positive
 /// forward) with the lower segment bent a further `bend`.
-fn limb(m: &mut Model, root: Point<Real>, len: (Real, Real), angle: Real, bend: Real, radius: Real, mat: Material) -> Point<Real> {
+fn limb(
+    m: &mut Model,
+    root: Point<Real>,
+    len: (Real, Real),
+    angle: Real,
+    bend: Real,
+    radius: Real,
+    mat: Material,
+) -> Point<Real> {
     let knee = root + Vector::new(angle.sin(), 0.0, -angle.cos()) * len.0;
     let a2 = angle + bend;
     let end = knee + Vector::new(a2.sin(), 0.0, -a2.cos()) * len.1;
@@ -74,7 +82,9 @@ pub fn pedestrian(spec: &PedSpec) -> Model {
     // Torso: elliptical rings at hip, waist, chest, shoulders.
     let lean = 0.05 + 0.15 * stride;
     let mut torso = Vec::new();
-    for (z, hw, hd) in [(hip_z - 0.02, 0.17, 0.11), (0.64 * h, 0.15, 0.10), (0.74 * h, 0.19, 0.12), (0.82 * h, 0.20, 0.10)] {
+    for (z, hw, hd) in
+        [(hip_z - 0.02, 0.17, 0.11), (0.64 * h, 0.15, 0.10), (0.74 * h, 0.19, 0.12), (0.82 * h, 0.20, 0.10)]
+    {
         let dx = (z - hip_z) * lean;
         for k in 0..10 {
             let t = k as Real * std::f32::consts::TAU / 10.0;
@@ -215,7 +225,8 @@ mod tests {
 
     #[test]
     fn pedestrian_box_matches_height() {
-        let spec = PedSpec { height: 1.8, phase: 1.0, stride: 0.4, build: 1.0, backpack: true, top: 0.3, trousers: 0.2 };
+        let spec =
+            PedSpec { height: 1.8, phase: 1.0, stride: 0.4, build: 1.0, backpack: true, top: 0.3, trousers: 0.2 };
         let m = pedestrian(&spec);
         assert!((m.height - 1.8).abs() < 0.05, "{}", m.height);
         assert!(m.width > 0.35 && m.width < 0.9, "{}", m.width);

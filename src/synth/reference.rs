@@ -85,13 +85,20 @@ pub fn reference_layout() -> Layout {
         s += 4.0;
     }
     // Facades: (x from, x to, height). Right side faces +y (yaw 0), left side faces -y (yaw pi).
-    let right: [(Real, Real, Real); 6] =
-        [(-60.0, -30.0, 9.0), (-26.0, -5.0, 14.0), (-2.0, 20.0, 11.0), (24.0, 50.0, 18.0), (53.0, 80.0, 7.0), (85.0, 120.0, 12.0)];
+    let right: [(Real, Real, Real); 6] = [
+        (-60.0, -30.0, 9.0),
+        (-26.0, -5.0, 14.0),
+        (-2.0, 20.0, 11.0),
+        (24.0, 50.0, 18.0),
+        (53.0, 80.0, 7.0),
+        (85.0, 120.0, 12.0),
+    ];
     for (x0, x1, h) in right {
         let m = clutter::building(&mut rng, x1 - x0, 12.0, h);
         p.push(put(m, (x0 + x1) / 2.0, -7.05, 0.0, 0.0, Kind::Clutter));
     }
-    let left: [(Real, Real, Real); 5] = [(-60.0, -20.0, 10.0), (-15.0, 10.0, 16.0), (14.0, 40.0, 8.0), (46.0, 70.0, 21.0), (75.0, 110.0, 13.0)];
+    let left: [(Real, Real, Real); 5] =
+        [(-60.0, -20.0, 10.0), (-15.0, 10.0, 16.0), (14.0, 40.0, 8.0), (46.0, 70.0, 21.0), (75.0, 110.0, 13.0)];
     for (x0, x1, h) in left {
         let m = clutter::building(&mut rng, x1 - x0, 12.0, h);
         p.push(put(m, (x0 + x1) / 2.0, 14.05, PI, 0.0, Kind::Clutter));
@@ -119,11 +126,14 @@ pub fn reference_layout() -> Layout {
     p.push(put(sedan(CarStyle::Sedan, 4.8, 1.82, 1.46, 0.55), 27.0, 9.9, 0.0, 0.0, carc.clone()));
     p.push(put(sedan(CarStyle::Suv, 4.6, 1.88, 1.75, 0.3), 58.0, 0.5, 0.0, 0.0, carc.clone()));
     let ped = Kind::Object(ObjectClass::Pedestrian);
-    let walker = PedSpec { height: 1.78, phase: 1.2, stride: 0.38, build: 1.0, backpack: true, top: 0.3, trousers: 0.15 };
+    let walker =
+        PedSpec { height: 1.78, phase: 1.2, stride: 0.38, build: 1.0, backpack: true, top: 0.3, trousers: 0.15 };
     p.push(put(pedestrian(&walker), 12.0, -5.0, 0.1, curb, ped.clone()));
-    let stander = PedSpec { height: 1.66, phase: 0.0, stride: 0.02, build: 0.9, backpack: false, top: 0.5, trousers: 0.2 };
+    let stander =
+        PedSpec { height: 1.66, phase: 0.0, stride: 0.02, build: 0.9, backpack: false, top: 0.5, trousers: 0.2 };
     p.push(put(pedestrian(&stander), 19.0, 12.0, PI, curb, ped.clone()));
-    let crosser = PedSpec { height: 1.83, phase: 4.0, stride: 0.42, build: 1.1, backpack: false, top: 0.12, trousers: 0.1 };
+    let crosser =
+        PedSpec { height: 1.83, phase: 4.0, stride: 0.42, build: 1.1, backpack: false, top: 0.12, trousers: 0.1 };
     p.push(put(pedestrian(&crosser), 26.0, 6.0, FRAC_PI_2, 0.0, ped));
     let rider = CyclistSpec {
         height: 1.75,

@@ -36,9 +36,15 @@ impl CarSpec {
             _ => CarStyle::Suv,
         };
         let (l, w, h) = match style {
-            CarStyle::Sedan => (rng.random_range(4.2..4.95), rng.random_range(1.70..1.86), rng.random_range(1.38..1.50)),
-            CarStyle::Hatchback => (rng.random_range(3.5..4.35), rng.random_range(1.62..1.80), rng.random_range(1.42..1.56)),
-            CarStyle::Wagon => (rng.random_range(4.4..4.95), rng.random_range(1.74..1.86), rng.random_range(1.44..1.56)),
+            CarStyle::Sedan => {
+                (rng.random_range(4.2..4.95), rng.random_range(1.70..1.86), rng.random_range(1.38..1.50))
+            }
+            CarStyle::Hatchback => {
+                (rng.random_range(3.5..4.35), rng.random_range(1.62..1.80), rng.random_range(1.42..1.56))
+            }
+            CarStyle::Wagon => {
+                (rng.random_range(4.4..4.95), rng.random_range(1.74..1.86), rng.random_range(1.44..1.56))
+            }
             CarStyle::Suv => (rng.random_range(4.3..4.9), rng.random_range(1.80..1.95), rng.random_range(1.62..1.82)),
         };
         CarSpec { style, length: l, width: w, height: h, paint: paint(rng) }

@@ -33,7 +33,8 @@ impl Default for SynthConfig {
 /// Depth PNG scale, as in the KITTI depth-completion benchmark: value = metres * 256, 0 = no truth.
 pub const DEPTH_PNG_SCALE: f32 = 256.0;
 
-const SUBDIRS: [&str; 8] = ["velodyne", "velodyne_instance", "calib", "label_2", "masks", "depth_2", "instance_2", "image_2"];
+const SUBDIRS: [&str; 8] =
+    ["velodyne", "velodyne_instance", "calib", "label_2", "masks", "depth_2", "instance_2", "image_2"];
 
 #[derive(Serialize)]
 struct Manifest<'a> {
@@ -88,7 +89,10 @@ pub fn write_dataset(out: &Path, cfg: &SynthConfig) -> anyhow::Result<()> {
                 })
             })
             .collect();
-        workers.into_iter().map(|w| w.join().unwrap_or_else(|_| Err(anyhow::anyhow!("a worker thread panicked")))).collect()
+        workers
+            .into_iter()
+            .map(|w| w.join().unwrap_or_else(|_| Err(anyhow::anyhow!("a worker thread panicked"))))
+            .collect()
     });
     for r in results {
         r?;
@@ -133,9 +137,10 @@ pub fn coco_for(frame: &SynthFrame) -> CocoFile {
         .instances
         .iter()
         .map(|inst| {
-            let bbox = inst.noisy.bbox().map(|b| {
-                [f64::from(b.x_min), f64::from(b.y_min), f64::from(b.width()), f64::from(b.height())]
-            });
+            let bbox = inst
+                .noisy
+                .bbox()
+                .map(|b| [f64::from(b.x_min), f64::from(b.y_min), f64::from(b.width()), f64::from(b.height())]);
             CocoAnnotation {
                 id: u64::from(inst.id),
                 image_id,
@@ -167,10 +172,7 @@ fn save_png16(path: &Path, w: u32, h: u32, data: Vec<u16>) -> anyhow::Result<()>
 
 /// Depth image as KITTI depth-completion PNG values.
 pub fn depth_png_values(depth: &[f32]) -> Vec<u16> {
-    depth
-        .iter()
-        .map(|d| if *d > 0.0 { (d * DEPTH_PNG_SCALE).round().clamp(1.0, 65535.0) as u16 } else { 0 })
-        .collect()
+    depth.iter().map(|d| if *d > 0.0 { (d * DEPTH_PNG_SCALE).round().clamp(1.0, 65535.0) as u16 } else { 0 }).collect()
 }
 
 pub fn write_frame(out: &Path, frame: &SynthFrame) -> anyhow::Result<()> {

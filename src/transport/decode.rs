@@ -129,7 +129,11 @@ fn decode_instances(
     if instances.len() > limits.max_instances {
         return Err(Error::invalid(
             "instances",
-            format!("{} instances is above the limit of {} (limits.max_instances)", instances.len(), limits.max_instances),
+            format!(
+                "{} instances is above the limit of {} (limits.max_instances)",
+                instances.len(),
+                limits.max_instances
+            ),
         ));
     }
     let mut seen: HashMap<u64, usize> = HashMap::with_capacity(instances.len());
@@ -139,7 +143,10 @@ fn decode_instances(
         if let Some(first) = seen.insert(inst.id, i) {
             return Err(Error::invalid(
                 format!("{path}.id"),
-                format!("duplicate instance id {} (instances[{first}] has it too); ids must be unique in a frame", inst.id),
+                format!(
+                    "duplicate instance id {} (instances[{first}] has it too); ids must be unique in a frame",
+                    inst.id
+                ),
             ));
         }
         if !inst.score.is_finite() {
@@ -220,9 +227,7 @@ mod tests {
         proto::Calibration {
             kind: Some(proto::calibration::Kind::Generic(proto::GenericCalibration {
                 k: vec![50.0, 0.0, 10.0, 0.0, 50.0, 5.0, 0.0, 0.0, 1.0],
-                lidar_to_camera: vec![
-                    0.0, -1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0,
-                ],
+                lidar_to_camera: vec![0.0, -1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0],
             })),
         }
     }
@@ -359,11 +364,7 @@ mod tests {
 
     fn rle(size: Vec<u32>, compressed: &str, counts: Vec<u32>) -> Option<proto::Mask> {
         Some(proto::Mask {
-            kind: Some(proto::mask::Kind::Rle(proto::CocoRle {
-                size,
-                counts_compressed: compressed.into(),
-                counts,
-            })),
+            kind: Some(proto::mask::Kind::Rle(proto::CocoRle { size, counts_compressed: compressed.into(), counts })),
         })
     }
 

@@ -5,23 +5,8 @@
 //! straight to numpy or write them as a KITTI `.bin`.
 
 use crate::frame::{FrameResult, InstanceResult, Method, StageTimings};
-use crate::pipeline::Info;
 use crate::proto;
 use std::time::Instant;
-
-/// What `DensifyResponse.contract` says: the contract version and the
-/// models that serve it, e.g. `wysiwyd-v1 (ifst, mdcnet)`.
-pub fn contract_string(info: &Info) -> String {
-    let names: Vec<&str> = info.models.iter().map(|m| m.name.as_str()).collect();
-    contract_with_models(&info.contract, &names)
-}
-
-fn contract_with_models(contract: &str, models: &[&str]) -> String {
-    if models.is_empty() {
-        return contract.to_string();
-    }
-    format!("{contract} ({})", models.join(", "))
-}
 
 pub fn method_to_proto(m: Method) -> proto::Method {
     match m {
@@ -87,7 +72,11 @@ fn micros(from: Instant, to: Instant) -> u64 {
 /// The transport's last serialisation (protobuf or JSON bytes on the wire)
 /// happens after this and is not in `encode_us`: the timings travel inside
 /// that very message.
-pub fn encode_response(result: FrameResult, contract: &str, received: Instant) -> (proto::DensifyResponse, StageTimings) {
+pub fn encode_response(
+    result: FrameResult,
+    contract: &str,
+    received: Instant,
+) -> (proto::DensifyResponse, StageTimings) {
     let start = Instant::now();
     let FrameResult { frame_id, instances, merged, mut timings } = result;
     let mut resp = proto::DensifyResponse {
@@ -148,11 +137,5 @@ mod tests {
         assert_eq!((pt.decode_us, pt.frustum_us), (11, 22));
         assert_eq!(pt.total_us, t.total_us);
         assert!(t.total_us >= t.encode_us);
-    }
-
-    #[test]
-    fn contract_names_the_models() {
-        assert_eq!(contract_with_models("wysiwyd-v1", &[]), "wysiwyd-v1");
-        assert_eq!(contract_with_models("wysiwyd-v1", &["ifst", "mdcnet"]), "wysiwyd-v1 (ifst, mdcnet)");
     }
 }

@@ -215,10 +215,14 @@ fn convert_calibration(c: JsonCalibration) -> Result<proto::Calibration> {
     use proto::calibration::Kind;
     let kind = match (c.kitti, c.generic) {
         (Some(_), Some(_)) => return Err(Error::invalid("calibration", "give either kitti or generic, not both")),
-        (Some(k), None) => {
-            Some(Kind::Kitti(proto::KittiCalibration { p2: k.p2, r0_rect: k.r0_rect, tr_velo_to_cam: k.tr_velo_to_cam }))
+        (Some(k), None) => Some(Kind::Kitti(proto::KittiCalibration {
+            p2: k.p2,
+            r0_rect: k.r0_rect,
+            tr_velo_to_cam: k.tr_velo_to_cam,
+        })),
+        (None, Some(g)) => {
+            Some(Kind::Generic(proto::GenericCalibration { k: g.k, lidar_to_camera: g.lidar_to_camera }))
         }
-        (None, Some(g)) => Some(Kind::Generic(proto::GenericCalibration { k: g.k, lidar_to_camera: g.lidar_to_camera })),
         (None, None) => None,
     };
     Ok(proto::Calibration { kind })
@@ -404,7 +408,9 @@ mod tests {
         assert_eq!(r.points.len(), 16);
         assert_eq!(r.instances.len(), 4);
         let kinds: Vec<_> = r.instances.iter().map(|i| i.mask.clone().and_then(|m| m.kind)).collect();
-        assert!(matches!(&kinds[0], Some(proto::mask::Kind::Rle(c)) if c.counts_compressed == "03" && c.counts.is_empty()));
+        assert!(
+            matches!(&kinds[0], Some(proto::mask::Kind::Rle(c)) if c.counts_compressed == "03" && c.counts.is_empty())
+        );
         assert!(matches!(&kinds[1], Some(proto::mask::Kind::Rle(c)) if c.counts == vec![1, 2, 9]));
         assert!(matches!(&kinds[2], Some(proto::mask::Kind::Polygons(p)) if p.polygons[0].xy.len() == 6));
         assert!(matches!(&kinds[3], Some(proto::mask::Kind::Bitmap(b)) if b.data == vec![1]));

@@ -21,7 +21,7 @@ pub struct Shared {
 
 impl Shared {
     pub fn new(core: Arc<Core>) -> Shared {
-        let contract = encode::contract_string(&core.info());
+        let contract = core.served_by();
         Shared { core, contract }
     }
 

@@ -6,7 +6,8 @@
 //! 2. stop accepting connections; open gRPC streams stop reading new
 //!    frames, finish the ones in flight and end with UNAVAILABLE;
 //! 3. in-flight requests get `config.drain_timeout` to finish; whatever
-//!    is still running then is abandoned.
+//!    is still running then is abandoned;
+//! 4. the core's batchers stop (`Core::shutdown`).
 
 use super::grpc::DensifierService;
 use super::http;
@@ -165,8 +166,11 @@ impl Servers {
         let both = async { tokio::join!(&mut self.grpc_task, &mut self.http_task) };
         match tokio::time::timeout(drain_timeout, both).await {
             Ok((g, h)) => {
-                flatten(g.map(|r| r.map_err(anyhow::Error::from))).context("the gRPC server failed while draining")?;
-                flatten(h.map(|r| r.map_err(anyhow::Error::from))).context("the HTTP server failed while draining")?;
+                let g = flatten(g.map(|r| r.map_err(anyhow::Error::from)));
+                let h = flatten(h.map(|r| r.map_err(anyhow::Error::from)));
+                self.core.shutdown().await;
+                g.context("the gRPC server failed while draining")?;
+                h.context("the HTTP server failed while draining")?;
                 tracing::info!("drained");
                 Ok(())
             }
@@ -174,6 +178,7 @@ impl Servers {
                 tracing::warn!(?drain_timeout, "drain timeout passed; abandoning the requests still in flight");
                 self.grpc_task.abort();
                 self.http_task.abort();
+                self.core.shutdown().await;
                 Ok(())
             }
         }

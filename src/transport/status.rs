@@ -87,7 +87,8 @@ struct ErrorDetail<'a> {
 
 /// `{"error": {"code": "INVALID_ARGUMENT", "field": "...", "message": "..."}}`.
 pub fn error_json(err: &Error) -> String {
-    let body = ErrorBody { error: ErrorDetail { code: err.kind.code_name(), field: &err.field, message: &err.message } };
+    let body =
+        ErrorBody { error: ErrorDetail { code: err.kind.code_name(), field: &err.field, message: &err.message } };
     serde_json::to_string(&body).unwrap_or_else(|_| String::from(r#"{"error":{"code":"INTERNAL"}}"#))
 }
 

@@ -179,18 +179,8 @@ pub fn synthetic_frame(frame_id: &str) -> TestFrame {
     let car_mask = box_mask(&calib, car);
     let person_mask = box_mask(&calib, person);
     let instances = vec![
-        proto::Instance {
-            id: 1,
-            class_name: "Car".into(),
-            score: 0.95,
-            mask: Some(rle_compressed(&car_mask)),
-        },
-        proto::Instance {
-            id: 2,
-            class_name: "Pedestrian".into(),
-            score: 0.8,
-            mask: Some(rle_counts(&person_mask)),
-        },
+        proto::Instance { id: 1, class_name: "Car".into(), score: 0.95, mask: Some(rle_compressed(&car_mask)) },
+        proto::Instance { id: 2, class_name: "Pedestrian".into(), score: 0.8, mask: Some(rle_counts(&person_mask)) },
     ];
     let request = proto::DensifyRequest {
         frame_id: frame_id.into(),
@@ -228,14 +218,22 @@ pub fn bitmap(x: u32, y: u32, w: u32, h: u32, data: Vec<u8>) -> proto::Mask {
     proto::Mask { kind: Some(proto::mask::Kind::Bitmap(proto::BitmapCrop { x, y, width: w, height: h, data })) }
 }
 
+/// Whether the KITTI frames are there; says so when they are not.
+pub fn kitti_available() -> bool {
+    let present = Path::new(KITTI_ROOT).join("velodyne").is_dir();
+    if !present {
+        println!("SKIP: KITTI data not found at {KITTI_ROOT}");
+    }
+    present
+}
+
 /// A real KITTI frame with masks derived from its labelled boxes; `None`
 /// (after saying why) when the data folder is absent.
 pub fn kitti_frame(id: &str) -> Option<TestFrame> {
-    let root = Path::new(KITTI_ROOT);
-    if !root.join("velodyne").is_dir() {
-        println!("SKIP: KITTI data not found at {KITTI_ROOT}");
+    if !kitti_available() {
         return None;
     }
+    let root = Path::new(KITTI_ROOT);
     let frame = KittiFrame::load(root, id).unwrap();
     let instances =
         wysiwyd::masks::from_boxes::masks_from_boxes(&frame, wysiwyd::masks::from_boxes::DEFAULT_DILATE_PX).unwrap();
@@ -388,7 +386,8 @@ pub fn request_to_json(r: &proto::DensifyRequest) -> Value {
         .collect();
     body["instances"] = Value::Array(instances);
     if let Some(o) = &r.options {
-        let mut opts = json!({"deadline_ms": o.deadline_ms, "return_merged": o.return_merged, "return_kept": o.return_kept});
+        let mut opts =
+            json!({"deadline_ms": o.deadline_ms, "return_merged": o.return_merged, "return_kept": o.return_kept});
         let m = method_name(o.method);
         if !m.is_null() {
             opts["method"] = m;

@@ -55,6 +55,31 @@ def masked_max(x: torch.Tensor, mask: torch.Tensor, dim: int) -> torch.Tensor:
     return out * any_valid
 
 
+def key_rows(valid: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """At most `k` key rows per item, spread evenly over its real rows: [B, k] int64 and their mask.
+
+    Row j is floor(j * n / k) when the item has n > k real rows, else j itself
+    (j < n real, the rest masked and pointing at row min(j, n - 1)). `k` is a
+    constant, so the graph has no shape logic and every index stays below n
+    (or is 0 for an all-padding row). Attention to these keys costs P * k
+    instead of P * P.
+    """
+    n = valid.sum(1, keepdim=True)  # [B,1]
+    j = torch.arange(k, dtype=valid.dtype).unsqueeze(0)  # [1,k]
+    spread = torch.floor(j * n / k)
+    dense = torch.minimum(j, (n - 1.0).clamp(min=0.0))
+    idx = torch.where(n > k, spread, dense).to(torch.int64)
+    mask = (j < n).to(valid.dtype)
+    return idx, mask
+
+
+def take_rows(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """x [B, N, C], idx [B, K] -> [B, K, C]. A GatherElements on a small [B, K, C]
+    index: it reads no shape in Python, so N stays dynamic in the traced graph
+    (a flattened row gather froze N after ConvLN's unbind)."""
+    return x.gather(1, idx.unsqueeze(-1).expand(-1, -1, x.shape[-1]))
+
+
 class LLR(nn.Sequential):
     """Linear - LayerNorm - ReLU, the paper's 'LLR' block."""
 
@@ -129,8 +154,14 @@ class SigmoidSelfAttention(nn.Module):
         self.norm2 = nn.LayerNorm(dim) if ffn_mult > 0 else None
         self.scale = 1.0 / math.sqrt(att_dim // heads)
 
-    def forward(self, x: torch.Tensor, key_mask: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(
+        self, x: torch.Tensor, key_mask: torch.Tensor | None = None, keys: tuple | None = None
+    ) -> torch.Tensor:
+        """`keys` = (row idx [B, K], mask [B, K]) from `key_rows`: attend to those rows only."""
         q, k, v = self.qkv(x)
+        if keys is not None:
+            k, v = take_rows(k, keys[0]), take_rows(v, keys[0])
+            key_mask = keys[1]
         if key_mask is None:
             inv_n = 1.0 / x.shape[-2]
         else:
@@ -169,8 +200,11 @@ class SoftmaxCrossAttention(nn.Module):
         self.norm2 = nn.LayerNorm(dim) if ffn_mult > 0 else None
         self.scale = 1.0 / math.sqrt(att_dim // heads)
 
-    def forward(self, q_in: torch.Tensor, kv_in: torch.Tensor, key_mask: torch.Tensor) -> torch.Tensor:
+    def forward(self, q_in: torch.Tensor, kv_in: torch.Tensor, key_mask: torch.Tensor, keys: tuple | None = None):
+        """`keys` = (row idx [B, K], mask [B, K]): attend to those rows of kv_in only."""
         (q,) = self.q(q_in)
+        if keys is not None:
+            kv_in, key_mask = take_rows(kv_in, keys[0]), keys[1]
         k, v = self.kv(kv_in)
         q = _split_heads(q * self.scale, self.heads)
         k = _split_heads(k, self.heads)

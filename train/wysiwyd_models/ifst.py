@@ -19,6 +19,7 @@ from .common import (
     SigmoidSelfAttention,
     SoftmaxCrossAttention,
     gather_rows,
+    key_rows,
     masked_max,
     mlp,
     sinusoidal,
@@ -41,6 +42,9 @@ class IFSTConfig:
     heads: int = 1
     ffn_mult: int = 2
     bins: int = IFST_BINS
+    # keys of both attentions: all points (0) or at most this many, spread over the
+    # instance's rows (`key_rows`), which makes the cost linear in P
+    max_keys: int = 0
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), sort_keys=True)
@@ -122,9 +126,10 @@ class IFST(nn.Module):
         own, k_prob = self.bin_enc(emb3, bin, valid, prior)
         kx = torch.cat([own, k_prob.unsqueeze(1).expand(b, p, self.cfg.bins)], dim=-1)
         f3 = self.sa(torch.cat([emb3, kx], dim=-1), xyz, nbr)
-        f3 = self.self_att(f3, valid)
+        keys = key_rows(valid, self.cfg.max_keys) if self.cfg.max_keys > 0 else None
+        f3 = self.self_att(f3, valid, keys)
         f2 = self.stream_2d(sinusoidal(uv, self.cfg.n_freq_2d))
-        f3 = self.cross(f3, f2, valid)
+        f3 = self.cross(f3, f2, valid, keys)
         logit = self.head(torch.cat([f3, f2], dim=-1)).squeeze(-1)
         # Padded points: a fixed, finite, very negative logit (never kept).
         return logit * valid + (1.0 - valid) * NEG * 1e-3

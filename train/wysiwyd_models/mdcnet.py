@@ -46,9 +46,11 @@ class MDCNetConfig:
     global_heads: int = 1
     global_ffn_mult: int = 2
     # stage k's global block: "self" = sigmoid self-attention over the stage's own
-    # vertices; "coarse" = softmax cross-attention to the final stage-0 features.
+    # vertices; "coarse" = softmax cross-attention to the final stage-0 features;
+    # "none" = no global block at that stage.
     global_mode: list[str] = field(default_factory=lambda: ["self", "coarse", "coarse"])
-    gnn_layers: int = 6  # eq. 9 layers per stage, residual every 2
+    # eq. 9 layers per stage (an int: the same at every stage), residual every 2
+    gnn_layers: int | list[int] = 6
     rel_dir: bool = True  # feed (du, dv) beside the distance into the distance MLP
 
     def to_json(self) -> str:
@@ -190,9 +192,12 @@ class Stage(nn.Module):
             self.glob = SigmoidSelfAttention(d, cfg.global_heads, cfg.global_ffn_mult)
         elif mode == "coarse":
             self.glob = SoftmaxCrossAttention(d, cfg.dims[0], cfg.global_heads, cfg.global_ffn_mult)
+        elif mode == "none":
+            self.glob = None
         else:
             raise ValueError(f"global_mode[{k}] = {mode!r}")
-        self.gnn = nn.ModuleList([GResBlock(d) for _ in range(cfg.gnn_layers // 2)])
+        layers = cfg.gnn_layers if isinstance(cfg.gnn_layers, int) else cfg.gnn_layers[k]
+        self.gnn = nn.ModuleList([GResBlock(d) for _ in range(layers // 2)])
         self.head = mlp([d, max(d // 2, 4), 1])
 
     def forward(self, table, lidar_depth, v_uv, v_valid, knn, nbr, nbr_valid, prev=None, up=None, up_w=None, coarse=None):
@@ -212,7 +217,7 @@ class Stage(nn.Module):
         f = self.fuse(torch.cat(parts, dim=-1))
         if self.global_mode == "self":
             f = self.glob(f, v_valid)
-        else:
+        elif self.global_mode == "coarse":
             cf, cvalid = coarse
             f = self.glob(f, cf, cvalid)
         flat = neighbour_index(nbr, nbr_valid)

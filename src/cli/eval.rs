@@ -1,0 +1,281 @@
+//! `wysiwyd eval`: the quality report on synthetic frames (dense truth) or,
+//! with `--leave-out`, on frames without it (KITTI with box-derived masks).
+
+use super::core_args::CoreArgs;
+use crate::eval::dataset::frame_ids;
+use crate::eval::leave_out::{LeaveOutMetrics, MATCH_PX};
+use crate::eval::metrics::LEAK_M;
+use crate::eval::plot::{plot_by_distance, Series};
+use crate::eval::score::{DenseMetrics, BOX_MARGIN_M};
+use crate::eval::{band, groups, load_kitti_frame, load_synth_frame, EvalFrame, MaskChoice, Record, Report, Run};
+use crate::frame::Method;
+use crate::pipeline::Core;
+use anyhow::{bail, Context};
+use clap::{Args, ValueEnum};
+use serde::Serialize;
+use serde_json::json;
+use std::path::{Path, PathBuf};
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum MasksArg {
+    Noisy,
+    Clean,
+    Both,
+}
+
+/// Score the pipeline against truth: segmentation (mIoU, precision,
+/// recall), depth (MAE, RMSE, boundary band, leaks, bleeding, 3D-box share),
+/// by class, distance and occlusion.
+#[derive(Args, Debug)]
+pub struct EvalArgs {
+    /// Folder in the synthetic layout (`wysiwyd synth --out`), with dense truth.
+    #[arg(long, env = "WYSIWYD_EVAL_DATA", conflicts_with = "kitti", required_unless_present = "kitti")]
+    pub data: Option<PathBuf>,
+
+    /// KITTI folder with velodyne/, calib/, label_2/ (e.g. ../shared/data/kitti/training): no dense
+    /// truth, so only the leave-out test; needs --masks-from-boxes and --leave-out.
+    #[arg(long, requires = "masks_from_boxes", requires = "leave_out")]
+    pub kitti: Option<PathBuf>,
+
+    /// KITTI frame ids, repeated or comma-separated (default: every frame in velodyne/).
+    #[arg(long = "frame", value_delimiter = ',', requires = "kitti")]
+    pub frame_ids: Vec<String>,
+
+    /// Derive the KITTI masks from the labelled 3D boxes (the only mask source for --kitti).
+    #[arg(long, requires = "kitti")]
+    pub masks_from_boxes: bool,
+
+    /// wysiwyd, nearest, ipbasic, a comma-separated list of them, or all.
+    #[arg(long, env = "WYSIWYD_EVAL_METHOD", default_value = "all")]
+    pub method: String,
+
+    /// Which synthetic masks the pipeline gets: the segmenter-like `segmentation`, the exact
+    /// `clean_segmentation`, or both (two runs). Default noisy.
+    #[arg(long, value_enum, conflicts_with = "kitti")]
+    pub masks: Option<MasksArg>,
+
+    /// Write the report as JSON: one record per (method, masks), overall and per group.
+    #[arg(long, env = "WYSIWYD_EVAL_JSON")]
+    pub json: Option<PathBuf>,
+
+    /// Draw depth MAE by distance bin, one bar per (method, masks), as PNG.
+    #[arg(long, env = "WYSIWYD_EVAL_PLOT")]
+    pub plot: Option<PathBuf>,
+
+    /// Use only the first N frames.
+    #[arg(long)]
+    pub frames: Option<usize>,
+
+    /// Leave-out test: hide this share (0 < s < 1) of each object's lidar points (those in its
+    /// 3D box and its mask), densify from the rest, score depth at the hidden points' pixels.
+    #[arg(long)]
+    pub leave_out: Option<f64>,
+
+    /// Seed of the leave-out draw.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+
+    #[command(flatten)]
+    pub core: CoreArgs,
+}
+
+/// `all` or a comma-separated list, in the order given (duplicates dropped).
+pub fn parse_methods(s: &str) -> anyhow::Result<Vec<Method>> {
+    if s == "all" {
+        return Ok(Method::ALL.to_vec());
+    }
+    let mut out = Vec::new();
+    for name in s.split(',').map(str::trim).filter(|n| !n.is_empty()) {
+        let m = Method::parse(name).with_context(|| {
+            format!("unknown method {name:?}: use wysiwyd, nearest, ipbasic (comma-separated) or all")
+        })?;
+        if !out.contains(&m) {
+            out.push(m);
+        }
+    }
+    if out.is_empty() {
+        bail!("--method names no method");
+    }
+    Ok(out)
+}
+
+fn mask_choices(arg: Option<MasksArg>) -> Vec<MaskChoice> {
+    match arg.unwrap_or(MasksArg::Noisy) {
+        MasksArg::Noisy => vec![MaskChoice::Noisy],
+        MasksArg::Clean => vec![MaskChoice::Clean],
+        MasksArg::Both => vec![MaskChoice::Noisy, MaskChoice::Clean],
+    }
+}
+
+/// Where frames come from and how to read one.
+struct Source {
+    root: PathBuf,
+    ids: Vec<String>,
+    kitti: bool,
+}
+
+impl Source {
+    fn from_args(args: &EvalArgs) -> anyhow::Result<Source> {
+        let (root, kitti) = match (&args.data, &args.kitti) {
+            (Some(d), None) => (d.clone(), false),
+            (None, Some(k)) => (k.clone(), true),
+            _ => bail!("give --data <synthetic folder> or --kitti <folder> --masks-from-boxes --leave-out <share>"),
+        };
+        let mut ids = if kitti && !args.frame_ids.is_empty() { args.frame_ids.clone() } else { frame_ids(&root)? };
+        if let Some(n) = args.frames {
+            ids.truncate(n);
+        }
+        if ids.is_empty() {
+            bail!("no frames in {}", root.join("velodyne").display());
+        }
+        Ok(Source { root, ids, kitti })
+    }
+
+    fn load(&self, id: &str) -> anyhow::Result<EvalFrame> {
+        if self.kitti {
+            load_kitti_frame(&self.root, id)
+        } else {
+            load_synth_frame(&self.root, id)
+        }
+    }
+}
+
+pub async fn run(args: EvalArgs) -> anyhow::Result<()> {
+    let methods = parse_methods(&args.method)?;
+    let choices = mask_choices(args.masks);
+    if let Some(s) = args.leave_out {
+        if !(s > 0.0 && s < 1.0) {
+            bail!("--leave-out {s}: give a share between 0 and 1 (exclusive)");
+        }
+    }
+    let source = Source::from_args(&args)?;
+    let core = Core::start(args.core.to_config()).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    let served_by = core.served_by();
+    println!("eval: {} frames from {}; core {served_by}", source.ids.len(), source.root.display());
+    if served_by.contains("untrained") {
+        println!(
+            "note: the bundled models are an untrained random init; wysiwyd figures measure plumbing, not the method"
+        );
+    }
+    let outcome = match args.leave_out {
+        Some(share) => leave_out_eval(&core, &source, &methods, &choices, share, &args, &served_by).await,
+        None => dense_eval(&core, &source, &methods, &choices, &args, &served_by).await,
+    };
+    core.shutdown().await;
+    outcome
+}
+
+fn progress(i: usize, n: usize, id: &str) {
+    eprintln!("  frame {id} ({}/{n})", i + 1);
+}
+
+async fn dense_eval(
+    core: &Core,
+    source: &Source,
+    methods: &[Method],
+    choices: &[MaskChoice],
+    args: &EvalArgs,
+    served_by: &str,
+) -> anyhow::Result<()> {
+    if source.kitti {
+        bail!("KITTI frames have no dense truth: add --leave-out <share>");
+    }
+    let mut runs: Vec<(MaskChoice, Run<_>)> =
+        choices.iter().flat_map(|&c| methods.iter().map(move |&m| (c, Run::new(m, c.name())))).collect();
+    for (i, id) in source.ids.iter().enumerate() {
+        progress(i, source.ids.len(), id);
+        let frame = source.load(id)?;
+        for (choice, run) in &mut runs {
+            crate::eval::dense_frame(core, &frame, *choice, run).await?;
+        }
+    }
+    let records: Vec<Record<DenseMetrics>> = runs.iter().map(|(_, r)| r.dense_record(served_by)).collect();
+    print!("{}", crate::eval::report::dense_tables(&records));
+    let settings = json!({
+        "frames": source.ids.len(),
+        "leak_threshold_m": LEAK_M,
+        "boundary_band_px": band::BAND_PX,
+        "box_margin_m": BOX_MARGIN_M,
+        "distance_bins": groups::DISTANCE_BINS,
+        "distance_by": "label camera depth (z of the 3D box's bottom centre)",
+    });
+    write_outputs(args, "dense", &source.root, settings, &records, |m: &DenseMetrics| m.depth.with_truth.mae_m)
+}
+
+async fn leave_out_eval(
+    core: &Core,
+    source: &Source,
+    methods: &[Method],
+    choices: &[MaskChoice],
+    share: f64,
+    args: &EvalArgs,
+    served_by: &str,
+) -> anyhow::Result<()> {
+    let choices = if source.kitti { vec![MaskChoice::Noisy] } else { choices.to_vec() };
+    let label = |c: MaskChoice| if source.kitti { "boxes" } else { c.name() };
+    let mut runs: Vec<(MaskChoice, Run<_>)> =
+        choices.iter().flat_map(|&c| methods.iter().map(move |&m| (c, Run::new(m, label(c))))).collect();
+    for (i, id) in source.ids.iter().enumerate() {
+        progress(i, source.ids.len(), id);
+        let frame = source.load(id)?;
+        for (choice, run) in &mut runs {
+            crate::eval::leave_out_frame(core, &frame, *choice, share, args.seed, run).await?;
+        }
+    }
+    let records: Vec<Record<LeaveOutMetrics>> = runs.iter().map(|(_, r)| r.leave_out_record(served_by)).collect();
+    print!("{}", crate::eval::report::leave_out_tables(&records));
+    let settings = json!({
+        "frames": source.ids,
+        "leave_out": share,
+        "seed": args.seed,
+        "match_px": MATCH_PX,
+        "leak_threshold_m": LEAK_M,
+        "hidden_from": "points inside the label's 3D box (no margin) whose pixel is in the mask",
+        "distance_bins": groups::DISTANCE_BINS,
+    });
+    write_outputs(args, "leave_out", &source.root, settings, &records, |m: &LeaveOutMetrics| m.mae_m)
+}
+
+fn write_outputs<M: Serialize + Clone>(
+    args: &EvalArgs,
+    kind: &'static str,
+    root: &Path,
+    settings: serde_json::Value,
+    records: &[Record<M>],
+    mae: impl Fn(&M) -> Option<f64>,
+) -> anyhow::Result<()> {
+    if let Some(path) = &args.json {
+        let report = Report { kind, source: root.display().to_string(), settings, records: records.to_vec() };
+        let text = serde_json::to_string_pretty(&report).context("encoding the report")?;
+        std::fs::write(path, text + "\n").with_context(|| format!("writing {}", path.display()))?;
+        println!("wrote {}", path.display());
+    }
+    if let Some(path) = &args.plot {
+        let series: Vec<Series> = records
+            .iter()
+            .map(|r| Series {
+                name: format!("{}/{}", r.method, r.masks),
+                values: groups::DISTANCE_BINS.map(|b| r.groups.by_distance.get(b).and_then(&mae)),
+            })
+            .collect();
+        let title = if kind == "dense" { "Depth MAE by distance" } else { "Leave-out depth MAE by distance" };
+        plot_by_distance(path, title, "MAE (m)", &series)?;
+        println!("wrote {}", path.display());
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn methods_parse() {
+        assert_eq!(parse_methods("all").unwrap(), Method::ALL.to_vec());
+        assert_eq!(parse_methods("ipbasic, nearest,ipbasic").unwrap(), vec![Method::IpBasic, Method::Nearest]);
+        assert!(parse_methods("magic").is_err());
+        assert!(parse_methods(",").is_err());
+        assert_eq!(mask_choices(Some(MasksArg::Both)), vec![MaskChoice::Noisy, MaskChoice::Clean]);
+        assert_eq!(mask_choices(None), vec![MaskChoice::Noisy]);
+    }
+}

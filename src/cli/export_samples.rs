@@ -1,0 +1,67 @@
+//! `wysiwyd export-samples`: training samples cut with the service's own
+//! preprocessing (see `crate::samples`).
+
+use crate::samples::{export, ExportConfig, Source};
+use crate::synth::Split;
+use std::path::PathBuf;
+
+/// Write IFST and MDCNet training samples (contract tensors + labels and
+/// depth targets) for every instance of every frame, cut on the noisy masks
+/// exactly as the service would.
+#[derive(clap::Args, Clone, Debug)]
+pub struct ExportSamplesArgs {
+    /// A folder `wysiwyd synth` wrote (velodyne/, velodyne_instance/, calib/, masks/, depth_2/).
+    #[arg(long, conflicts_with_all = ["synth_frames", "reference"])]
+    pub data: Option<PathBuf>,
+    /// Generate this many synthetic frames in memory instead of reading a folder.
+    #[arg(long, conflicts_with = "reference")]
+    pub synth_frames: Option<u32>,
+    /// Dataset seed of the generated frames.
+    #[arg(long, default_value_t = 0)]
+    pub synth_seed: u64,
+    /// Seed stream of the generated frames: train or val (test is refused: it is for evaluation).
+    #[arg(long, value_enum, default_value_t = Split::Train)]
+    pub split: Split,
+    /// Only the canonical reference frame (prints its per-instance sizes).
+    #[arg(long)]
+    pub reference: bool,
+    /// Output folder (index.json + one .bin per array).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Build the MDCNet items from this IFST model's kept points instead of the truth foreground.
+    #[arg(long)]
+    pub ifst: Option<PathBuf>,
+    /// Worker threads, 0 = one per core (the output does not depend on it).
+    #[arg(long, default_value_t = 0)]
+    pub jobs: usize,
+    /// Print one line of sizes per instance.
+    #[arg(long)]
+    pub table: bool,
+}
+
+pub fn run(args: ExportSamplesArgs) -> anyhow::Result<()> {
+    let started = std::time::Instant::now();
+    let source = match (&args.data, args.synth_frames, args.reference) {
+        (Some(dir), _, _) => Source::Folder(dir.clone()),
+        (None, Some(frames), _) => Source::Synth { frames, seed: args.synth_seed, split: args.split },
+        (None, None, true) => Source::Reference,
+        (None, None, false) => anyhow::bail!("give --data <dir>, --synth-frames N or --reference"),
+    };
+    let cfg = ExportConfig { source, out: args.out.clone(), ifst: args.ifst.clone(), jobs: args.jobs };
+    let report = export(&cfg)?;
+    if args.table || args.reference {
+        print!("{}", report.table());
+    }
+    println!("{}", serde_json::to_string_pretty(&report.summary)?);
+    if let Some(m) = report.ifst_miou() {
+        println!("IFST kept vs truth over all frustum points: {:?} (tp, fp, fn), mIoU {:.4}", report.ifst_confusion, m);
+    }
+    println!(
+        "wrote {} ({} frames, {} instances) in {:.1?}",
+        report.index.display(),
+        report.frames,
+        report.sizes.len(),
+        started.elapsed()
+    );
+    Ok(())
+}

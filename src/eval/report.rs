@@ -1,0 +1,175 @@
+//! Compact text tables for people and the JSON report for scripts.
+
+use super::leave_out::LeaveOutMetrics;
+use super::run::Record;
+use super::score::DenseMetrics;
+use serde::Serialize;
+use std::fmt::Write as _;
+
+/// The whole `--json` file.
+#[derive(Clone, Debug, Serialize)]
+pub struct Report<M> {
+    /// `dense` (synthetic truth) or `leave_out`.
+    pub kind: &'static str,
+    pub source: String,
+    /// What the figures depend on: thresholds, seeds, shares.
+    pub settings: serde_json::Value,
+    pub records: Vec<Record<M>>,
+}
+
+fn num(v: Option<f64>, digits: usize) -> String {
+    v.map_or_else(|| "-".to_string(), |v| format!("{v:.digits$}"))
+}
+
+fn pct(v: Option<f64>) -> String {
+    v.map_or_else(|| "-".to_string(), |v| format!("{:.1}", v * 100.0))
+}
+
+/// A table with a header row, columns right-aligned except the first.
+fn table(header: &[&str], rows: &[Vec<String>]) -> String {
+    let n = header.len();
+    let mut width: Vec<usize> = header.iter().map(|h| h.len()).collect();
+    for r in rows {
+        for (w, c) in width.iter_mut().zip(r) {
+            *w = (*w).max(c.len());
+        }
+    }
+    let mut out = String::new();
+    let line = |cells: &mut dyn Iterator<Item = &str>, out: &mut String| {
+        for (k, (c, w)) in cells.zip(&width).enumerate() {
+            let sep = if k + 1 < n { "  " } else { "" };
+            if k == 0 {
+                let _ = write!(out, "{c:<w$}{sep}");
+            } else {
+                let _ = write!(out, "{c:>w$}{sep}");
+            }
+        }
+        out.push('\n');
+    };
+    line(&mut header.iter().copied(), &mut out);
+    for r in rows {
+        line(&mut r.iter().map(String::as_str), &mut out);
+    }
+    out
+}
+
+const DENSE_HEADER: [&str; 14] = [
+    "group",
+    "inst",
+    "fallbk",
+    "frustum",
+    "mIoU",
+    "prec",
+    "recall",
+    "virtual",
+    "MAE m",
+    "RMSE m",
+    "band MAE",
+    "leak %",
+    "no-truth %",
+    "in-box %",
+];
+
+fn dense_row(name: &str, m: &DenseMetrics) -> Vec<String> {
+    let (s, d) = (&m.segmentation, &m.depth);
+    vec![
+        name.to_string(),
+        m.instances.to_string(),
+        m.fallbacks.to_string(),
+        s.frustum_points.to_string(),
+        num(s.miou, 3),
+        num(s.precision, 3),
+        num(s.recall, 3),
+        d.virtual_points.to_string(),
+        num(d.with_truth.mae_m, 3),
+        num(d.with_truth.rmse_m, 3),
+        num(d.boundary.mae_m, 3),
+        pct(d.with_truth.leak_rate),
+        pct(d.no_truth_share),
+        pct(d.in_box_share),
+    ]
+}
+
+/// One table per record (overall and every group), then a one-line-per-record summary.
+pub fn dense_tables(records: &[Record<DenseMetrics>]) -> String {
+    let mut out = String::new();
+    for r in records {
+        let _ = writeln!(
+            out,
+            "== {} on {} masks: {} frames, {} ms/frame ({})",
+            r.method,
+            r.masks,
+            r.frames,
+            num(r.mean_frame_ms, 1),
+            r.served_by
+        );
+        let rows: Vec<Vec<String>> = r.groups.rows().into_iter().map(|(n, m)| dense_row(&n, m)).collect();
+        out += &table(&DENSE_HEADER, &rows);
+        out.push('\n');
+    }
+    if records.len() > 1 {
+        out += "== summary (all instances)\n";
+        let mut header = DENSE_HEADER;
+        header[0] = "method/masks";
+        let rows: Vec<Vec<String>> =
+            records.iter().map(|r| dense_row(&format!("{}/{}", r.method, r.masks), &r.groups.overall)).collect();
+        out += &table(&header, &rows);
+    }
+    out
+}
+
+const LEAVE_OUT_HEADER: [&str; 9] = ["group", "inst", "in box+mask", "hidden", "covered", "coverage %", "MAE m", "RMSE m", "leak %"];
+
+fn leave_out_row(name: &str, m: &LeaveOutMetrics) -> Vec<String> {
+    vec![
+        name.to_string(),
+        m.instances.to_string(),
+        m.candidate_points.to_string(),
+        m.hidden_points.to_string(),
+        m.covered_points.to_string(),
+        pct(m.coverage),
+        num(m.mae_m, 3),
+        num(m.rmse_m, 3),
+        pct(m.leak_rate),
+    ]
+}
+
+pub fn leave_out_tables(records: &[Record<LeaveOutMetrics>]) -> String {
+    let mut out = String::new();
+    for r in records {
+        let _ = writeln!(
+            out,
+            "== leave-out, {} on {} masks: {} frames, {} ms/frame ({})",
+            r.method,
+            r.masks,
+            r.frames,
+            num(r.mean_frame_ms, 1),
+            r.served_by
+        );
+        let rows: Vec<Vec<String>> = r.groups.rows().into_iter().map(|(n, m)| leave_out_row(&n, m)).collect();
+        out += &table(&LEAVE_OUT_HEADER, &rows);
+        out.push('\n');
+    }
+    if records.len() > 1 {
+        out += "== summary (all instances)\n";
+        let mut header = LEAVE_OUT_HEADER;
+        header[0] = "method/masks";
+        let rows: Vec<Vec<String>> =
+            records.iter().map(|r| leave_out_row(&format!("{}/{}", r.method, r.masks), &r.groups.overall)).collect();
+        out += &table(&header, &rows);
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tables_align_and_show_missing_values() {
+        let t =
+            table(&["group", "MAE"], &[vec!["all".into(), num(Some(0.12345), 3)], vec!["Car".into(), num(None, 3)]]);
+        assert_eq!(t, "group    MAE\nall    0.123\nCar        -\n");
+        assert_eq!(pct(Some(0.1234)), "12.3");
+    }
+}

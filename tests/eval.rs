@@ -1,0 +1,252 @@
+//! `wysiwyd eval` end to end: a tiny synthetic dataset written to a temp
+//! dir (scored by an oracle in process, then by the binary with every method
+//! and both mask kinds), and the leave-out test on the real KITTI frames.
+
+use serde_json::Value;
+use std::path::Path;
+use std::process::Command;
+use wysiwyd::eval::score::{score_instance, FrameInput, InstanceInput};
+use wysiwyd::eval::{load_synth_frame, MaskChoice};
+use wysiwyd::frame::{InstanceResult, Method};
+use wysiwyd::pipeline::frustum;
+use wysiwyd::synth::{write_dataset, Split, SynthConfig};
+
+const KITTI_ROOT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/kitti/training");
+
+fn eval_bin(args: &[&str]) -> String {
+    let out = Command::new(env!("CARGO_BIN_EXE_wysiwyd"))
+        .arg("eval")
+        .args(args)
+        .env("RUST_LOG", "warn")
+        .output()
+        .expect("run wysiwyd eval");
+    let stdout = String::from_utf8_lossy(&out.stdout).to_string();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "wysiwyd eval {args:?} failed:\n{stdout}\n{stderr}");
+    println!("{stdout}");
+    stdout
+}
+
+fn f(v: &Value, path: &str) -> Option<f64> {
+    path.split('.').fold(Some(v), |v, k| v.and_then(|v| v.get(k))).and_then(Value::as_f64)
+}
+
+fn share(v: &Value, path: &str) {
+    if let Some(x) = f(v, path) {
+        assert!((0.0..=1.0).contains(&x), "{path} = {x}");
+    }
+}
+
+fn read_json(path: &Path) -> Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+/// The dense-truth checks every (method, masks) record must pass.
+fn check_dense_record(r: &Value) {
+    let (method, masks) = (r["method"].as_str().unwrap(), r["masks"].as_str().unwrap());
+    assert_eq!(r["frames"], 2);
+    assert!(r["served_by"].as_str().unwrap().starts_with("wysiwyd-v1"));
+    let o = &r["overall"];
+    let inst = o["instances"].as_u64().unwrap();
+    assert!(inst > 0, "{method}/{masks}: no instances");
+    for g in ["by_class", "by_distance", "by_occlusion"] {
+        let groups = r[g].as_object().unwrap();
+        let sum: u64 = groups.values().map(|v| v["instances"].as_u64().unwrap()).sum();
+        assert_eq!(sum, inst, "{method}/{masks} {g}");
+        for v in groups.values() {
+            for p in ["segmentation.miou", "segmentation.precision", "segmentation.recall", "depth.in_box_share"] {
+                share(v, p);
+            }
+        }
+    }
+    assert!(r["by_distance"].as_object().unwrap().keys().all(|k| ["0-20m", "20-40m", "40m+"].contains(&k.as_str())));
+    assert!(r["by_occlusion"].as_object().unwrap().keys().all(|k| ["0", "1", "2"].contains(&k.as_str())));
+    for p in [
+        "segmentation.miou",
+        "segmentation.iou_foreground",
+        "segmentation.iou_background",
+        "segmentation.precision",
+        "segmentation.recall",
+        "depth.with_truth.leak_rate",
+        "depth.boundary.leak_rate",
+        "depth.no_truth_share",
+        "depth.in_box_share",
+    ] {
+        share(o, p);
+    }
+    let seg = &o["segmentation"];
+    assert!(seg["frustum_points"].as_u64().unwrap() > 0);
+    assert!(seg["miou"].is_number(), "{method}/{masks}: no mIoU");
+    if method != "wysiwyd" {
+        // Geometric methods keep every frustum point.
+        assert_eq!(f(o, "segmentation.recall"), Some(1.0), "{method}/{masks}");
+        assert_eq!(seg["kept_points"], seg["frustum_points"]);
+    }
+    let d = &o["depth"];
+    let (mae, rmse) = (f(d, "with_truth.mae_m").unwrap(), f(d, "with_truth.rmse_m").unwrap());
+    assert!(mae >= 0.0 && rmse >= mae && rmse.is_finite(), "{method}/{masks}: MAE {mae} RMSE {rmse}");
+    let vp = d["virtual_points"].as_u64().unwrap();
+    let with = d["with_truth"]["points"].as_u64().unwrap();
+    let none = d["no_truth_points"].as_u64().unwrap();
+    assert!(vp > 0 && with + none == vp, "{method}/{masks}: {with} + {none} != {vp}");
+    assert!(d["boundary"]["points"].as_u64().unwrap() <= with);
+    if masks == "clean" {
+        // Virtual points on clean-mask pixels all project back onto the clean mask.
+        assert_eq!(none, 0, "{method}/clean: {none} virtual points off the clean mask");
+    }
+    if method != "wysiwyd" {
+        // Lidar-derived depth on the object is not wildly off (the models may be untrained; the baselines are not).
+        assert!(mae < 3.0, "{method}/{masks}: MAE {mae}");
+    }
+}
+
+#[test]
+fn synthetic_dataset_end_to_end() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("synth");
+    let t = std::time::Instant::now();
+    write_dataset(&data, &SynthConfig { frames: 2, seed: 5, split: Split::Test, images: false, jobs: 0 }).unwrap();
+    println!("wrote 2 synthetic frames in {:.1?}", t.elapsed());
+
+    // Oracle: virtual points at every clean-mask pixel with the truth depth
+    // score (almost) zero error, no bleeding, and sit inside their boxes.
+    let frame = load_synth_frame(&data, "000000").unwrap();
+    let truth = frame.truth.as_ref().unwrap();
+    let masks: Vec<_> = frame.instances.iter().map(|i| MaskChoice::Clean.pick(i).unwrap()).collect();
+    let frustums = frustum::gather(&frame.points, &frame.calibration, frame.image_width, frame.image_height, &masks);
+    let input = FrameInput {
+        points: &frame.points,
+        calib: &frame.calibration,
+        image_width: frame.image_width,
+        image_height: frame.image_height,
+        truth,
+    };
+    let (mut n, mut inside, mut band) = (0u64, 0u64, 0u64);
+    for ((inst, mask), fr) in frame.instances.iter().zip(&masks).zip(&frustums) {
+        let virtual_points = mask
+            .pixels()
+            .filter_map(|(x, y)| {
+                let d = truth.depth_for(frame.image_width, x, y, inst.id).ok()?;
+                let p = frame.calibration.pixel_to_lidar(f64::from(x) + 0.5, f64::from(y) + 0.5, f64::from(d));
+                Some([p[0] as f32, p[1] as f32, p[2] as f32, 0.0])
+            })
+            .collect();
+        let result = InstanceResult { id: inst.id, method: Method::Nearest, virtual_points, ..Default::default() };
+        let t = score_instance(&input, &InstanceInput { id: inst.id, label: &inst.label, mask, frustum: fr }, &result, Method::Nearest)
+            .unwrap();
+        assert_eq!(t.no_truth, 0, "instance {}", inst.id);
+        assert_eq!(t.depth.count, mask.pixel_count() as u64, "instance {}", inst.id);
+        assert!(t.depth.mae().unwrap() < 1e-3 && t.depth.leaks == 0, "instance {}: {:?}", inst.id, t.depth);
+        // Foreground points of a clean-mask frustum: most of them hit the object.
+        assert!(t.confusion.tp > 0 || fr.is_empty());
+        n += t.virtual_points;
+        inside += t.in_box;
+        band += t.band.count;
+    }
+    let in_box = inside as f64 / n as f64;
+    println!("oracle: {n} truth points, {:.2} % inside the boxes, {band} in the boundary bands", 100.0 * in_box);
+    assert!(in_box > 0.99, "only {in_box} of the truth surface is inside the label boxes");
+    assert!(band > 0 && band < n);
+
+    // The binary: every method on both mask kinds, JSON and plot.
+    let json = dir.path().join("eval.json");
+    let png = dir.path().join("eval.png");
+    let d = data.to_str().unwrap();
+    let out = eval_bin(&[
+        "--data", d, "--method", "all", "--masks", "both", "--json", json.to_str().unwrap(), "--plot", png.to_str().unwrap(),
+    ]);
+    assert!(out.contains("== summary") && out.contains("nearest/clean") && out.contains("mIoU"));
+    let report = read_json(&json);
+    assert_eq!(report["kind"], "dense");
+    assert_eq!(report["settings"]["boundary_band_px"], 3);
+    let records = report["records"].as_array().unwrap();
+    let names: Vec<String> =
+        records.iter().map(|r| format!("{}/{}", r["method"].as_str().unwrap(), r["masks"].as_str().unwrap())).collect();
+    assert_eq!(
+        names,
+        ["wysiwyd/noisy", "nearest/noisy", "ipbasic/noisy", "wysiwyd/clean", "nearest/clean", "ipbasic/clean"]
+    );
+    for r in records {
+        check_dense_record(r);
+    }
+    // Same frames, same frustums, whatever the geometric method.
+    assert_eq!(records[1]["overall"]["segmentation"], records[2]["overall"]["segmentation"]);
+    let (w, h) = image::image_dimensions(&png).unwrap();
+    assert!(w > 400 && h > 300);
+
+    // The leave-out test also runs on synthetic frames.
+    let lo = dir.path().join("lo.json");
+    eval_bin(&["--data", d, "--method", "nearest", "--leave-out", "0.3", "--seed", "4", "--json", lo.to_str().unwrap()]);
+    let lo = read_json(&lo);
+    assert_eq!(lo["kind"], "leave_out");
+    check_leave_out(&lo["records"][0], 0.3);
+}
+
+fn check_leave_out(r: &Value, share_hidden: f64) {
+    let o = &r["overall"];
+    let (cand, hidden, covered, inst) = (
+        o["candidate_points"].as_u64().unwrap(),
+        o["hidden_points"].as_u64().unwrap(),
+        o["covered_points"].as_u64().unwrap(),
+        o["instances"].as_u64().unwrap(),
+    );
+    // Each instance hides round(share * its candidates): within half a point each.
+    let want = share_hidden * cand as f64;
+    assert!((hidden as f64 - want).abs() <= 0.5 * inst as f64 + 1e-9, "hid {hidden} of {cand}");
+    assert!(hidden > 0 && covered <= hidden);
+    share(o, "coverage");
+    share(o, "leak_rate");
+    if covered > 0 {
+        let (mae, rmse) = (f(o, "mae_m").unwrap(), f(o, "rmse_m").unwrap());
+        assert!(mae >= 0.0 && rmse >= mae && rmse.is_finite());
+    }
+}
+
+#[test]
+fn leave_out_on_kitti_frames() {
+    if !Path::new(KITTI_ROOT).join("velodyne/000001.bin").exists() {
+        eprintln!("skipping: KITTI frames not found at {KITTI_ROOT}");
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("lo.json");
+    let png = dir.path().join("lo.png");
+    let out = eval_bin(&[
+        "--kitti",
+        KITTI_ROOT,
+        "--frame",
+        "000000,000001,000008",
+        "--masks-from-boxes",
+        "--leave-out",
+        "0.5",
+        "--seed",
+        "1",
+        "--method",
+        "all",
+        "--json",
+        json.to_str().unwrap(),
+        "--plot",
+        png.to_str().unwrap(),
+    ]);
+    assert!(out.contains("leave-out"));
+    let report = read_json(&json);
+    assert_eq!(report["kind"], "leave_out");
+    assert_eq!(report["settings"]["frames"].as_array().unwrap().len(), 3);
+    let records = report["records"].as_array().unwrap();
+    assert_eq!(records.len(), 3);
+    for r in records {
+        assert_eq!(r["masks"], "boxes");
+        assert_eq!(r["frames"], 3);
+        check_leave_out(r, 0.5);
+    }
+    // The same seed hides the same points for every method.
+    let hidden: Vec<&Value> = records.iter().map(|r| &r["overall"]["hidden_points"]).collect();
+    assert!(hidden.windows(2).all(|w| w[0] == w[1]), "{hidden:?}");
+    // The geometric baselines cover hidden points and land near them.
+    for r in &records[1..] {
+        let cov = f(&r["overall"], "coverage").unwrap();
+        let mae = f(&r["overall"], "mae_m").unwrap();
+        assert!(cov > 0.2 && mae < 2.0, "{}: coverage {cov}, MAE {mae}", r["method"]);
+    }
+    assert!(png.exists());
+}
