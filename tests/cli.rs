@@ -1,6 +1,7 @@
-//! `wysiwyd densify` as a user runs it: the real binary on a real KITTI frame
+//! The `wysiwyd` binary as a user runs it: `densify` on a real KITTI frame
 //! with masks derived from its labelled boxes, writing a .bin that a KITTI
-//! reader (OpenPCDet, mmdetection3d) takes unchanged.
+//! reader (OpenPCDet, mmdetection3d) takes unchanged; `serve` refusing bad
+//! model files and draining on SIGTERM.
 
 use std::path::PathBuf;
 use std::process::Command;
@@ -94,4 +95,86 @@ fn densify_explains_bad_arguments() {
     ]);
     assert!(!ok);
     assert!(stderr.contains("unknown --method"), "{stderr}");
+}
+
+#[test]
+fn serve_refuses_bad_models_naming_the_file() {
+    let tmp = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
+    let models = tmp.path();
+    let fixtures = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures"));
+    let bundled = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/models"));
+    let m = models.to_str().unwrap_or_default();
+    let serve = ["serve", "--grpc-addr", "127.0.0.1:0", "--http-addr", "127.0.0.1:0", "--models", m];
+
+    // Missing files.
+    let (ok, _, stderr) = run(&serve);
+    assert!(!ok, "serve started without models");
+    assert!(stderr.contains("ifst.onnx"), "{stderr}");
+
+    // A corrupt IFST, then one of another contract; MDCNet is the real one.
+    std::fs::copy(bundled.join("mdcnet.onnx"), models.join("mdcnet.onnx")).unwrap_or_else(|e| panic!("{e}"));
+    for (fixture, needle) in [("corrupt.onnx", "ifst.onnx"), ("wrong_contract.onnx", "wysiwyd-v0")] {
+        std::fs::copy(fixtures.join(fixture), models.join("ifst.onnx")).unwrap_or_else(|e| panic!("{e}"));
+        let (ok, _, stderr) = run(&serve);
+        assert!(!ok, "serve started with {fixture}");
+        assert!(stderr.contains(needle) && stderr.contains(m), "{fixture}: {stderr}");
+    }
+}
+
+fn free_port() -> u16 {
+    let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap_or_else(|e| panic!("{e}"));
+    l.local_addr().map(|a| a.port()).unwrap_or_else(|e| panic!("{e}"))
+}
+
+#[cfg(unix)]
+#[test]
+fn serve_drains_and_exits_cleanly_on_sigterm() {
+    use std::io::{Read, Write};
+    use std::time::{Duration, Instant};
+    let (grpc, http) = (format!("127.0.0.1:{}", free_port()), format!("127.0.0.1:{}", free_port()));
+    let mut child = Command::new(env!("CARGO_BIN_EXE_wysiwyd"))
+        .args(["serve", "--grpc-addr", &grpc, "--http-addr", &http, "--drain-timeout-s", "5"])
+        .env("RUST_LOG", "warn")
+        .spawn()
+        .unwrap_or_else(|e| panic!("{e}"));
+    let get = |path: &str| -> Option<String> {
+        let mut s = std::net::TcpStream::connect(&http).ok()?;
+        s.set_read_timeout(Some(Duration::from_secs(5))).ok()?;
+        write!(s, "GET {path} HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n").ok()?;
+        let mut out = String::new();
+        s.read_to_string(&mut out).ok()?;
+        Some(out)
+    };
+    let until = Instant::now() + Duration::from_secs(120);
+    let ready = loop {
+        if let Some(r) = get("/health/ready") {
+            if r.starts_with("HTTP/1.1 200") {
+                break true;
+            }
+        }
+        if Instant::now() > until {
+            break false;
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    if !ready {
+        let _ = child.kill();
+        panic!("the service never became ready");
+    }
+    let status = Command::new("kill").args(["-TERM", &child.id().to_string()]).status();
+    assert!(status.map(|s| s.success()).unwrap_or(false), "could not send SIGTERM");
+    let until = Instant::now() + Duration::from_secs(30);
+    let code = loop {
+        if let Ok(Some(code)) = child.try_wait() {
+            break Some(code);
+        }
+        if Instant::now() > until {
+            let _ = child.kill();
+            break None;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    let code = code.unwrap_or_else(|| panic!("serve did not exit within 30 s of SIGTERM"));
+    assert!(code.success(), "serve exited with {code:?} after SIGTERM");
+    assert!(get("/health/live").is_none(), "still answering after exit");
 }
