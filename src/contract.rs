@@ -15,7 +15,7 @@ pub const IFST_NEIGHBOURS: usize = 16;
 pub const IFST_THRESHOLD: f32 = 0.5;
 
 pub const MDC_MAX_LIDAR: usize = 512;
-pub const MDC_MAX_VERTICES: usize = 512;
+pub const MDC_MAX_VERTICES: usize = 256;
 pub const MDC_DEPTH_SCALE_M: f32 = 2.0;
 pub const MDC_DEPTH_CLIP: f32 = 4.0;
 pub const MDC_KNN: usize = 16;

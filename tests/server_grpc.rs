@@ -201,9 +201,12 @@ async fn kitti_frames_densify_over_a_stream() {
                 let n: u32 = res.instances.iter().map(|i| i.virtual_count).sum();
                 let t = res.timings.unwrap_or_default();
                 println!(
-                    "KITTI {}: {} instances, {n} virtual points, total {} us",
+                    "KITTI {}: {} points, {} instances, {n} virtual points; decode {} us, encode {} us, total {} us",
                     f.request.frame_id,
+                    f.request.points.len() / 16,
                     res.instances.len(),
+                    t.decode_us,
+                    t.encode_us,
                     t.total_us
                 );
             }

@@ -272,3 +272,30 @@ fn stage_timings() {
         f.instances.len()
     );
 }
+
+/// Every camera ray pointing 6 degrees or more below the horizon meets the
+/// ground or something on it (no falling through ground-tile seams), and
+/// ground hits carry the ground's normal.
+#[test]
+fn no_ray_below_the_horizon_escapes() {
+    use wysiwyd::synth::{camera, layout, scene::Owner, seeds};
+    let cam = camera::Camera::kitti().unwrap();
+    for index in 0..3 {
+        let fs = seeds::frame_seed(Split::Val, 1, index);
+        let scene = layout::random_layout(&mut seeds::stream(fs, seeds::STREAM_LAYOUT)).build();
+        let (mut rays, mut ground) = (0, 0);
+        for v in (250..375u32).step_by(2) {
+            for u in 0..cam.width {
+                let ray = cam.ray(u as f64 + 0.5, v as f64 + 0.5);
+                let hit =
+                    scene.cast(&ray, 200.0).unwrap_or_else(|| panic!("frame {index}: pixel ({u}, {v}) saw nothing"));
+                rays += 1;
+                if hit.owner == Owner::Ground {
+                    ground += 1;
+                    assert!(hit.normal.z > 0.95, "frame {index}: ({u}, {v}) ground normal {:?}", hit.normal);
+                }
+            }
+        }
+        assert!(ground > rays / 10, "{ground} of {rays}");
+    }
+}

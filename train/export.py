@@ -3,8 +3,11 @@
 Usage (from the repo root):
     /root/.venvs/torch/bin/python train/export.py [--weights-ifst ckpt.pt] [--weights-mdcnet ckpt.pt] [--out models]
 
-Without checkpoints the models are a fixed-seed random init and the files say
-`wysiwyd.weights = untrained`.
+Without checkpoints the models are a fixed-seed random init of the default
+configs and the files say `wysiwyd.weights = untrained`. A checkpoint written by
+`train.py` is a dict {"config", "state_dict", "facts"}: the model is built from
+its config, and `wysiwyd.hparams` carries the config plus the training facts
+(under "training").
 """
 
 from __future__ import annotations
@@ -53,16 +56,37 @@ def mdc_dynamic_axes():
     return ax
 
 
+def load_ckpt(path: str | None) -> dict | None:
+    if not path:
+        return None
+    ck = torch.load(path, map_location="cpu", weights_only=False)
+    if not isinstance(ck, dict) or "state_dict" not in ck:  # a bare state dict
+        ck = {"config": None, "state_dict": ck, "facts": None}
+    return ck
+
+
 def build(seed: int = SEED, ifst_ckpt: str | None = None, mdc_ckpt: str | None = None):
+    ci, cm = load_ckpt(ifst_ckpt), load_ckpt(mdc_ckpt)
     torch.manual_seed(seed)
-    ifst = IFST(IFSTConfig())
+    ifst = IFST(IFSTConfig(**ci["config"]) if ci and ci["config"] else IFSTConfig())
     torch.manual_seed(seed + 1)
-    mdc = MDCNet(MDCNetConfig())
-    if ifst_ckpt:
-        ifst.load_state_dict(torch.load(ifst_ckpt, map_location="cpu"))
-    if mdc_ckpt:
-        mdc.load_state_dict(torch.load(mdc_ckpt, map_location="cpu"))
+    mdc = MDCNet(MDCNetConfig(**cm["config"]) if cm and cm["config"] else MDCNetConfig())
+    if ci:
+        ifst.load_state_dict(ci["state_dict"])
+        ifst.facts = ci.get("facts")
+    if cm:
+        mdc.load_state_dict(cm["state_dict"])
+        mdc.facts = cm.get("facts")
     return ifst.eval(), mdc.eval()
+
+
+def hparams(model) -> str:
+    """The config JSON, plus the training facts under "training" for a trained model."""
+    h = json.loads(model.cfg.to_json())
+    facts = getattr(model, "facts", None)
+    if facts:
+        h["training"] = facts
+    return json.dumps(h, sort_keys=True)
 
 
 def stamp(path: str, model: str, weights: str, hparams: str):
@@ -152,14 +176,14 @@ def main():
 
     p_ifst = os.path.join(a.out, "ifst.onnx")
     export_one(ifst, ifst_inputs([100, 60], 128, rng), IFST_INPUT_ORDER, IFST_OUTPUTS, ifst_dynamic_axes(), p_ifst)
-    stamp(p_ifst, "ifst", "trained" if a.weights_ifst else "untrained", ifst.cfg.to_json())
+    stamp(p_ifst, "ifst", "trained" if a.weights_ifst else "untrained", hparams(ifst))
     err = verify(p_ifst, ifst, ifst_cases(rng), IFST_INPUT_ORDER, IFST_OUTPUTS)
     print(f"ifst.onnx: {os.path.getsize(p_ifst)} bytes, max |torch - ort| = {err:.2e}")
     assert err < 1e-4
 
     p_mdc = os.path.join(a.out, "mdcnet.onnx")
     export_one(mdc, mdcnet_inputs([120, 50], [40, 10], rng), MDC_INPUT_ORDER, MDC_OUTPUTS, mdc_dynamic_axes(), p_mdc)
-    stamp(p_mdc, "mdcnet", "trained" if a.weights_mdcnet else "untrained", mdc.cfg.to_json())
+    stamp(p_mdc, "mdcnet", "trained" if a.weights_mdcnet else "untrained", hparams(mdc))
     err = verify(p_mdc, mdc, mdc_cases(rng), MDC_INPUT_ORDER, MDC_OUTPUTS)
     print(f"mdcnet.onnx: {os.path.getsize(p_mdc)} bytes, max |torch - ort| = {err:.2e}")
     assert err < 1e-4

@@ -1,9 +1,10 @@
 """Golden input/output pairs for the Rust ONNX tests: models/golden/{ifst,mdcnet}.json.
 
-Outputs are PyTorch's (not ORT's), from the same fixed-seed models export.py
-writes, on contract-valid inputs (B = 2, different real lengths per row,
-padding rows as the contract describes). Run after export.py:
-    /root/.venvs/torch/bin/python train/make_golden.py
+Outputs are PyTorch's (not ORT's), from the same models export.py writes (the
+trained checkpoints when given, else the fixed-seed init), on contract-valid
+inputs (B = 2, different real lengths per row, padding rows as the contract
+describes). Run after export.py, with the same checkpoints:
+    /root/.venvs/torch/bin/python train/make_golden.py [--weights-ifst ckpt.pt --weights-mdcnet ckpt.pt]
 """
 
 from __future__ import annotations
@@ -55,7 +56,13 @@ def write(name, model, x, order, outputs):
 
 
 def main():
-    ifst, mdc = export.build(export.SEED)
+    import argparse
+
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--weights-ifst")
+    ap.add_argument("--weights-mdcnet")
+    a = ap.parse_args()
+    ifst, mdc = export.build(export.SEED, a.weights_ifst, a.weights_mdcnet)
     rng = np.random.default_rng(7)
     write("ifst", ifst, ifst_inputs([100, 37], 128, rng), IFST_INPUT_ORDER, export.IFST_OUTPUTS)
     write("mdcnet", mdc, mdcnet_inputs([64, 41], [30, 9], rng), MDC_INPUT_ORDER, export.MDC_OUTPUTS)

@@ -198,6 +198,7 @@ async fn dense_eval(
         "box_margin_m": BOX_MARGIN_M,
         "distance_bins": groups::DISTANCE_BINS,
         "distance_by": "label camera depth (z of the 3D box's bottom centre)",
+        "max_vertices_per_instance": crate::contract::MDC_MAX_VERTICES,
     });
     write_outputs(args, "dense", &source.root, settings, &records, |m: &DenseMetrics| m.depth.with_truth.mae_m)
 }
@@ -232,6 +233,8 @@ async fn leave_out_eval(
         "leak_threshold_m": LEAK_M,
         "hidden_from": "points inside the label's 3D box (no margin) whose pixel is in the mask",
         "distance_bins": groups::DISTANCE_BINS,
+        // The vertex grid gets coarser as masks grow past this; coverage depends on it.
+        "max_vertices_per_instance": crate::contract::MDC_MAX_VERTICES,
     });
     write_outputs(args, "leave_out", &source.root, settings, &records, |m: &LeaveOutMetrics| m.mae_m)
 }

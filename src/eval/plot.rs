@@ -38,7 +38,8 @@ fn draw(buf: &mut [u8], title: &str, y_label: &str, series: &[Series]) -> Result
     let root = BitMapBackend::with_buffer(buf, SIZE).into_drawing_area();
     root.fill(&WHITE)?;
     let top = series.iter().flat_map(|s| s.values.iter().flatten()).fold(0.0f64, |a, b| a.max(*b));
-    let y_max = if top > 0.0 { top * 1.18 } else { 1.0 };
+    // Headroom for the value labels and the legend (one row per series) above the bars.
+    let y_max = if top > 0.0 { top * (1.15 + 0.07 * series.len() as f64) } else { 1.0 };
     let mut chart = ChartBuilder::on(&root)
         .caption(title, (FONT, 22))
         .margin(16)

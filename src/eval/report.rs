@@ -118,7 +118,8 @@ pub fn dense_tables(records: &[Record<DenseMetrics>]) -> String {
     out
 }
 
-const LEAVE_OUT_HEADER: [&str; 9] = ["group", "inst", "in box+mask", "hidden", "covered", "coverage %", "MAE m", "RMSE m", "leak %"];
+const LEAVE_OUT_HEADER: [&str; 9] =
+    ["group", "inst", "in box+mask", "hidden", "covered", "coverage %", "MAE m", "RMSE m", "leak %"];
 
 fn leave_out_row(name: &str, m: &LeaveOutMetrics) -> Vec<String> {
     vec![

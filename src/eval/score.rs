@@ -74,7 +74,7 @@ pub fn kept_flags(points: &[Point], frustum: &Frustum, kept: &[Point]) -> Option
     next.peek().is_none().then_some(flags)
 }
 
-/// Share of `points` (lidar frame) inside `label`'s box grown by `margin` metres.
+/// How many of `points` (lidar frame) lie inside `label`'s box grown by `margin` metres.
 pub fn in_box_count(points: &[Point], calib: &Calibration, label: &Label, margin: f64) -> u64 {
     points.iter().filter(|p| label.contains_camera_point(calib.lidar_to_camera([p[0], p[1], p[2]]), margin)).count()
         as u64

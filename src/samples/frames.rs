@@ -167,3 +167,50 @@ impl SynthFolder {
         Ok(SampleFrame { index, points, point_instance, calib, image_w: w, image_h: h, instances })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::samples::item::{frame_samples, TruthKeeper};
+    use crate::synth::{generate_frame, write::write_frame, Split};
+
+    /// A frame written by `wysiwyd synth` and read back gives the same
+    /// samples as the frame in memory, up to the depth PNG's 1/256 m steps.
+    #[test]
+    fn folder_and_memory_give_the_same_samples() {
+        let synth = generate_frame(5, 0, Split::Train);
+        let dir = tempfile::tempdir().unwrap();
+        for d in ["velodyne", "velodyne_instance", "calib", "label_2", "masks", "depth_2", "instance_2"] {
+            std::fs::create_dir_all(dir.path().join(d)).unwrap();
+        }
+        write_frame(dir.path(), &synth).unwrap();
+        let mem = SampleFrame::from_synth(synth).unwrap();
+        let folder = SynthFolder::open(dir.path()).unwrap();
+        assert_eq!(folder.ids, vec!["000000".to_string()]);
+        let disk = folder.load("000000").unwrap();
+        assert_eq!(disk.points, mem.points);
+        assert_eq!(disk.point_instance, mem.point_instance);
+        assert_eq!(disk.instances.len(), mem.instances.len());
+        let a = frame_samples(&mem, &mut TruthKeeper).unwrap();
+        let b = frame_samples(&disk, &mut TruthKeeper).unwrap();
+        assert!(a.iter().any(|s| s.mesh.is_some()), "the frame should have meshes");
+        for (x, y) in a.iter().zip(&b) {
+            assert_eq!((x.instance, x.class_id, x.mask_pixels), (y.instance, y.class_id, y.mask_pixels));
+            assert_eq!(x.ifst.as_ref().map(|i| (&i.item, &i.label)), y.ifst.as_ref().map(|i| (&i.item, &i.label)));
+            match (&x.mesh, &y.mesh) {
+                (Some(m), Some(n)) => {
+                    assert_eq!(m.item, n.item);
+                    assert_eq!(m.target_valid, n.target_valid);
+                    for k in 0..3 {
+                        for (p, q) in m.target[k].iter().zip(&n.target[k]) {
+                            // normalised by MDC_DEPTH_SCALE_M = 2: 1/512 m rounding -> 1/1024
+                            assert!((p - q).abs() <= 1.0 / 1024.0 + 1e-6, "{p} {q}");
+                        }
+                    }
+                }
+                (None, None) => {}
+                _ => panic!("instance {}: mesh on one side only", x.instance),
+            }
+        }
+    }
+}

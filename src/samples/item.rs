@@ -225,7 +225,7 @@ fn near_edge(inst: &TruthInstance, x: u32, y: u32) -> bool {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::geometry::Calibration;
     use crate::masks::Mask;
@@ -241,27 +241,28 @@ mod tests {
         Mask { x0, y0, width: w, height: h, bits: vec![true; (w * h) as usize] }
     }
 
-    /// A 20 x 20 noisy mask at (40, 30) whose clean part is its left 10
-    /// columns (a wall at 10 m); lidar: a 10 x 10 grid on the wall (id 1)
-    /// and 5 background points behind the right half (id 0).
-    fn frame() -> SampleFrame {
+    /// A 12 x 12 noisy mask at (40, 30) (under any vertex cap: stride 1)
+    /// whose clean part is its left 6 columns (a wall at 10 m); lidar: a
+    /// 5 x 10 grid on the wall (id 1) and 5 background points at 30 m behind
+    /// the right half (id 0).
+    pub(crate) fn frame() -> SampleFrame {
         let mut points = Vec::new();
         let mut ids = Vec::new();
         for j in 0..10 {
             for i in 0..5 {
                 // pixel (u, v) = (50 - 100 y / x, 40 - 100 z / x); at x = 10: u = 50 - 10 y.
-                let (u, v) = (40.5 + 2.0 * i as f32, 30.5 + 2.0 * j as f32);
+                let (u, v) = (40.5 + i as f32, 30.5 + j as f32);
                 points.push([10.0, (50.0 - u) / 10.0, (40.0 - v) / 10.0, 0.5]);
                 ids.push(1);
             }
         }
         for j in 0..5 {
-            let (u, v) = (55.5, 31.5 + 4.0 * j as f32);
+            let (u, v) = (49.5, 31.5 + 2.0 * j as f32);
             points.push([30.0, (50.0 - u) * 0.3, (40.0 - v) * 0.3, 0.5]);
             ids.push(0);
         }
-        let clean = rect(40, 30, 10, 20);
-        let depth = vec![10.0; 200];
+        let clean = rect(40, 30, 6, 12);
+        let depth = vec![10.0; 72];
         SampleFrame {
             index: 7,
             points,
@@ -269,7 +270,7 @@ mod tests {
             calib: calib(),
             image_w: 100,
             image_h: 80,
-            instances: vec![TruthInstance { id: 1, class_id: 1, noisy: rect(40, 30, 20, 20), clean, depth }],
+            instances: vec![TruthInstance { id: 1, class_id: 1, noisy: rect(40, 30, 12, 12), clean, depth }],
         }
     }
 
@@ -279,7 +280,7 @@ mod tests {
         let out = frame_samples(&f, &mut TruthKeeper).unwrap();
         assert_eq!(out.len(), 1);
         let s = &out[0];
-        assert_eq!((s.frame, s.instance, s.class_id, s.mask_pixels), (7, 1, 1, 400));
+        assert_eq!((s.frame, s.instance, s.class_id, s.mask_pixels), (7, 1, 1, 144));
         let ifst = s.ifst.as_ref().unwrap();
         assert_eq!((ifst.frustum_len, ifst.frustum_fg, ifst.item.n), (55, 50, 55));
         // Frame order: the 50 wall points first, then the 5 background ones.
@@ -289,25 +290,25 @@ mod tests {
         assert_eq!(m.kept, 50);
         // Truth-kept points all lie at 10 m: z_ref = 10, every valid target 0.
         assert!((m.item.z_ref - 10.0).abs() < 1e-4);
-        // 400 pixels <= 1024 vertices: stride 1, V2 = every pixel, valid = the left half.
-        assert_eq!(m.item.v[2], 400);
+        // Stride 1, V2 = every pixel, valid = the left half.
+        assert_eq!((m.item.stride, m.item.v[2]), (1, 144));
         let valid2: usize = m.target_valid[2].iter().map(|&v| v as usize).sum();
-        assert_eq!(valid2, 200);
+        assert_eq!(valid2, 72);
         for ((&(x, _), &v), &t) in m.item.pixels.iter().zip(&m.target_valid[2]).zip(&m.target[2]) {
-            assert_eq!(v == 1, x < 50, "x {x}");
+            assert_eq!(v == 1, x < 46, "x {x}");
             assert!(t.abs() < 1e-4);
         }
         assert_eq!(m.pix[2][0], [40.5, 30.5]);
         assert_eq!(m.intrinsics, [100.0, 100.0, 50.0, 40.0]);
         // The nearest baseline: the left half takes the wall (10 m); the
         // right columns nearest a background point take 30 m.
-        assert_eq!(m.nearest_z.len(), 400);
+        assert_eq!(m.nearest_z.len(), 144);
         assert_eq!(m.nearest_z[0], 10.0);
-        assert_eq!(m.nearest_z[19], 30.0);
+        assert_eq!(m.nearest_z[11], 30.0);
         // Boundary: valid pixels within 2 px of the clean mask's edge: of the
-        // 10 x 20 clean block, all but its 6 x 16 interior.
+        // 6 x 12 clean block, all but its 2 x 8 interior.
         let b2: usize = m.boundary[2].iter().map(|&v| v as usize).sum();
-        assert_eq!(b2, 200 - 6 * 16);
+        assert_eq!(b2, 72 - 2 * 8);
         for k in 0..3 {
             assert_eq!(m.target[k].len(), m.item.v[k]);
             assert_eq!(m.pix[k].len(), m.item.v[k]);

@@ -140,7 +140,12 @@ impl SampleWriter {
         bytes: impl Fn(T) -> [u8; N],
     ) -> anyhow::Result<()> {
         let a = self.array(name, dtype)?;
-        anyhow::ensure!(vals.len() % a.width == 0, "array {name}: {} values for width {}", vals.len(), a.width);
+        anyhow::ensure!(
+            vals.len().is_multiple_of(a.width),
+            "array {name}: {} values for width {}",
+            vals.len(),
+            a.width
+        );
         for &v in vals {
             a.out.write_all(&bytes(v))?;
         }
@@ -305,5 +310,57 @@ impl SampleWriter {
         std::fs::write(&path, serde_json::to_string_pretty(&index)? + "\n")
             .with_context(|| format!("writing {}", path.display()))?;
         Ok(path)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::samples::item::{frame_samples, tests::frame, TruthKeeper};
+
+    fn read(dir: &Path, name: &str) -> Vec<u8> {
+        std::fs::read(dir.join(format!("{name}.bin"))).unwrap()
+    }
+
+    #[test]
+    fn arrays_offsets_and_index_agree() {
+        let f = frame();
+        let samples = frame_samples(&f, &mut TruthKeeper).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let mut w = SampleWriter::create(dir.path()).unwrap();
+        for s in samples.iter().chain(&samples) {
+            w.write(s).unwrap();
+        }
+        assert_eq!((w.ifst_items(), w.mesh_items()), (2, 2));
+        let index = w.finish(json!({"extra": 1})).unwrap();
+        let v: Value = serde_json::from_str(&std::fs::read_to_string(index).unwrap()).unwrap();
+        assert_eq!(v["format"], FORMAT);
+        assert_eq!(v["extra"], 1);
+        assert_eq!(v["arrays"]["ifst_nbr"]["shape"], json!([110, 16]));
+        assert_eq!(v["arrays"]["v2_target"]["shape"], json!([288]));
+        assert_eq!(v["arrays"]["mdc_meta"]["shape"], json!([2, MDC_META.len()]));
+        // Offsets: 0, 55, 110 as int64 LE; labels 50 ones then 5 zeros, twice.
+        let off: Vec<i64> = read(dir.path(), "ifst_offset")
+            .chunks_exact(8)
+            .map(|b| i64::from_le_bytes(b.try_into().unwrap()))
+            .collect();
+        assert_eq!(off, vec![0, 55, 110]);
+        let labels = read(dir.path(), "ifst_label");
+        assert_eq!(labels.len(), 110);
+        assert_eq!(labels.iter().map(|&l| l as usize).sum::<usize>(), 100);
+        let v2: Vec<i64> =
+            read(dir.path(), "v2_offset").chunks_exact(8).map(|b| i64::from_le_bytes(b.try_into().unwrap())).collect();
+        assert_eq!(v2, vec![0, 144, 288]);
+        // Every array's bytes match its shape and dtype.
+        for (name, info) in v["arrays"].as_object().unwrap() {
+            let bytes = read(dir.path(), name).len() as u64;
+            let shape: Vec<u64> = info["shape"].as_array().unwrap().iter().map(|x| x.as_u64().unwrap()).collect();
+            let size = match info["dtype"].as_str().unwrap() {
+                "u8" => 1,
+                "f32" | "i32" => 4,
+                _ => 8,
+            };
+            assert_eq!(bytes, shape.iter().product::<u64>() * size, "{name}");
+        }
     }
 }

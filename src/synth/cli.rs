@@ -56,3 +56,30 @@ pub fn run_cli(args: SynthArgs) -> anyhow::Result<()> {
     );
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::{CommandFactory, Parser};
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        synth: SynthArgs,
+    }
+
+    #[test]
+    fn flags_parse_and_help_names_them() {
+        let cli = Cli::try_parse_from([
+            "x", "--out", "/tmp/o", "--frames", "3", "--seed", "9", "--split", "test", "--images",
+        ])
+        .unwrap_or_else(|e| panic!("{e}"));
+        let a = cli.synth;
+        assert_eq!((a.frames, a.seed, a.split, a.images, a.reference), (3, 9, Split::Test, true, false));
+        assert!(Cli::try_parse_from(["x", "--out", "o", "--split", "holdout"]).is_err());
+        let help = Cli::command().render_long_help().to_string();
+        for flag in ["--out", "--frames", "--seed", "--split", "--reference", "--images", "WYSIWYD_SYNTH_SEED"] {
+            assert!(help.contains(flag), "{flag} missing from help");
+        }
+    }
+}

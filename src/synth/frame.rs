@@ -17,6 +17,9 @@ use rand::Rng;
 /// Objects with fewer visible pixels than this are not labelled: a
 /// segmenter would not find them either.
 pub const MIN_VISIBLE_PIXELS: usize = 25;
+/// Objects showing less than this share of their unoccluded silhouette are
+/// not labelled (a sliver of a car behind a truck is no instance to a segmenter).
+pub const MIN_VISIBLE_FRACTION: f32 = 0.05;
 /// Objects farther than this (camera depth of the box's bottom centre) are not labelled.
 pub const MAX_LABEL_DEPTH_M: f64 = 80.0;
 
@@ -234,6 +237,9 @@ fn ground_truth(scene: &Scene, camera: &Camera, hits: &mut PixelHits) -> Vec<Tru
             continue;
         }
         let visible_fraction = visible as f32 / amodal.max(1) as f32;
+        if visible_fraction < MIN_VISIBLE_FRACTION {
+            continue;
+        }
         let occlusion = if visible_fraction >= 0.9 {
             0
         } else if visible_fraction >= 0.5 {
@@ -265,6 +271,11 @@ type ObjectPixels = (Mask, Vec<f32>, usize, usize, PixelBox);
 /// visible and unoccluded pixel counts, and the unoccluded silhouette's box.
 fn object_truth(scene: &Scene, camera: &Camera, hits: &PixelHits, i: usize, b: &PixelBox) -> Option<ObjectPixels> {
     let (w, h) = (b.width() as usize, b.height() as usize);
+    // A pixel whose first hit lies beyond the object's farthest corner saw
+    // past it, so only nearer hits (occluders) need the object-alone cast.
+    let far = scene
+        .object_aabb(i)
+        .map_or(f32::MAX, |a| a.vertices().iter().map(|c| camera.world_to_camera(c)[2] as f32).fold(0.0, f32::max));
     let mut bits = vec![false; w * h];
     let mut depth = vec![0.0f32; w * h];
     let (mut visible, mut amodal) = (0usize, 0usize);
@@ -281,6 +292,9 @@ fn object_truth(scene: &Scene, camera: &Camera, hits: &PixelHits, i: usize, b: &
                     visible += 1;
                     true
                 }
+                // Nothing hit, or a hit beyond the object: the ray missed it.
+                None => false,
+                Some((_, d)) if d > far => false,
                 _ => scene
                     .cast_object(i, &camera.ray(x as f64 + 0.5, y as f64 + 0.5), super::camera::MAX_CAMERA_RANGE_M)
                     .is_some(),

@@ -228,7 +228,7 @@ struct Builder<'a, R: Rng> {
 
 impl<R: Rng> Builder<'_, R> {
     /// Places the model unless its footprint (plus `margin`) hits one already taken.
-    fn place(&mut self, model: Model, x: Real, y: Real, yaw: Real, lift: Real, kind: Kind, margin: Real) -> bool {
+    fn place(&mut self, model: Model, (x, y, yaw): (Real, Real, Real), lift: Real, kind: Kind, margin: Real) -> bool {
         let fp = Footprint { x, y, yaw, hl: model.length / 2.0 + margin, hw: model.width / 2.0 + margin };
         if self.taken.iter().any(|t| t.overlaps(&fp)) {
             return false;
@@ -330,7 +330,7 @@ fn add_street<R: Rng>(b: &mut Builder<'_, R>, road: &Road) {
                 if setback > 1.5 && b.rng.random_bool(0.5) {
                     let (wx, wy, _) = road.at(s + len / 2.0, d_curb + side * (road.sidewalk + 0.3));
                     let w = clutter::wall(b.rng, len);
-                    b.place(w, wx, wy, th, 0.0, Kind::Clutter, 0.0);
+                    b.place(w, (wx, wy, th), 0.0, Kind::Clutter, 0.0);
                 }
             }
             s += len + b.rng.random_range(0.0..12.0);
@@ -349,7 +349,7 @@ fn add_street<R: Rng>(b: &mut Builder<'_, R>, road: &Road) {
             let mut fp_model = Model::new();
             fp_model.length = 0.4;
             fp_model.width = 0.4;
-            if b.place(fp_model, x, y, yaw, road.curb, Kind::Clutter, 0.1) {
+            if b.place(fp_model, (x, y, yaw), road.curb, Kind::Clutter, 0.1) {
                 if let Some(last) = b.placements.last_mut() {
                     last.model = model;
                 }
@@ -361,7 +361,7 @@ fn add_street<R: Rng>(b: &mut Builder<'_, R>, road: &Road) {
             let d = d_curb + side * b.rng.random_range(0.8..road.sidewalk.max(1.0));
             let (x, y, th) = road.at(s, d);
             let m = clutter::street_furniture(b.rng);
-            b.place(m, x, y, th, road.curb, Kind::Clutter, 0.1);
+            b.place(m, (x, y, th), road.curb, Kind::Clutter, 0.1);
         }
     }
 }
@@ -378,10 +378,10 @@ fn add_traffic<R: Rng>(b: &mut Builder<'_, R>, road: &Road) {
             let d = road.lane(k) + b.rng.random_range(-0.35..0.35);
             let (x, y, th) = road.at(s, d);
             let yaw = th + b.rng.random_range(-0.05..0.05) + if oncoming { std::f32::consts::PI } else { 0.0 };
-            if b.rng.random_bool(0.75) {
-                b.place(model, x, y, yaw, 0.0, Kind::Object(class), 0.4);
+            if b.rng.random_bool(0.7) {
+                b.place(model, (x, y, yaw), 0.0, Kind::Object(class), 0.4);
             }
-            s += len / 2.0 + b.rng.random_range(3.0..28.0);
+            s += len / 2.0 + b.rng.random_range(4.0..35.0);
         }
     }
     // Parked cars along the curbs.
@@ -400,7 +400,7 @@ fn add_traffic<R: Rng>(b: &mut Builder<'_, R>, road: &Road) {
                 let reverse = b.rng.random_bool(0.2);
                 let yaw = th + b.rng.random_range(-0.08..0.08) + if reverse { std::f32::consts::PI } else { 0.0 };
                 if b.rng.random_bool(0.75) {
-                    b.place(model, x, y, yaw, 0.0, Kind::Object(class), 0.25);
+                    b.place(model, (x, y, yaw), 0.0, Kind::Object(class), 0.25);
                 }
                 s += len / 2.0 + b.rng.random_range(0.6..6.0);
             }
@@ -416,11 +416,11 @@ fn add_traffic<R: Rng>(b: &mut Builder<'_, R>, road: &Road) {
         let yaw = th + walk_dir + b.rng.random_range(-0.4..0.4);
         let group = b.rng.random_bool(0.3);
         let m = pedestrian(&PedSpec::random(b.rng));
-        if b.place(m, x, y, yaw, road.curb, Kind::Object(ObjectClass::Pedestrian), 0.1) && group {
+        if b.place(m, (x, y, yaw), road.curb, Kind::Object(ObjectClass::Pedestrian), 0.1) && group {
             let (gx, gy) = (x + b.rng.random_range(-1.2..1.2), y + b.rng.random_range(-0.9..0.9));
             let m = pedestrian(&PedSpec::random(b.rng));
             let gyaw = yaw + b.rng.random_range(-0.3..0.3);
-            b.place(m, gx, gy, gyaw, road.curb, Kind::Object(ObjectClass::Pedestrian), 0.05);
+            b.place(m, (gx, gy, gyaw), road.curb, Kind::Object(ObjectClass::Pedestrian), 0.05);
         }
     }
     for _ in 0..b.rng.random_range(0..3) {
@@ -430,7 +430,7 @@ fn add_traffic<R: Rng>(b: &mut Builder<'_, R>, road: &Road) {
         let yaw = th + std::f32::consts::FRAC_PI_2 * if b.rng.random_bool(0.5) { 1.0 } else { -1.0 };
         let m = pedestrian(&PedSpec::random(b.rng));
         let yaw = yaw + b.rng.random_range(-0.3..0.3);
-        b.place(m, x, y, yaw, 0.0, Kind::Object(ObjectClass::Pedestrian), 0.1);
+        b.place(m, (x, y, yaw), 0.0, Kind::Object(ObjectClass::Pedestrian), 0.1);
     }
     // Cyclists near the right edge of the road, either way.
     for _ in 0..b.rng.random_range(0..4) {
@@ -440,7 +440,7 @@ fn add_traffic<R: Rng>(b: &mut Builder<'_, R>, road: &Road) {
         let (x, y, th) = road.at(s, d);
         let yaw = th + b.rng.random_range(-0.15..0.15) + if side > 0.0 { std::f32::consts::PI } else { 0.0 };
         let m = cyclist(&CyclistSpec::random(b.rng));
-        b.place(m, x, y, yaw, 0.0, Kind::Object(ObjectClass::Cyclist), 0.2);
+        b.place(m, (x, y, yaw), 0.0, Kind::Object(ObjectClass::Cyclist), 0.2);
     }
 }
 

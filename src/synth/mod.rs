@@ -34,11 +34,12 @@
 //! ```
 //!
 //! Instances are the objects with at least [`frame::MIN_VISIBLE_PIXELS`]
-//! visible pixels and a camera depth up to [`frame::MAX_LABEL_DEPTH_M`],
-//! numbered 1.. nearest first. Occlusion level from the visible share of the
-//! object's unoccluded silhouette (cast against the object alone): 0 at
-//! >= 90 %, 1 at >= 50 %, 2 below. Truncation is the share of the projected
-//! 3D box outside the image.
+//! visible pixels, at least [`frame::MIN_VISIBLE_FRACTION`] of their
+//! silhouette visible, and a camera depth up to [`frame::MAX_LABEL_DEPTH_M`],
+//! numbered 1.. nearest first. The occlusion level comes from the visible
+//! share of the object's unoccluded silhouette (cast against the object
+//! alone): 0 from 90 %, 1 from 50 %, 2 below. Truncation is the share of the
+//! projected 3D box outside the image.
 //!
 //! # Determinism
 //!

@@ -56,18 +56,26 @@ impl Model {
         self.add(Isometry::translation(c.x, c.y, c.z), SharedShape::ball(radius), material);
     }
 
-    /// A cylinder whose axis is local y (parry's own axis): wheels.
+    /// A wheel: a 16-sided prism whose axis is local y. Prisms are hulls,
+    /// ray-cast exactly by triangle tests; parry's round cylinder goes
+    /// through GJK, several times slower, and wheels are in every car box.
     pub fn wheel(&mut self, c: Point<Real>, radius: Real, half_width: Real, material: Material) {
-        self.add(Isometry::translation(c.x, c.y, c.z), SharedShape::cylinder(half_width, radius), material);
+        let pts: Vec<Point<Real>> = prism_ring(radius)
+            .flat_map(|(a, b)| {
+                [Point::new(c.x + a, c.y - half_width, c.z + b), Point::new(c.x + a, c.y + half_width, c.z + b)]
+            })
+            .collect();
+        self.hull(&pts, material);
     }
 
-    /// A vertical cylinder (axis local z) standing on `base`.
+    /// A vertical post (16-sided prism, axis local z) standing on `base`.
     pub fn post(&mut self, base: Point<Real>, height: Real, radius: Real, material: Material) {
-        let pose = Isometry::new(
-            Vector::new(base.x, base.y, base.z + height / 2.0),
-            Vector::x() * std::f32::consts::FRAC_PI_2,
-        );
-        self.add(pose, SharedShape::cylinder(height / 2.0, radius), material);
+        let pts: Vec<Point<Real>> = prism_ring(radius)
+            .flat_map(|(a, b)| {
+                [Point::new(base.x + a, base.y + b, base.z), Point::new(base.x + a, base.y + b, base.z + height)]
+            })
+            .collect();
+        self.hull(&pts, material);
     }
 
     /// Sets the label box to the tight box of the parts around the origin's
@@ -93,6 +101,14 @@ impl Default for Model {
     fn default() -> Self {
         Self::new()
     }
+}
+
+/// Corners of a regular 16-gon of circumradius `r`.
+fn prism_ring(r: Real) -> impl Iterator<Item = (Real, Real)> {
+    (0..16).map(move |k| {
+        let t = k as Real * std::f32::consts::TAU / 16.0;
+        (r * t.cos(), r * t.sin())
+    })
 }
 
 pub fn hull_shape(points: &[Point<Real>]) -> Option<SharedShape> {

@@ -87,7 +87,7 @@ pub struct Ground {
 }
 
 /// Cells per side of one ground tile.
-const TILE_CELLS: usize = 16;
+const TILE_CELLS: usize = 8;
 
 impl Ground {
     /// Samples `height(x, y)` every `cell` metres over `[-half_extent, half_extent]^2`.
@@ -238,7 +238,13 @@ pub struct Scene {
     /// Ground tiles first, then the layout's parts.
     pub parts: Vec<Part>,
     pub objects: Vec<SceneObject>,
+    /// Over the ground tiles (`parts[..ground_parts]`).
+    ground_bvh: Bvh,
+    /// World boxes of the ground tiles.
+    tile_boxes: Vec<Aabb>,
+    /// Over everything else; leaf `k` is `parts[ground_parts + k]`.
     bvh: Bvh,
+    ground_parts: usize,
 }
 
 impl Scene {
@@ -251,23 +257,39 @@ impl Scene {
         for o in &mut objects {
             o.parts = o.parts.start + shift..o.parts.end + shift;
         }
+        // Two trees: thin ground tiles mixed with tall facades make boxes
+        // that every ray enters; apart, each tree stays tight.
         let aabbs: Vec<Aabb> = all.iter().map(|p| p.shape.compute_aabb(&p.pose)).collect();
-        let bvh = Bvh::from_leaves(BvhBuildStrategy::Binned, &aabbs);
-        Scene { ground, parts: all, objects, bvh }
+        let ground_bvh = Bvh::from_leaves(BvhBuildStrategy::Binned, aabbs.get(..shift).unwrap_or_default());
+        let bvh = Bvh::from_leaves(BvhBuildStrategy::Binned, aabbs.get(shift..).unwrap_or_default());
+        let tile_boxes = aabbs.get(..shift).unwrap_or_default().to_vec();
+        Scene { ground, parts: all, objects, ground_bvh, tile_boxes, bvh, ground_parts: shift }
     }
 
     /// The nearest surface along `ray` within `max_toi`.
     pub fn cast(&self, ray: &Ray, max_toi: Real) -> Option<Hit> {
         let parts = &self.parts;
-        let best = self.bvh.cast_ray(ray, max_toi, |leaf, best| {
-            let p = parts.get(leaf as usize)?;
+        let off = self.ground_parts;
+        let leaf_cast = |index: usize, best: Real| {
+            let p = parts.get(index)?;
             p.shape.cast_ray(&p.pose, ray, best, true)
-        });
-        let (leaf, t) = best?;
-        let p = parts.get(leaf as usize)?;
+        };
+        let above = self.bvh.cast_ray(ray, max_toi, |leaf, best| leaf_cast(leaf as usize + off, best));
+        let limit = above.map_or(max_toi, |(_, t)| t);
+        let ground = self.ground_bvh.cast_ray(ray, limit, |leaf, best| self.cast_tile(leaf as usize, ray, best));
+        let (index, t) = match (above, ground) {
+            (_, Some((g, tg))) if above.is_none_or(|(_, ta)| tg < ta) => (g as usize, tg),
+            (Some((a, ta)), _) => (a as usize + off, ta),
+            _ => return None,
+        };
+        let p = parts.get(index)?;
+        let (local, start) = match p.owner {
+            Owner::Ground => self.tile_ray(index, ray, max_toi).unwrap_or((*ray, 0.0)),
+            _ => (*ray, 0.0),
+        };
         let mut normal = p
             .shape
-            .cast_ray_and_get_normal(&p.pose, ray, t * 1.0001 + 1e-4, true)
+            .cast_ray_and_get_normal(&p.pose, &local, (t - start) * 1.0001 + 1e-4, true)
             .map(|h| h.normal)
             .filter(|n| n.norm() > 0.5)
             .unwrap_or(-ray.dir.normalize());
@@ -276,6 +298,36 @@ impl Scene {
             normal = -normal;
         }
         Some(Hit { toi: t, point: ray.point_at(t), normal, owner: p.owner, material: p.material })
+    }
+
+    /// A ray against one ground tile. parry 0.25's height-field cast finds
+    /// its first cell from the box entry point, and when rounding puts a
+    /// side-face entry a hair outside the field it falls back to a corner
+    /// row, walks the wrong cells and misses (such rays fell through the
+    /// road). So a ray entering through a side is restarted 1 mm inside the
+    /// box; that first millimetre lies in the one-cell overlap with the
+    /// neighbouring tile, which sees it. Entries through the inside of the
+    /// top face (where a flat tile's surface is) are cast as they are.
+    fn cast_tile(&self, index: usize, ray: &Ray, max_toi: Real) -> Option<Real> {
+        let p = self.parts.get(index)?;
+        let (inner, start) = self.tile_ray(index, ray, max_toi)?;
+        p.shape.cast_ray(&p.pose, &inner, max_toi - start, true).map(|t| t + start)
+    }
+
+    /// The ray to give tile `index` and how far along the original it starts.
+    fn tile_ray(&self, index: usize, ray: &Ray, max_toi: Real) -> Option<(Ray, Real)> {
+        const NUDGE_M: Real = 1e-3;
+        let aabb = self.tile_boxes.get(index)?;
+        let entry = aabb.cast_local_ray(ray, max_toi, true)?;
+        let e = ray.point_at(entry);
+        let near = |a: Real, b: Real| (a - b).abs() < 1e-4;
+        let through_side = entry > 0.0
+            && (near(e.x, aabb.mins.x) || near(e.x, aabb.maxs.x) || near(e.y, aabb.mins.y) || near(e.y, aabb.maxs.y));
+        if !through_side {
+            return Some((*ray, 0.0));
+        }
+        let start = entry + NUDGE_M;
+        Some((Ray::new(ray.point_at(start), ray.dir), start))
     }
 
     /// The nearest hit on object `index` alone, as if nothing else existed.
@@ -371,6 +423,38 @@ mod tests {
             let hit = scene.cast(&Ray::new(o, d), 100.0).unwrap_or_else(|| panic!("ray {k} fell through"));
             assert!((hit.point.z - 0.05 * hit.point.y).abs() < 1e-3);
         }
+    }
+
+    #[test]
+    fn rays_entering_tiles_through_their_sides_do_not_fall_through() {
+        // Wavy ground: tile boxes are tall, so low rays cross tile sides below their tops.
+        let g = Ground::new(60.0, 1.0, Material::ASPHALT, |x, y| 0.3 * (x / 3.0).sin() * (y / 4.0).cos());
+        let scene = Scene::new(g, vec![], vec![]);
+        let mut checked = 0;
+        for k in 0..3000 {
+            let az = k as f32 * 0.00211;
+            let el = -0.02 - 0.25 * ((k * 7919) % 1000) as f32 / 1000.0;
+            let d = Vector::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin());
+            let ray = Ray::new(Point::new(0.0, 0.0, 1.0), d);
+            // Walk the ray to find where it first goes below the surface (inside the field).
+            let mut t = 0.0;
+            while t < 80.0 {
+                let p = ray.point_at(t);
+                if p.x.abs() > 58.0 || p.y.abs() > 58.0 {
+                    break;
+                }
+                if p.z < scene.ground.height_at(p.x, p.y) {
+                    let hit = scene.cast(&ray, 200.0).unwrap_or_else(|| panic!("ray {k} fell through near {p:?}"));
+                    assert!(hit.toi <= t + 1e-3, "ray {k}: hit at {} but below ground at {t}", hit.toi);
+                    // The normal is the surface's, not a fallback.
+                    assert!(hit.normal.z > 0.98, "ray {k}: normal {:?}", hit.normal);
+                    checked += 1;
+                    break;
+                }
+                t += 0.05;
+            }
+        }
+        assert!(checked > 2000, "{checked}");
     }
 
     #[test]

@@ -49,7 +49,7 @@ fn check_image_side(field: &str, side: u32, limits: &Limits) -> Result<()> {
 /// Packed little-endian `x, y, z, intensity` float32 to points; every value
 /// must be finite (a NaN would poison projection, KDE and the models alike).
 pub fn decode_points(bytes: &[u8], limits: &Limits) -> Result<Vec<Point>> {
-    if bytes.len() % POINT_BYTES != 0 {
+    if !bytes.len().is_multiple_of(POINT_BYTES) {
         return Err(Error::invalid(
             "points",
             format!(

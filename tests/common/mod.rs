@@ -274,7 +274,7 @@ pub fn kitti_frame(id: &str) -> Option<TestFrame> {
 
 /// Packed little-endian float32 rows.
 pub fn unpack<const N: usize>(bytes: &[u8]) -> Vec<[f32; N]> {
-    assert_eq!(bytes.len() % (4 * N), 0, "{} bytes is not a whole number of {N}-float rows", bytes.len());
+    assert!(bytes.len().is_multiple_of(4 * N), "{} bytes is not a whole number of {N}-float rows", bytes.len());
     bytes
         .chunks_exact(4 * N)
         .map(|row| std::array::from_fn(|i| f32::from_le_bytes(row[4 * i..4 * i + 4].try_into().unwrap())))

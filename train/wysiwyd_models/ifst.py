@@ -34,17 +34,17 @@ PRIOR_DIM = 4
 class IFSTConfig:
     n_freq_3d: int = 6  # L of eq. 6 for xyz (values in [-2, 2])
     n_freq_2d: int = 6  # L of eq. 6 for uv (values ~[-1, 1])
-    bin_width: int = 32  # PointNet width of the per-sub-frustum encoder
+    bin_width: int = 16  # PointNet width of the per-sub-frustum encoder
     dim: int = 32  # width of the 3D stream (SA layer, attention)
-    dim_2d: int = 32  # width of the 2D stream (LLR stack)
-    llr_layers: int = 2
+    dim_2d: int = 16  # width of the 2D stream (LLR stack)
+    llr_layers: int = 1
     att_dim: int = 16  # Q/K/V width of both attentions (their [P, P] matmuls dominate the cost)
     heads: int = 1
     ffn_mult: int = 2
     bins: int = IFST_BINS
     # keys of both attentions: all points (0) or at most this many, spread over the
     # instance's rows (`key_rows`), which makes the cost linear in P
-    max_keys: int = 0
+    max_keys: int = 128
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), sort_keys=True)

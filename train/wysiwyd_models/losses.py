@@ -60,6 +60,9 @@ def _gather(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     return x.gather(1, idx.reshape(b, v * k, 1).expand(b, v * k, c)).reshape(b, v, k, c)
 
 
+NORMAL_EPS = 1e-4  # m^2 of summed triangle area (lattice edges are centimetres to decimetres)
+
+
 def vertex_normals(loc: torch.Tensor, nbr: torch.Tensor, nbr_valid: torch.Tensor) -> torch.Tensor:
     """Area-weighted normal per vertex from the triangles (i, a, b) over all pairs of its
     valid lattice neighbours, each oriented towards the camera (-z) (the slot order of
@@ -72,7 +75,13 @@ def vertex_normals(loc: torch.Tensor, nbr: torch.Tensor, nbr_valid: torch.Tensor
     # orient towards the camera (n_z <= 0), which also holds for the 2.5-D proxy
     cr = torch.where(cr[..., 2:3] > 0, -cr, cr)
     n = cr.sum((2, 3))
-    return F.normalize(n, dim=-1, eps=1e-8)
+    # smooth normalisation: a vertex whose edges are collinear has a zero normal, and
+    # F.normalize's 1/|n| gradient there was measured at 1e4 x the usual gradient norm
+    # (one such batch then froze Adam's step sizes for the rest of training)
+    return n * torch.rsqrt((n * n).sum(-1, keepdim=True) + NORMAL_EPS**2)
+
+
+SHAPE_MODE = "truth"  # "truth": shape terms against the true mesh; "paper": plain regularisers
 
 
 def mesh_loss(
@@ -85,27 +94,53 @@ def mesh_loss(
     pix: list[torch.Tensor] | None = None,
     intr: torch.Tensor | None = None,
     z_ref: torch.Tensor | None = None,
+    shape: str = SHAPE_MODE,
 ) -> tuple[torch.Tensor, dict[str, float]]:
-    """Eq. 11: sum_k lambda_k MSE_k + omega1 L_edge + omega2 L_con.
+    """Eq. 11: sum_k lambda_k MSE_k + omega1 L_edge + omega2 L_con, on the finest stage's mesh.
 
     preds/gts: normalised depths per stage [B,Vk] (gt in the contract's
-    normalisation); gt_masks: 1 where the vertex is real and has ground truth.
-    L_edge is the mean Euclidean length of the predicted mesh's lattice edges
-    (the paper's form; it pulls neighbouring depths together) and L_con is
-    1 - cos between the normals of adjacent vertices. Both are evaluated on the
-    finest stage only, the mesh that becomes virtual points.
+    normalisation; the MSE is taken in metres); gt_masks: 1 where the vertex is
+    real and has ground truth.
+
+    shape = "paper": L_edge = mean Euclidean length of the predicted mesh's
+    lattice edges, L_con = mean 1 - cos between the normals of adjacent
+    vertices, both pure regularisers. Measured on our data with omega1 = omega2
+    = 2 (models/README.md), they outweigh the data term and flatten the finest
+    mesh: its MSE rises while L_con falls.
+    shape = "truth" (default): the same two quantities measured against the true
+    mesh (the ground-truth depths at the same vertices): L_edge = mean
+    | |e_pred| - |e_true| | over edges whose both ends have truth, L_con = mean
+    1 - cos(n_pred, n_true) per vertex. They still punish long edges and normal
+    flips (the long-tail outliers the paper names) but vanish at the truth, so
+    they no longer fight the location term.
     """
-    loc_terms = [_masked_mse(p, g, m) for p, g, m in zip(preds, gts, gt_masks)]
+    # MSE in metres (the contract's normalised depth times MDC_DEPTH_SCALE_M), the
+    # unit the edge term is in.
+    loc_terms = [_masked_mse(MDC_DEPTH_SCALE_M * p, MDC_DEPTH_SCALE_M * g, m) for p, g, m in zip(preds, gts, gt_masks)]
     l_loc = sum(lam * t for lam, t in zip(LAMBDA_STAGE, loc_terms))
     k = len(preds) - 1
     valid = gt_masks[k]
-    loc = unproject(preds[k], None if pix is None else pix[k], intr, z_ref, v_uv[k])
-    nv = nbr_valid[k] * valid.unsqueeze(-1)
-    edge = (_gather(loc, nbr[k]) - loc.unsqueeze(2)).norm(dim=-1)  # [B,V,8]
-    l_edge = (edge * nv).sum() / nv.sum().clamp(min=1.0)
-    n = vertex_normals(loc, nbr[k], nbr_valid[k])
-    cos = (_gather(n, nbr[k]) * n.unsqueeze(2)).sum(-1)
-    l_con = ((1.0 - cos) * nv).sum() / nv.sum().clamp(min=1.0)
+    p_k = None if pix is None else pix[k]
+    loc = unproject(preds[k], p_k, intr, z_ref, v_uv[k])
+    if shape == "paper":
+        nv = nbr_valid[k] * valid.unsqueeze(-1)
+        edge = (_gather(loc, nbr[k]) - loc.unsqueeze(2)).norm(dim=-1)  # [B,V,8]
+        l_edge = (edge * nv).sum() / nv.sum().clamp(min=1.0)
+        n = vertex_normals(loc, nbr[k], nbr_valid[k])
+        cos = (_gather(n, nbr[k]) * n.unsqueeze(2)).sum(-1)
+        l_con = ((1.0 - cos) * nv).sum() / nv.sum().clamp(min=1.0)
+    elif shape == "truth":
+        true = unproject(gts[k], p_k, intr, z_ref, v_uv[k])
+        both = nbr_valid[k] * valid.unsqueeze(-1) * _gather(valid.unsqueeze(-1), nbr[k])[..., 0]
+        e_pred = (_gather(loc, nbr[k]) - loc.unsqueeze(2)).norm(dim=-1)
+        e_true = (_gather(true, nbr[k]) - true.unsqueeze(2)).norm(dim=-1)
+        l_edge = ((e_pred - e_true).abs() * both).sum() / both.sum().clamp(min=1.0)
+        n_pred = vertex_normals(loc, nbr[k], both)
+        n_true = vertex_normals(true, nbr[k], both)
+        has = (both.sum(-1) >= 2).to(valid.dtype)  # a normal needs two edges
+        l_con = ((1.0 - (n_pred * n_true).sum(-1)) * has).sum() / has.sum().clamp(min=1.0)
+    else:
+        raise ValueError(f"shape = {shape!r}")
     total = l_loc + OMEGA_EDGE * l_edge + OMEGA_CON * l_con
     parts = {"loc": float(l_loc.detach()), "edge": float(l_edge.detach()), "con": float(l_con.detach())}
     parts.update({f"mse{i}": float(t.detach()) for i, t in enumerate(loc_terms)})

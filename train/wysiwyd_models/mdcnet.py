@@ -32,26 +32,33 @@ class MDCNetConfig:
     t: int = MDC_KNN  # nearest lidar points per vertex in the contract
     # neighbours used per stage (the first knn_used[k] of the sorted t); chunks
     # of `chunk` neighbours give eta = knn_used / chunk distance rings
-    knn_used: list[int] = field(default_factory=lambda: [16, 8, 8])
+    knn_used: list[int] = field(default_factory=lambda: [8, 8, 4])
     chunk: int = 4
     c: int = 8  # per-neighbour feature width (c of eq. 7)
-    dims: list[int] = field(default_factory=lambda: [24, 16, 16])  # per-vertex width per stage
+    dims: list[int] = field(default_factory=lambda: [24, 16, 12])  # per-vertex width per stage
     kde_dim: int = 4  # width of the KDE attention projections (eq. 8)
     n_freq_depth: int = 4  # eq. 6 frequencies for lidar depth (scaled to [-1, 1])
     n_freq_kde: int = 3  # eq. 6 frequencies for the KDE density mu
     n_freq_uv: int = 4  # eq. 6 frequencies for the vertex pixel
     # intra-cluster transformer layers per stage (paper: 2 everywhere)
-    intra_layers: list[int] = field(default_factory=lambda: [2, 0, 0])
+    intra_layers: list[int] = field(default_factory=lambda: [1, 0, 0])
     intra_ffn_mult: int = 0  # 0 = attention + residual + LN only
     global_heads: int = 1
     global_ffn_mult: int = 2
     # stage k's global block: "self" = sigmoid self-attention over the stage's own
     # vertices; "coarse" = softmax cross-attention to the final stage-0 features;
     # "none" = no global block at that stage.
-    global_mode: list[str] = field(default_factory=lambda: ["self", "coarse", "coarse"])
+    global_mode: list[str] = field(default_factory=lambda: ["self", "none", "none"])
     # eq. 9 layers per stage (an int: the same at every stage), residual every 2
-    gnn_layers: int | list[int] = 6
+    gnn_layers: int | list[int] = field(default_factory=lambda: [4, 2, 2])
+    # per stage: run eq. 8's KDE-guided attention inside the chunks (the costliest
+    # part of the aggregation after the intra-cluster layers)
+    kde_att: list[bool] = field(default_factory=lambda: [True, True, True])
     rel_dir: bool = True  # feed (du, dv) beside the distance into the distance MLP
+    # what the depth head of stages 1, 2 adds its residual to: "nearest" = the
+    # vertex's nearest kept lidar depth (as stage 0; the up-sampled coarser depth
+    # is then an input feature), "upsampled" = the up-sampled coarser depth
+    base: str = "nearest"
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), sort_keys=True)
@@ -112,6 +119,7 @@ class LidarAggregation(nn.Module):
         self.cfg = cfg
         c = cfg.c
         self.n_used = cfg.knn_used[k]
+        self.use_kde = cfg.kde_att[k]
         self.eta = self.n_used // cfg.chunk
         self.depth_mlp = mlp([1 + 2 * cfg.n_freq_depth, c, c])
         # distance MLP layer 1 on (dist, du, dv) = w_d*dist + W_uv uv_j - W_uv uv_v + b (exact split)
@@ -123,10 +131,11 @@ class LidarAggregation(nn.Module):
             [SigmoidSelfAttention(c, heads=1, ffn_mult=cfg.intra_ffn_mult) for _ in range(cfg.intra_layers[k])]
         )
         mu_in = 1 + 2 * cfg.n_freq_kde
-        self.kde_a = mlp([mu_in, cfg.kde_dim, cfg.kde_dim])
-        self.kde_b = mlp([mu_in, cfg.kde_dim, cfg.kde_dim])
+        if self.use_kde:
+            self.kde_a = mlp([mu_in, cfg.kde_dim, cfg.kde_dim])
+            self.kde_b = mlp([mu_in, cfg.kde_dim, cfg.kde_dim])
+            self.norm = nn.LayerNorm(c)
         self.kde_scale = cfg.kde_dim**-0.5
-        self.norm = nn.LayerNorm(c)
         self.out = mlp([self.eta * c, cfg.dims[k], cfg.dims[k]], last_act=True)
 
     def lidar_table(self, lidar_uv, lidar_depth, lidar_kde, lidar_valid):
@@ -139,7 +148,9 @@ class LidarAggregation(nn.Module):
         parts = [self.depth_mlp(demb) * lidar_valid.unsqueeze(-1)]
         if self.dist_uv is not None:
             parts.append(self.dist_uv(lidar_uv))
-        parts += [lidar_uv, self.kde_a(mu) * self.kde_scale, self.kde_b(mu)]
+        parts.append(lidar_uv)
+        if self.use_kde:
+            parts += [self.kde_a(mu) * self.kde_scale, self.kde_b(mu)]
         return torch.cat(parts, dim=-1)
 
     def forward(self, table, v_uv, knn):
@@ -168,10 +179,11 @@ class LidarAggregation(nn.Module):
         fb = fb.reshape(b * v * self.eta, ch, c)
         for layer in self.intra:
             fb = layer(fb)
-        ka = g[..., o : o + m].reshape(b * v * self.eta, ch, m)
-        kb = g[..., o + m : o + 2 * m].reshape(b * v * self.eta, ch, m)
-        att = torch.sigmoid(torch.matmul(ka, kb.transpose(-1, -2)))  # eq. 8, [.., ch, ch]
-        fb = self.norm(fb + torch.matmul(att, fb) * (1.0 / ch))  # kept residual
+        if self.use_kde:
+            ka = g[..., o : o + m].reshape(b * v * self.eta, ch, m)
+            kb = g[..., o + m : o + 2 * m].reshape(b * v * self.eta, ch, m)
+            att = torch.sigmoid(torch.matmul(ka, kb.transpose(-1, -2)))  # eq. 8, [.., ch, ch]
+            fb = self.norm(fb + torch.matmul(att, fb) * (1.0 / ch))  # kept residual
         pooled = fb.amax(1)  # max-pool within each chunk -> [B*V*eta, c]
         return self.out(pooled.reshape(b, v, self.eta * c))  # flatten + MLP -> [B,V,dim]
 
@@ -199,6 +211,11 @@ class Stage(nn.Module):
         layers = cfg.gnn_layers if isinstance(cfg.gnn_layers, int) else cfg.gnn_layers[k]
         self.gnn = nn.ModuleList([GResBlock(d) for _ in range(layers // 2)])
         self.head = mlp([d, max(d // 2, 4), 1])
+        # zero last layer: an untrained stage returns its baseline (nearest kept
+        # lidar at stage 0, the up-sampled coarser depth after), so training
+        # starts from the MVP-style estimate and learns residuals
+        nn.init.zeros_(self.head[-1].weight)
+        nn.init.zeros_(self.head[-1].bias)
 
     def forward(self, table, lidar_depth, v_uv, v_valid, knn, nbr, nbr_valid, prev=None, up=None, up_w=None, coarse=None):
         agg = self.agg(table, v_uv, knn)
@@ -208,7 +225,12 @@ class Stage(nn.Module):
             pf, pdepth = prev
             up_all = (gather_rows(torch.cat([pf, pdepth.unsqueeze(-1)], dim=-1), up) * up_w.unsqueeze(-1)).sum(2)
             dp = self.cfg.dims[self.k - 1]
-            base = up_all[..., dp : dp + 1]
+            if self.cfg.base == "upsampled":
+                base = up_all[..., dp : dp + 1]
+            else:
+                base = gather_rows(lidar_depth.unsqueeze(-1), knn[:, :, :1])[:, :, 0]
+                # the coarser depth enters relative to this baseline
+                up_all = torch.cat([up_all[..., :dp], up_all[..., dp : dp + 1] - base], dim=-1)
             parts.append(up_all)
         else:
             # stage 0 starts from the nearest kept lidar point's depth (the MVP-style

@@ -1,0 +1,70 @@
+#!/usr/bin/env bash
+# End to end: samples -> IFST -> IFST-kept samples -> MDCNet -> ONNX export -> golden pairs.
+#
+#   train/run.sh                    # defaults below; env vars override
+#   TRAIN_FRAMES=100 VAL_FRAMES=20 IFST_EPOCHS=2 MDC_EPOCHS=2 train/run.sh   # a quick smoke run
+#
+# Seeds: train frames come from (split train, seed 1), val frames from (split val, seed 2).
+# The test split is never used here (export-samples refuses it): it is for evaluation.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+PY=${PY:-/root/.venvs/torch/bin/python}
+S=${SAMPLES:-out/samples}
+CK=${CKPT:-train/checkpoints}
+TRAIN_FRAMES=${TRAIN_FRAMES:-400}
+VAL_FRAMES=${VAL_FRAMES:-60}
+IFST_EPOCHS=${IFST_EPOCHS:-8}
+MDC_EPOCHS=${MDC_EPOCHS:-10}
+JOBS=${JOBS:-0}
+BIN=target/release/wysiwyd
+
+mkdir -p "$S"
+t0=$(date +%s)
+stamp() { echo "[run.sh $(( $(date +%s) - t0 ))s] $*"; }
+
+stamp "release build"
+cargo build --release --bin wysiwyd
+
+stamp "frames: $TRAIN_FRAMES train (split train, seed 1), $VAL_FRAMES val (split val, seed 2)"
+# Generated once into $S/synth_*; an existing folder with the same frame count is reused.
+gen() { # split seed frames dir
+  if [ -f "$4/synth.json" ] && grep -q "\"frames\": $3," "$4/synth.json" && grep -q "\"seed\": $2," "$4/synth.json"; then
+    echo "reusing $4"
+  else
+    rm -rf "$4"; $BIN synth --split "$1" --seed "$2" --frames "$3" --jobs "$JOBS" --out "$4"
+  fi
+}
+gen train 1 "$TRAIN_FRAMES" "$S/synth_train"
+gen val 2 "$VAL_FRAMES" "$S/synth_val"
+
+stamp "samples with truth-kept points"
+cut() { # data out [extra args]
+  local data=$1 out=$2; shift 2
+  $BIN export-samples --data "$data" --out "$out" "$@" > "$out.log" 2>&1 || { cat "$out.log"; exit 1; }
+  tail -n 1 "$out.log"
+}
+cut "$S/synth_train" "$S/train"
+cut "$S/synth_val" "$S/val"
+
+stamp "IFST (eq. 10)"
+$PY train/train.py --stage ifst --train "$S/train" --val "$S/val" --ckpt "$CK" --epochs "$IFST_EPOCHS" --lr 3e-3
+
+stamp "export IFST, then re-cut the MDCNet items from IFST-kept points (paper V-A)"
+$PY train/export.py --weights-ifst "$CK/ifst.pt" --out "$S/models" > /dev/null
+cut "$S/synth_train" "$S/train_ifst" --ifst "$S/models/ifst.onnx"
+cut "$S/synth_val" "$S/val_ifst" --ifst "$S/models/ifst.onnx"
+grep -h "mIoU" "$S/train_ifst.log" "$S/val_ifst.log" || true
+
+stamp "MDCNet (eq. 11)"
+$PY train/train.py --stage mdcnet --train "$S/train_ifst" --val "$S/val_ifst" --ckpt "$CK" --epochs "$MDC_EPOCHS" --lr 3e-3
+
+stamp "export both models to models/ and regenerate the golden pairs"
+$PY train/export.py --weights-ifst "$CK/ifst.pt" --weights-mdcnet "$CK/mdcnet.pt" --out models
+$PY train/make_golden.py --weights-ifst "$CK/ifst.pt" --weights-mdcnet "$CK/mdcnet.pt"
+
+stamp "reference-frame sizes and latency (ORT, intra-op threads 2)"
+$BIN export-samples --reference --out "$S/reference" > "$S/reference.log" 2>&1
+head -n 14 "$S/reference.log"
+$PY train/bench_ref.py --samples "$S/reference" --models models --reps 20
+stamp "done"

@@ -1,0 +1,353 @@
+"""Train IFST (eq. 10) and MDCNet (eq. 11) on samples from `wysiwyd export-samples`.
+
+    PY=/root/.venvs/torch/bin/python
+    $PY train/train.py --stage ifst   --train S/train --val S/val --ckpt train/checkpoints
+    $PY train/train.py --stage mdcnet --train S/train_ifst --val S/val_ifst --ckpt train/checkpoints
+
+(`train/run.sh` runs the whole chain.) Seeds are fixed; the script logs the
+loss per epoch, evaluates on val after every epoch (IFST: mIoU of eq. 12 with
+c = 2 over all val rows; MDCNet: depth MAE in metres over vertices with truth,
+boundary vertices separately, next to the `nearest` baseline on the same
+vertices), keeps the best epoch and writes `<ckpt>/<model>.pt` =
+{config, state_dict, facts} and `<ckpt>/<model>_log.json`. CUDA is used when
+present, else CPU with `--threads` threads.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import asdict
+
+import numpy as np
+import torch
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from samples import IFST_INPUTS, MDC_INPUTS, Samples  # noqa: E402
+from wysiwyd_models import IFST, IFSTConfig, MDCNet, MDCNetConfig  # noqa: E402
+from wysiwyd_models.losses import LAMBDA_STAGE, OMEGA_CON, OMEGA_EDGE, ifst_loss, mesh_loss  # noqa: E402
+
+SEED = 20240601
+DEPTH_SCALE = 2.0  # MDC_DEPTH_SCALE_M
+
+
+def log(msg: str):
+    print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
+
+
+def batches_by_size(sizes: np.ndarray, max_cost: int, max_b: int, rng: np.random.Generator | None):
+    """Groups of items of similar size (sorted, then cut when B * max size would pass
+    max_cost), in shuffled order when rng is given. Padding per batch stays small."""
+    order = np.argsort(sizes, kind="stable")
+    out, cur, cur_max = [], [], 0
+    for i in order:
+        m = max(cur_max, int(sizes[i]))
+        if cur and (m * (len(cur) + 1) > max_cost or len(cur) >= max_b):
+            out.append(cur)
+            cur, m = [], int(sizes[i])
+        cur.append(int(i))
+        cur_max = m
+    if cur:
+        out.append(cur)
+    if rng is not None:
+        rng.shuffle(out)
+    return out
+
+
+def to_t(x: dict, device, names) -> dict:
+    return {n: torch.from_numpy(x[n]).to(device) for n in names}
+
+
+def cosine_lr(opt, base: float, step: int, total: int, warm: int):
+    if step < warm:
+        f = (step + 1) / warm
+    else:
+        f = 0.5 * (1 + math.cos(math.pi * min(1.0, (step - warm) / max(1, total - warm))))
+        f = 0.02 + 0.98 * f
+    for g in opt.param_groups:
+        g["lr"] = base * f
+
+
+# ---------------------------------------------------------------- IFST
+
+
+def eval_ifst(model, s: Samples, device, max_cost: int) -> dict:
+    """Eq. 12 (c = 2) over every real row of the val set, threshold sigmoid > 0.5."""
+    model.eval()
+    tp = fp = fn = tn = 0
+    loss_sum = n_sum = 0.0
+    sizes = np.array([s.ifst_len(i) for i in range(s.n_ifst)])
+    with torch.no_grad():
+        for items in batches_by_size(sizes, max_cost, 64, None):
+            x = s.ifst_batch(items)
+            t = to_t(x, device, IFST_INPUTS + ["label"])
+            logit = model(*[t[n] for n in IFST_INPUTS])
+            v = t["valid"] > 0.5
+            loss_sum += float(ifst_loss(logit, t["label"], t["valid"])) * float(v.sum())
+            n_sum += float(v.sum())
+            pred = (logit > 0) & v
+            lab = (t["label"] > 0.5) & v
+            tp += int((pred & lab).sum())
+            fp += int((pred & ~lab).sum())
+            fn += int((~pred & lab & v).sum())
+            tn += int((~pred & ~lab & v).sum())
+    iou_fg = tp / max(1, tp + fp + fn)
+    iou_bg = tn / max(1, tn + fp + fn)
+    return {
+        "loss": loss_sum / max(1.0, n_sum),
+        "miou": 0.5 * (iou_fg + iou_bg),
+        "iou_fg": iou_fg,
+        "iou_bg": iou_bg,
+        "acc": (tp + tn) / max(1, tp + tn + fp + fn),
+        "rows": tp + tn + fp + fn,
+        "fg_share": (tp + fn) / max(1, tp + tn + fp + fn),
+    }
+
+
+def train_ifst(a, device) -> dict:
+    tr, va = Samples(a.train), Samples(a.val)
+    cfg = IFSTConfig(**json.loads(a.cfg or "{}"))
+    torch.manual_seed(SEED)
+    model = IFST(cfg).to(device)
+    n_params = sum(p.numel() for p in model.parameters())
+    log(f"IFST {cfg.to_json()} params {n_params}; train {tr.n_ifst} items / {len(tr.a['ifst_label'])} rows, "
+        f"val {va.n_ifst} items / {len(va.a['ifst_label'])} rows, fg share {tr.a['ifst_label'].mean():.3f}")
+    sizes = np.array([tr.ifst_len(i) for i in range(tr.n_ifst)])
+    rng = np.random.default_rng(SEED)
+    opt = torch.optim.AdamW(model.parameters(), lr=a.lr, weight_decay=1e-4)
+    steps_per_epoch = len(batches_by_size(sizes, a.max_cost, a.max_b, None))
+    total = steps_per_epoch * a.epochs
+    best, hist, step, t0 = None, [], 0, time.time()
+    for ep in range(a.epochs):
+        model.train()
+        tl, tn = 0.0, 0
+        for items in batches_by_size(sizes, a.max_cost, a.max_b, rng):
+            x = tr.ifst_batch(items)
+            t = to_t(x, device, IFST_INPUTS + ["label"])
+            cosine_lr(opt, a.lr, step, total, warm=min(200, total // 10))
+            loss = ifst_loss(model(*[t[n] for n in IFST_INPUTS]), t["label"], t["valid"])
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+            opt.step()
+            tl += loss.item() * len(items)
+            tn += len(items)
+            step += 1
+            if a.time_limit and time.time() - t0 > a.time_limit:
+                break
+        ev = eval_ifst(model, va, device, a.max_cost)
+        rec = {"epoch": ep + 1, "train_loss": tl / max(1, tn), **{f"val_{k}": v for k, v in ev.items()}, "elapsed_s": time.time() - t0}
+        hist.append(rec)
+        log(f"ifst epoch {ep + 1}: train bce {rec['train_loss']:.4f}  val bce {ev['loss']:.4f}  val mIoU {ev['miou']:.4f} "
+            f"(fg {ev['iou_fg']:.4f} bg {ev['iou_bg']:.4f})  acc {ev['acc']:.4f}  {rec['elapsed_s']:.0f}s")
+        if best is None or ev["miou"] > best["val_miou"]:
+            best = rec
+            best_sd = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
+        if a.time_limit and time.time() - t0 > a.time_limit:
+            log("time limit reached")
+            break
+    facts = {
+        "loss": "eq. 10 BCE",
+        "train_samples": os.path.abspath(a.train),
+        "val_samples": os.path.abspath(a.val),
+        "train_source": tr.index.get("source"),
+        "val_source": va.index.get("source"),
+        "train_items": tr.n_ifst,
+        "train_rows": int(len(tr.a["ifst_label"])),
+        "epochs": len(hist),
+        "best_epoch": best["epoch"],
+        "optimizer": f"AdamW lr {a.lr} cosine, wd 1e-4, clip 1.0, batch <= {a.max_b} items / {a.max_cost} padded points",
+        "seed": SEED,
+        "device": str(device),
+        "train_seconds": round(time.time() - t0, 1),
+        "final_train_loss": round(hist[-1]["train_loss"], 5),
+        "val_bce": round(best["val_loss"], 5),
+        "val_miou": round(best["val_miou"], 5),
+        "params": n_params,
+    }
+    return {"model": "ifst", "config": asdict(cfg), "state_dict": best_sd, "facts": facts, "history": hist}
+
+
+# ---------------------------------------------------------------- MDCNet
+
+MDC_EXTRA = [f"v{k}_{n}" for k in range(3) for n in ("target", "tvalid", "pix", "boundary")] + ["v2_nearest_z", "z_ref", "intr"]
+
+
+def mdc_forward(model, t):
+    return model(*[t[n] for n in MDC_INPUTS])
+
+
+# Vertices whose true depth lies beyond the contract's lidar depth clip (|z - z_ref| >
+# MDC_DEPTH_CLIP * MDC_DEPTH_SCALE_M = 8 m) are left out of the loss: there IFST kept
+# mostly background, z_ref sits on it, every lidar input saturates, and no model of
+# these inputs can reach the truth. Measured: 1 % of the val items carried 82 % of
+# the squared error and stopped MDCNet from learning anything. They stay in the MAE.
+TARGET_CLIP = 4.0
+
+
+def mdc_loss(preds, t):
+    gts = [t[f"v{k}_target"] for k in range(3)]
+    masks = [t[f"v{k}_tvalid"] * t[f"v{k}_valid"] * (t[f"v{k}_target"].abs() <= TARGET_CLIP) for k in range(3)]
+    return mesh_loss(
+        list(preds), gts, masks,
+        [t[f"v{k}_uv"] for k in range(3)],
+        [t[f"v{k}_nbr"] for k in range(3)],
+        [t[f"v{k}_nbr_valid"] for k in range(3)],
+        pix=[t[f"v{k}_pix"] for k in range(3)], intr=t["intr"], z_ref=t["z_ref"],
+    )  # fmt: skip
+
+
+def eval_mdc(model, s: Samples, device, max_cost: int) -> dict:
+    """Depth MAE (m) over V2 vertices with truth, boundary ones separately, next to the
+    `nearest` baseline and the nearest-kept-lidar init on the same vertices."""
+    model.eval()
+    acc = {k: 0.0 for k in ("err", "n", "berr", "bn", "near", "bnear", "nn", "bnn", "init", "loss", "items")}
+    sizes = np.array([s.mdc_sizes(j)[3] for j in range(s.n_mdc)])
+    with torch.no_grad():
+        for items in batches_by_size(sizes, max_cost, 64, None):
+            x = s.mdc_batch(items)
+            t = to_t(x, device, MDC_INPUTS + MDC_EXTRA)
+            preds = mdc_forward(model, t)
+            loss, _ = mdc_loss(preds, t)
+            acc["loss"] += float(loss) * len(items)
+            acc["items"] += len(items)
+            m = t["v2_tvalid"] * t["v2_valid"]
+            bm = m * t["v2_boundary"]
+            err = (preds[2] - t["v2_target"]).abs() * DEPTH_SCALE
+            acc["err"] += float((err * m).sum())
+            acc["n"] += float(m.sum())
+            acc["berr"] += float((err * bm).sum())
+            acc["bn"] += float(bm.sum())
+            z_true = t["z_ref"][:, None] + DEPTH_SCALE * t["v2_target"]
+            near = t["v2_nearest_z"]
+            ok = torch.isfinite(near)
+            nm = m * ok
+            nerr = torch.where(ok, (near - z_true).abs(), torch.zeros_like(near))
+            acc["near"] += float((nerr * nm).sum())
+            acc["nn"] += float(nm.sum())
+            acc["bnear"] += float((nerr * nm * t["v2_boundary"]).sum())
+            acc["bnn"] += float((nm * t["v2_boundary"]).sum())
+            knn0 = t["v2_knn"][:, :, 0]
+            init = torch.gather(t["lidar_depth"], 1, knn0)
+            acc["init"] += float(((init - t["v2_target"]).abs() * DEPTH_SCALE * m).sum())
+    f = lambda a_, b_: a_ / max(1.0, b_)  # noqa: E731
+    return {
+        "loss": f(acc["loss"], acc["items"]),
+        "mae_m": f(acc["err"], acc["n"]),
+        "mae_boundary_m": f(acc["berr"], acc["bn"]),
+        "nearest_mae_m": f(acc["near"], acc["nn"]),
+        "nearest_mae_boundary_m": f(acc["bnear"], acc["bnn"]),
+        "kept_nearest_mae_m": f(acc["init"], acc["n"]),
+        "vertices": int(acc["n"]),
+        "boundary_vertices": int(acc["bn"]),
+    }
+
+
+def train_mdc(a, device) -> dict:
+    tr, va = Samples(a.train), Samples(a.val)
+    cfg = MDCNetConfig(**json.loads(a.cfg or "{}"))
+    torch.manual_seed(SEED + 1)
+    model = MDCNet(cfg).to(device)
+    n_params = sum(p.numel() for p in model.parameters())
+    log(f"MDCNet {cfg.to_json()} params {n_params}; train {tr.n_mdc} items, val {va.n_mdc} items; "
+        f"train V2 with truth {tr.a['v2_target_valid'].mean():.3f}")
+    sizes = np.array([tr.mdc_sizes(j)[3] for j in range(tr.n_mdc)])
+    rng = np.random.default_rng(SEED + 1)
+    opt = torch.optim.AdamW(model.parameters(), lr=a.lr, weight_decay=1e-4)
+    steps_per_epoch = len(batches_by_size(sizes, a.max_cost, a.max_b, None))
+    total = steps_per_epoch * a.epochs
+    best, hist, step, t0 = None, [], 0, time.time()
+    ev0 = eval_mdc(model, va, device, a.max_cost)
+    log(f"mdcnet before training: val MAE {ev0['mae_m']:.4f} m; nearest baseline {ev0['nearest_mae_m']:.4f} m "
+        f"(boundary {ev0['nearest_mae_boundary_m']:.4f}); nearest kept lidar {ev0['kept_nearest_mae_m']:.4f} m")
+    for ep in range(a.epochs):
+        model.train()
+        tl, tn, parts_sum = 0.0, 0, {}
+        for items in batches_by_size(sizes, a.max_cost, a.max_b, rng):
+            x = tr.mdc_batch(items)
+            t = to_t(x, device, MDC_INPUTS + MDC_EXTRA)
+            cosine_lr(opt, a.lr, step, total, warm=min(200, total // 10))
+            loss, parts = mdc_loss(mdc_forward(model, t), t)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+            opt.step()
+            tl += loss.item() * len(items)
+            tn += len(items)
+            for k, v in parts.items():
+                parts_sum[k] = parts_sum.get(k, 0.0) + v * len(items)
+            step += 1
+            if a.time_limit and time.time() - t0 > a.time_limit:
+                break
+        ev = eval_mdc(model, va, device, a.max_cost)
+        parts_mean = {k: v / max(1, tn) for k, v in parts_sum.items()}
+        rec = {"epoch": ep + 1, "train_loss": tl / max(1, tn), "train_parts": parts_mean,
+               **{f"val_{k}": v for k, v in ev.items()}, "elapsed_s": time.time() - t0}  # fmt: skip
+        hist.append(rec)
+        log(f"mdcnet epoch {ep + 1}: train L {rec['train_loss']:.4f} (loc {parts_mean['loc']:.4f} edge {parts_mean['edge']:.4f} "
+            f"con {parts_mean['con']:.4f})  val L {ev['loss']:.4f}  val MAE {ev['mae_m']:.4f} m (boundary {ev['mae_boundary_m']:.4f}) "
+            f"vs nearest {ev['nearest_mae_m']:.4f} m  {rec['elapsed_s']:.0f}s")
+        if best is None or ev["mae_m"] < best["val_mae_m"]:
+            best = rec
+            best_sd = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
+        if a.time_limit and time.time() - t0 > a.time_limit:
+            log("time limit reached")
+            break
+    facts = {
+        "loss": f"eq. 11: sum_k lambda_k MSE_k (lambda {list(LAMBDA_STAGE)}) + {OMEGA_EDGE} L_edge + {OMEGA_CON} L_con, lambda_m 1.0",
+        "train_samples": os.path.abspath(a.train),
+        "val_samples": os.path.abspath(a.val),
+        "train_source": tr.index.get("source"),
+        "val_source": va.index.get("source"),
+        "kept_from": tr.index.get("kept_from"),
+        "train_items": tr.n_mdc,
+        "epochs": len(hist),
+        "best_epoch": best["epoch"],
+        "optimizer": f"AdamW lr {a.lr} cosine, wd 1e-4, clip 1.0, batch <= {a.max_b} items / {a.max_cost} padded V2",
+        "seed": SEED + 1,
+        "device": str(device),
+        "train_seconds": round(time.time() - t0, 1),
+        "final_train_loss": round(hist[-1]["train_loss"], 5),
+        "val_mae_m": round(best["val_mae_m"], 5),
+        "val_mae_boundary_m": round(best["val_mae_boundary_m"], 5),
+        "val_nearest_mae_m": round(best["val_nearest_mae_m"], 5),
+        "params": n_params,
+    }
+    return {"model": "mdcnet", "config": asdict(cfg), "state_dict": best_sd, "facts": facts, "history": hist,
+            "before_training": ev0}  # fmt: skip
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--stage", choices=["ifst", "mdcnet"], required=True)
+    ap.add_argument("--train", required=True, help="sample folder (export-samples --out)")
+    ap.add_argument("--val", required=True)
+    ap.add_argument("--ckpt", default=os.path.join(os.path.dirname(os.path.abspath(__file__)), "checkpoints"))
+    ap.add_argument("--cfg", help="JSON overrides of the model config")
+    ap.add_argument("--epochs", type=int, default=8)
+    ap.add_argument("--lr", type=float, default=3e-3)
+    ap.add_argument("--max-cost", type=int, default=16384, help="padded points (IFST) / V2 vertices (MDCNet) per batch")
+    ap.add_argument("--max-b", type=int, default=32)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--time-limit", type=float, default=0.0, help="stop after this many seconds (0 = none)")
+    a = ap.parse_args()
+    torch.manual_seed(SEED)
+    np.random.seed(SEED)
+    device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if device.type == "cpu":
+        torch.set_num_threads(a.threads)
+    out = train_ifst(a, device) if a.stage == "ifst" else train_mdc(a, device)
+    os.makedirs(a.ckpt, exist_ok=True)
+    path = os.path.join(a.ckpt, f"{out['model']}.pt")
+    torch.save({"config": out["config"], "state_dict": out["state_dict"], "facts": out["facts"]}, path)
+    with open(os.path.join(a.ckpt, f"{out['model']}_log.json"), "w") as f:
+        json.dump({k: v for k, v in out.items() if k != "state_dict"}, f, indent=1)
+    log(f"wrote {path}: {json.dumps(out['facts'])}")
+
+
+if __name__ == "__main__":
+    main()
