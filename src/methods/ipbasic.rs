@@ -449,7 +449,8 @@ mod tests {
     fn completes_a_sparse_plane() {
         let mask = Mask { x0: 100, y0: 50, width: 30, height: 20, bits: vec![true; 600] };
         let got = ipbasic(&mask, &plane_frustum(3, |_, _| 12.0));
-        assert_eq!(got.len(), 600, "every pixel filled");
+        let grid = super::super::grid::grid_vertices(&mask, crate::contract::MDC_MAX_VERTICES);
+        assert_eq!(got.len(), grid.pixels.len(), "every grid pixel filled");
         assert!(got.iter().all(|&(_, _, z)| (z - 12.0).abs() < 1e-4));
         assert_eq!((got[0].0, got[0].1), (100.5, 50.5));
         // A gentle slope stays close to the truth away from the border.

@@ -344,9 +344,11 @@ mod tests {
         let m = build(&rect(100, 50, 100, 64), &pts, &d, &k).unwrap();
         assert_eq!(m.t, MDC_MAX_LIDAR);
         assert!(m.v[2] <= MDC_MAX_VERTICES);
-        let ratio1 = m.v[1] as f32 / m.v[2] as f32;
-        let ratio0 = m.v[0] as f32 / m.v[2] as f32;
-        assert!((ratio1 - 0.5).abs() < 0.02 && (ratio0 - 0.25).abs() < 0.02, "{:?}", m.v);
+        // On a full nx x ny lattice: V1 keeps the even (i + j), V0 the even i and j.
+        let (nx, ny) = (100u32.div_ceil(m.stride) as usize, 64u32.div_ceil(m.stride) as usize);
+        assert_eq!(m.v[2], nx * ny);
+        assert_eq!(m.v[1], (nx * ny).div_ceil(2), "{:?}", m.v);
+        assert_eq!(m.v[0], nx.div_ceil(2) * ny.div_ceil(2), "{:?}", m.v);
         let set = |k: usize| m.stages[k].v2_row.iter().copied().collect::<HashSet<_>>();
         assert!(set(0).is_subset(&set(1)) && set(1).is_subset(&set(2)));
         for k in 1..3 {
@@ -394,7 +396,8 @@ mod tests {
             }
         }
         // Interior vertices of a full rectangle have all 8 neighbours at stage 2.
-        let interior = m.pixels.iter().position(|&p| p == (5, 5)).unwrap();
+        let g = m.stride;
+        let interior = m.pixels.iter().position(|&p| p == (2 * g, 2 * g)).unwrap();
         assert_eq!(m.stages[2].nbr_valid[interior], [1.0; 8]);
     }
 
