@@ -81,6 +81,21 @@ fn lidar_depth_agrees_with_dense_depth_on_objects() {
     assert!(p90 < 0.08, "p90 {p90}");
 }
 
+#[test]
+fn thread_count_does_not_change_the_frame() {
+    use wysiwyd::synth::{generate_frame_with, FrameOptions};
+    let one = generate_frame_with(3, 1, Split::Train, &FrameOptions { image: false, threads: 1 });
+    let four = generate_frame_with(3, 1, Split::Train, &FrameOptions { image: false, threads: 4 });
+    assert_eq!(one.points, four.points);
+    assert_eq!(one.point_instance, four.point_instance);
+    assert_eq!(one.depth, four.depth);
+    assert_eq!(one.labels, four.labels);
+    assert_eq!(one.instances.len(), four.instances.len());
+    for (a, b) in one.instances.iter().zip(&four.instances) {
+        assert_eq!((&a.clean, &a.noisy, a.score), (&b.clean, &b.noisy, b.score));
+    }
+}
+
 fn read_all(dir: &Path) -> Vec<(String, Vec<u8>)> {
     let mut out = Vec::new();
     let mut stack = vec![dir.to_path_buf()];
@@ -202,7 +217,7 @@ fn dump() {
 #[ignore = "writes to $WYSIWYD_SYNTH_DUMP for inspection"]
 fn dump_overlay() {
     let Ok(dir) = std::env::var("WYSIWYD_SYNTH_DUMP") else { return };
-    let f = wysiwyd::synth::reference::reference_frame_with(&wysiwyd::synth::FrameOptions { image: true });
+    let f = wysiwyd::synth::reference::reference_frame_with(&wysiwyd::synth::FrameOptions { image: true, threads: 0 });
     let (w, h) = (f.image_w, f.image_h);
     let mut img = image::RgbImage::from_raw(w, h, f.image.clone().unwrap()).unwrap();
     for p in img.pixels_mut() {
@@ -260,15 +275,25 @@ fn stage_timings() {
     let t = Instant::now();
     hits.cast_box(&scene, &cam, &wysiwyd::masks::PixelBox { x_min: 0, y_min: 0, x_max: cam.width, y_max: cam.height });
     let t_image = t.elapsed();
-    let t = Instant::now();
-    let c = thread_cpu();
-    let f = reference_frame();
-    let t_frame = t.elapsed();
-    let c_frame = thread_cpu() - c;
+    let opts1 = wysiwyd::synth::FrameOptions { image: false, threads: 1 };
+    let (mut t_frame, mut c_frame, mut t_all) =
+        (std::time::Duration::MAX, std::time::Duration::MAX, std::time::Duration::MAX);
+    let mut f = reference_frame();
+    for _ in 0..3 {
+        let t = Instant::now();
+        let c = thread_cpu();
+        f = reference::reference_frame_with(&opts1);
+        t_frame = t_frame.min(t.elapsed());
+        c_frame = c_frame.min(thread_cpu() - c);
+        let t = Instant::now();
+        let _ = reference_frame();
+        t_all = t_all.min(t.elapsed());
+    }
     println!(
-        "layout {t_layout:.2?}, build {t_build:.2?} ({} parts), lidar {t_scan:.2?} ({} points), full image cast {t_image:.2?}, whole frame {t_frame:.2?} wall, {c_frame:.2?} cpu ({} instances)",
+        "layout {t_layout:.2?}, build {t_build:.2?} ({} parts), lidar {t_scan:.2?} ({} points), full image cast {t_image:.2?}, whole frame on 1 thread {t_frame:.2?} wall, {c_frame:.2?} cpu; on {} threads {t_all:.2?} wall ({} instances) (best of 3)",
         scene.parts.len(),
         s.points.len(),
+        wysiwyd::synth::par::default_threads(),
         f.instances.len()
     );
 }
@@ -297,5 +322,30 @@ fn no_ray_below_the_horizon_escapes() {
             }
         }
         assert!(ground > rays / 10, "{ground} of {rays}");
+    }
+}
+
+/// Point statistics next to KITTI frame 000000's (when the data is there):
+/// count, share in the front quadrant, points beyond 40 m, intensity quantiles.
+#[test]
+fn point_statistics_are_kitti_like() {
+    fn stats(pts: &[[f32; 4]]) -> (usize, usize, usize, [f32; 3]) {
+        let far = pts.iter().filter(|p| (p[0] * p[0] + p[1] * p[1]).sqrt() > 40.0).count();
+        let front = pts.iter().filter(|p| p[0] > 0.0 && p[1].abs() < p[0]).count();
+        let mut is: Vec<f32> = pts.iter().map(|p| p[3]).collect();
+        is.sort_by(f32::total_cmp);
+        (pts.len(), front, far, [is[is.len() / 10], is[is.len() / 2], is[is.len() * 9 / 10]])
+    }
+    let f = reference_frame();
+    let ours = stats(&f.points);
+    println!("synthetic reference: points, front quadrant, beyond 40 m, intensity p10/p50/p90 = {ours:?}");
+    let (n, front, far, [_, p50, p90]) = ours;
+    assert!(front * 5 > n && front * 3 < n, "front share {front} of {n}");
+    assert!(far > 500, "{far} points beyond 40 m");
+    assert!((0.2..0.4).contains(&p50) && p90 < 0.6, "intensity {p50} {p90}");
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/kitti/training/velodyne/000000.bin");
+    match std::fs::read(path) {
+        Ok(b) => println!("KITTI 000000: {:?}", stats(&points_from_bytes(&b).unwrap())),
+        Err(_) => println!("KITTI frame not found at {path}; comparison skipped"),
     }
 }

@@ -147,23 +147,27 @@ impl PixelHits {
 
     /// Casts every pixel of `b` not cast yet.
     pub fn cast_box(&mut self, scene: &Scene, camera: &Camera, b: &PixelBox) {
+        let mut todo = Vec::new();
+        let mut rays = Vec::new();
         for y in b.y_min..b.y_max.min(self.height) {
             for x in b.x_min..b.x_max.min(self.width) {
                 let i = y as usize * self.width as usize + x as usize;
-                if self.cast.get(i).copied().unwrap_or(true) {
-                    continue;
+                if !self.cast.get(i).copied().unwrap_or(true) {
+                    todo.push(i);
+                    rays.push(camera.ray(x as f64 + 0.5, y as f64 + 0.5));
                 }
-                let ray = camera.ray(x as f64 + 0.5, y as f64 + 0.5);
-                let hit = scene.cast(&ray, MAX_CAMERA_RANGE_M);
-                if let (Some(c), Some(o), Some(d), Some(s)) =
-                    (self.cast.get_mut(i), self.owner.get_mut(i), self.depth.get_mut(i), self.shade.get_mut(i))
-                {
-                    *c = true;
-                    if let Some(h) = hit {
-                        *o = Some(h.owner);
-                        *d = camera.world_to_camera(&h.point)[2] as f32;
-                        *s = h.normal.dot(&ray.dir).abs();
-                    }
+            }
+        }
+        let hits = scene.cast_many(&rays, MAX_CAMERA_RANGE_M);
+        for ((i, ray), hit) in todo.into_iter().zip(&rays).zip(hits) {
+            if let (Some(c), Some(o), Some(d), Some(s)) =
+                (self.cast.get_mut(i), self.owner.get_mut(i), self.depth.get_mut(i), self.shade.get_mut(i))
+            {
+                *c = true;
+                if let Some(h) = hit {
+                    *o = Some(h.owner);
+                    *d = camera.world_to_camera(&h.point)[2] as f32;
+                    *s = h.normal.dot(&ray.dir).abs();
                 }
             }
         }

@@ -90,11 +90,15 @@ pub struct SynthFrame {
     pub image: Option<Vec<u8>>,
 }
 
-/// Frame options beyond the seed.
+/// Frame options beyond the seed; none changes the frame's content.
 #[derive(Clone, Debug, Default)]
 pub struct FrameOptions {
     /// Render `image` (a full-image ray cast; costs about as much as the rest).
     pub image: bool,
+    /// Threads for the ray casts, 0 = all cores (at most 8). The frame is
+    /// the same for any count; `write_dataset` uses 1 per frame and runs
+    /// frames in parallel instead.
+    pub threads: usize,
 }
 
 /// Frame `index` of the dataset `(split, seed)`.
@@ -110,7 +114,8 @@ pub fn generate_frame_with(seed: u64, index: u32, split: Split, opts: &FrameOpti
 
 /// Everything after the layout: shared by random frames and the reference frame.
 pub fn assemble(layout: &Layout, fs: u64, index: u32, split: Split, opts: &FrameOptions) -> SynthFrame {
-    let scene = layout.build();
+    let mut scene = layout.build();
+    scene.set_threads(opts.threads);
     let calib = KittiCalib {
         p2: super::camera::KITTI_P2,
         r0_rect: super::camera::KITTI_R0_RECT,

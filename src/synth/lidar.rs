@@ -3,8 +3,8 @@
 //! spacing, lower -8.83 to -24.9 at about 1/2 degree), one full 360 degree
 //! sweep per frame (as KITTI's .bin files hold), range noise, dropouts that
 //! grow with grazing incidence, dark surfaces and range, no return past
-//! 120 m, and an intensity from the surface's reflectivity and the incidence
-//! angle.
+//! 120 m, and an intensity from the surface's reflectivity, mildly dimmed at
+//! grazing incidence.
 
 use super::scene::{Owner, Scene, SENSOR_HEIGHT_M};
 use crate::frame::Point;
@@ -50,7 +50,7 @@ impl LidarModel {
             range_sigma_m: 0.02,
             base_dropout: 0.02,
             min_signal: 0.004,
-            intensity_sigma: 0.05,
+            intensity_sigma: 0.15,
         }
     }
 
@@ -87,34 +87,38 @@ pub fn scan(scene: &Scene, model: &LidarModel, rng: &mut impl Rng) -> Scan {
     let cols = model.columns();
     let mut out = Scan::default();
     let noise = Normal::new(0.0f32, model.range_sigma_m.max(0.0)).ok();
-    for ring in 0..model.elevations_deg.len() {
-        for col in 0..cols {
-            let dir = model.direction(ring, col);
-            let ray = Ray::new(origin, dir);
-            let Some(hit) = scene.cast(&ray, model.max_range_m) else { continue };
-            if hit.toi < model.min_range_m {
-                continue;
-            }
-            let cos = hit.normal.dot(&dir).abs().min(1.0);
-            let refl = hit.material.reflectivity;
-            let signal = refl * cos * (30.0 / hit.toi.max(1.0)).powi(2);
-            let grazing = if cos < 0.1 { 0.3 * (1.0 - cos / 0.1) } else { 0.0 };
-            let p_drop = model.base_dropout + hit.material.dropout + grazing;
-            // Draw every random number whether or not the point survives, so a
-            // change in one surface does not shift the noise of all later points.
-            let u: f64 = rng.random();
-            let dr = noise.map_or(0.0, |n| n.sample(rng));
-            let di: f32 = rng.random::<f32>() * 2.0 - 1.0;
-            if signal < model.min_signal || u < f64::from(p_drop) {
-                continue;
-            }
-            let r = (hit.toi + dr).max(model.min_range_m);
-            let p = dir * r;
-            let intensity = (refl * (0.25 + 0.75 * cos) * (1.0 + model.intensity_sigma * 1.7 * di)).clamp(0.0, 1.0);
-            out.points.push([p.x, p.y, p.z, intensity]);
-            out.owners.push(hit.owner);
-            out.rings.push(ring as u8);
+    let rings = model.elevations_deg.len();
+    let rays: Vec<Ray> =
+        (0..rings * cols).map(|k| Ray::new(origin, model.direction(k / cols.max(1), k % cols.max(1)))).collect();
+    // Cast in parallel, then draw the noise in ray order: the same points for any thread count.
+    let hits = scene.cast_many(&rays, model.max_range_m);
+    for (k, (ray, hit)) in rays.iter().zip(hits).enumerate() {
+        let ring = k / cols.max(1);
+        let dir = ray.dir;
+        let Some(hit) = hit else { continue };
+        if hit.toi < model.min_range_m {
+            continue;
         }
+        let cos = hit.normal.dot(&dir).abs().min(1.0);
+        let refl = hit.material.reflectivity;
+        let signal = refl * cos * (30.0 / hit.toi.max(1.0)).powi(2);
+        let grazing = if cos < 0.1 { 0.3 * (1.0 - cos / 0.1) } else { 0.0 };
+        let p_drop = model.base_dropout + hit.material.dropout + grazing;
+        // Draw every random number whether or not the point survives, so a
+        // change in one surface does not shift the noise of all later points.
+        let u: f64 = rng.random();
+        let dr = noise.map_or(0.0, |n| n.sample(rng));
+        let di: f32 = rng.random::<f32>() * 2.0 - 1.0;
+        if signal < model.min_signal || u < f64::from(p_drop) {
+            continue;
+        }
+        let r = (hit.toi + dr).max(model.min_range_m);
+        let p = dir * r;
+        // KITTI's intensities are mostly reflectivity; incidence dims them only mildly.
+        let intensity = (refl * (0.7 + 0.3 * cos) * (1.0 + model.intensity_sigma * 1.7 * di)).clamp(0.0, 1.0);
+        out.points.push([p.x, p.y, p.z, intensity]);
+        out.owners.push(hit.owner);
+        out.rings.push(ring as u8);
     }
     out
 }

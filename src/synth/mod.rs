@@ -70,3 +70,4 @@ pub use reference::reference_frame;
 pub use scene::ObjectClass;
 pub use seeds::{frame_seed, Split};
 pub use write::{write_dataset, write_reference, SynthConfig};
+pub mod par;

@@ -30,6 +30,14 @@
 //! | 13 | Cyclist 1.75 m | 18.5, -1.3 | ahead | between lane and parking |
 //!
 //! plus two cars behind the sensor (not in the camera, so never instances).
+//!
+//! Resulting frame (generator `wysiwyd-synth/1`): 127,091 lidar points and
+//! 13 instances, nearest first: car 5 (8.7 m), pedestrian 10 (11.7 m,
+//! occlusion 2), car 1, car 6 (occlusion 1), the cyclist, pedestrian 11,
+//! car 7 (occlusion 2), car 3, pedestrian 12 (occlusion 1), car 8, car 2
+//! (occlusion 2), the van (occlusion 1) and car 9 (57.7 m, occlusion 2); three
+//! noisy masks bleed and one misses a part. `tests/synth.rs` checks these
+//! counts stay in range.
 
 use super::clutter;
 use super::frame::{assemble, FrameOptions, SynthFrame};

@@ -28,15 +28,18 @@ pub struct Material {
 }
 
 impl Material {
-    pub const ASPHALT: Material = Material { reflectivity: 0.22, dropout: 0.0 };
-    pub const CONCRETE: Material = Material { reflectivity: 0.35, dropout: 0.0 };
-    pub const BRICK: Material = Material { reflectivity: 0.28, dropout: 0.0 };
-    pub const METAL: Material = Material { reflectivity: 0.45, dropout: 0.02 };
-    pub const GLASS: Material = Material { reflectivity: 0.06, dropout: 0.25 };
-    pub const RUBBER: Material = Material { reflectivity: 0.04, dropout: 0.05 };
-    pub const FOLIAGE: Material = Material { reflectivity: 0.30, dropout: 0.20 };
-    pub const BARK: Material = Material { reflectivity: 0.20, dropout: 0.0 };
-    pub const SKIN: Material = Material { reflectivity: 0.30, dropout: 0.0 };
+    // Calibrated so that a street scene's intensity distribution is near
+    // KITTI's (median about 0.3 on frame 000000, dark tyres and glass low,
+    // plates and signs near 1).
+    pub const ASPHALT: Material = Material { reflectivity: 0.33, dropout: 0.0 };
+    pub const CONCRETE: Material = Material { reflectivity: 0.42, dropout: 0.0 };
+    pub const BRICK: Material = Material { reflectivity: 0.36, dropout: 0.0 };
+    pub const METAL: Material = Material { reflectivity: 0.5, dropout: 0.02 };
+    pub const GLASS: Material = Material { reflectivity: 0.08, dropout: 0.25 };
+    pub const RUBBER: Material = Material { reflectivity: 0.06, dropout: 0.05 };
+    pub const FOLIAGE: Material = Material { reflectivity: 0.38, dropout: 0.20 };
+    pub const BARK: Material = Material { reflectivity: 0.3, dropout: 0.0 };
+    pub const SKIN: Material = Material { reflectivity: 0.36, dropout: 0.0 };
     /// Licence plates and signs: retro-reflective, the brightest returns in KITTI.
     pub const RETRO: Material = Material { reflectivity: 0.95, dropout: 0.0 };
 
@@ -245,6 +248,8 @@ pub struct Scene {
     /// Over everything else; leaf `k` is `parts[ground_parts + k]`.
     bvh: Bvh,
     ground_parts: usize,
+    /// Threads for [`Scene::cast_many`] (results do not depend on it).
+    threads: usize,
 }
 
 impl Scene {
@@ -263,7 +268,17 @@ impl Scene {
         let ground_bvh = Bvh::from_leaves(BvhBuildStrategy::Binned, aabbs.get(..shift).unwrap_or_default());
         let bvh = Bvh::from_leaves(BvhBuildStrategy::Binned, aabbs.get(shift..).unwrap_or_default());
         let tile_boxes = aabbs.get(..shift).unwrap_or_default().to_vec();
-        Scene { ground, parts: all, objects, ground_bvh, tile_boxes, bvh, ground_parts: shift }
+        Scene { ground, parts: all, objects, ground_bvh, tile_boxes, bvh, ground_parts: shift, threads: 1 }
+    }
+
+    /// Threads for batch casts; 0 = [`super::par::default_threads`].
+    pub fn set_threads(&mut self, threads: usize) {
+        self.threads = if threads == 0 { super::par::default_threads() } else { threads };
+    }
+
+    /// [`Scene::cast`] for each ray, in order, on the scene's threads.
+    pub fn cast_many(&self, rays: &[Ray], max_toi: Real) -> Vec<Option<Hit>> {
+        super::par::par_map(rays.len(), self.threads, |i| rays.get(i).and_then(|r| self.cast(r, max_toi)))
     }
 
     /// The nearest surface along `ray` within `max_toi`.

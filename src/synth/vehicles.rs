@@ -53,7 +53,7 @@ impl CarSpec {
 
 /// Paint reflectivity: dark cars return little, white ones a lot.
 pub fn paint(rng: &mut impl Rng) -> Real {
-    rng.random_range(0.08..0.6)
+    rng.random_range(0.1..0.75)
 }
 
 pub fn car(spec: &CarSpec) -> Model {

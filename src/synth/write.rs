@@ -72,7 +72,8 @@ pub fn write_dataset(out: &Path, cfg: &SynthConfig) -> anyhow::Result<()> {
         n => n,
     }
     .clamp(1, cfg.frames.max(1) as usize);
-    let opts = FrameOptions { image: cfg.images };
+    // Parallel across frames; within a frame only when frames are fewer than threads.
+    let opts = FrameOptions { image: cfg.images, threads: if jobs > 1 { 1 } else { cfg.jobs } };
     let next = std::sync::atomic::AtomicU32::new(0);
     let results: Vec<anyhow::Result<()>> = std::thread::scope(|s| {
         let workers: Vec<_> = (0..jobs)
@@ -113,7 +114,7 @@ pub fn write_dataset(out: &Path, cfg: &SynthConfig) -> anyhow::Result<()> {
 /// Writes the reference frame as `000000` into `out`, with its image.
 pub fn write_reference(out: &Path) -> anyhow::Result<()> {
     make_dirs(out, true)?;
-    let frame = reference_frame_with(&FrameOptions { image: true });
+    let frame = reference_frame_with(&FrameOptions { image: true, threads: 0 });
     write_frame(out, &frame)?;
     write_manifest(
         out,
