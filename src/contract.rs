@@ -6,7 +6,7 @@ pub const CONTRACT: &str = "wysiwyd-v1";
 
 pub const KDE_BANDWIDTH_M: f32 = 0.3;
 
-pub const IFST_MAX_POINTS: usize = 2048;
+pub const IFST_MAX_POINTS: usize = 1024;
 pub const IFST_BUCKETS: [usize; 5] = [128, 256, 512, 1024, 2048];
 pub const IFST_XYZ_SCALE_M: f32 = 8.0;
 pub const IFST_XYZ_CLIP: f32 = 2.0;

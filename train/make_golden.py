@@ -36,9 +36,9 @@ def enc(a: np.ndarray) -> dict:
     return {"dtype": dt, "shape": list(a.shape), "data_b64": base64.b64encode(np.ascontiguousarray(le).tobytes()).decode()}
 
 
-def write(name, model, x, order, outputs):
+def write(name, model, x, order, outputs, models_dir=os.path.join(ROOT, "models")):
     ref = export.run_torch(model, x, order)
-    sess = ort.InferenceSession(os.path.join(ROOT, "models", f"{name}.onnx"), providers=["CPUExecutionProvider"])
+    sess = ort.InferenceSession(os.path.join(models_dir, f"{name}.onnx"), providers=["CPUExecutionProvider"])
     got = sess.run(outputs, {n: x[n] for n in order})
     for r, g in zip(ref, got):
         assert np.all(np.abs(r - g) <= TOL["abs"] + TOL["rel"] * np.abs(r)), f"{name}: committed onnx does not match torch"
@@ -48,7 +48,7 @@ def write(name, model, x, order, outputs):
         "inputs": {n: enc(x[n]) for n in order},
         "outputs": {n: enc(r) for n, r in zip(outputs, ref)},
     }
-    path = os.path.join(ROOT, "models", "golden", f"{name}.json")
+    path = os.path.join(models_dir, "golden", f"{name}.json")
     os.makedirs(os.path.dirname(path), exist_ok=True)
     with open(path, "w") as f:
         json.dump(doc, f)
@@ -61,11 +61,12 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--weights-ifst")
     ap.add_argument("--weights-mdcnet")
+    ap.add_argument("--models", default=os.path.join(ROOT, "models"), help="folder with the exported .onnx files")
     a = ap.parse_args()
     ifst, mdc = export.build(export.SEED, a.weights_ifst, a.weights_mdcnet)
     rng = np.random.default_rng(7)
-    write("ifst", ifst, ifst_inputs([100, 37], 128, rng), IFST_INPUT_ORDER, export.IFST_OUTPUTS)
-    write("mdcnet", mdc, mdcnet_inputs([64, 41], [30, 9], rng), MDC_INPUT_ORDER, export.MDC_OUTPUTS)
+    write("ifst", ifst, ifst_inputs([100, 37], 128, rng), IFST_INPUT_ORDER, export.IFST_OUTPUTS, a.models)
+    write("mdcnet", mdc, mdcnet_inputs([64, 41], [30, 9], rng), MDC_INPUT_ORDER, export.MDC_OUTPUTS, a.models)
 
 
 if __name__ == "__main__":

@@ -2,7 +2,7 @@
 # End to end: samples -> IFST -> IFST-kept samples -> MDCNet -> ONNX export -> golden pairs.
 #
 #   train/run.sh                    # defaults below; env vars override
-#   TRAIN_FRAMES=100 VAL_FRAMES=20 IFST_EPOCHS=2 MDC_EPOCHS=2 train/run.sh   # a quick smoke run
+#   TRAIN_FRAMES=20 VAL_FRAMES=6 IFST_EPOCHS=1 MDC_EPOCHS=1 SAMPLES=/tmp/s CKPT=/tmp/s/ck MODELS=/tmp/s/m train/run.sh  # smoke run
 #
 # Seeds: train frames come from (split train, seed 1), val frames from (split val, seed 2).
 # The test split is never used here (export-samples refuses it): it is for evaluation.
@@ -12,10 +12,11 @@ cd "$(dirname "$0")/.."
 PY=${PY:-/root/.venvs/torch/bin/python}
 S=${SAMPLES:-out/samples}
 CK=${CKPT:-train/checkpoints}
-TRAIN_FRAMES=${TRAIN_FRAMES:-400}
+MODELS=${MODELS:-models}
+TRAIN_FRAMES=${TRAIN_FRAMES:-300}
 VAL_FRAMES=${VAL_FRAMES:-60}
-IFST_EPOCHS=${IFST_EPOCHS:-8}
-MDC_EPOCHS=${MDC_EPOCHS:-10}
+IFST_EPOCHS=${IFST_EPOCHS:-6}
+MDC_EPOCHS=${MDC_EPOCHS:-6}
 JOBS=${JOBS:-0}
 BIN=target/release/wysiwyd
 
@@ -48,7 +49,7 @@ cut "$S/synth_train" "$S/train"
 cut "$S/synth_val" "$S/val"
 
 stamp "IFST (eq. 10)"
-$PY train/train.py --stage ifst --train "$S/train" --val "$S/val" --ckpt "$CK" --epochs "$IFST_EPOCHS" --lr 3e-3
+$PY train/train.py --stage ifst --train "$S/train" --val "$S/val" --ckpt "$CK" --epochs "$IFST_EPOCHS" --lr 3e-3 --max-cost 8192 --max-b 128
 
 stamp "export IFST, then re-cut the MDCNet items from IFST-kept points (paper V-A)"
 $PY train/export.py --weights-ifst "$CK/ifst.pt" --out "$S/models" > /dev/null
@@ -57,14 +58,14 @@ cut "$S/synth_val" "$S/val_ifst" --ifst "$S/models/ifst.onnx"
 grep -h "mIoU" "$S/train_ifst.log" "$S/val_ifst.log" || true
 
 stamp "MDCNet (eq. 11)"
-$PY train/train.py --stage mdcnet --train "$S/train_ifst" --val "$S/val_ifst" --ckpt "$CK" --epochs "$MDC_EPOCHS" --lr 3e-3
+$PY train/train.py --stage mdcnet --train "$S/train_ifst" --val "$S/val_ifst" --ckpt "$CK" --epochs "$MDC_EPOCHS" --lr 3e-3 --max-cost 4096 --max-b 64
 
-stamp "export both models to models/ and regenerate the golden pairs"
-$PY train/export.py --weights-ifst "$CK/ifst.pt" --weights-mdcnet "$CK/mdcnet.pt" --out models
-$PY train/make_golden.py --weights-ifst "$CK/ifst.pt" --weights-mdcnet "$CK/mdcnet.pt"
+stamp "export both models to $MODELS/ and regenerate the golden pairs"
+$PY train/export.py --weights-ifst "$CK/ifst.pt" --weights-mdcnet "$CK/mdcnet.pt" --out "$MODELS"
+$PY train/make_golden.py --weights-ifst "$CK/ifst.pt" --weights-mdcnet "$CK/mdcnet.pt" --models "$MODELS"
 
 stamp "reference-frame sizes and latency (ORT, intra-op threads 2)"
 $BIN export-samples --reference --out "$S/reference" > "$S/reference.log" 2>&1
 head -n 14 "$S/reference.log"
-$PY train/bench_ref.py --samples "$S/reference" --models models --reps 20
+$PY train/bench_ref.py --samples "$S/reference" --models "$MODELS" --reps 20
 stamp "done"

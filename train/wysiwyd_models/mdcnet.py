@@ -53,7 +53,7 @@ class MDCNetConfig:
     gnn_layers: int | list[int] = field(default_factory=lambda: [4, 2, 2])
     # per stage: run eq. 8's KDE-guided attention inside the chunks (the costliest
     # part of the aggregation after the intra-cluster layers)
-    kde_att: list[bool] = field(default_factory=lambda: [True, True, True])
+    kde_att: list[bool] = field(default_factory=lambda: [True, False, False])
     rel_dir: bool = True  # feed (du, dv) beside the distance into the distance MLP
     # what the depth head of stages 1, 2 adds its residual to: "nearest" = the
     # vertex's nearest kept lidar depth (as stage 0; the up-sampled coarser depth
