@@ -4,6 +4,7 @@
 use crate::client::SourceArgs;
 use crate::frame::Method;
 use crate::proto::{self, densifier_client::DensifierClient};
+use crate::transport::encode::{method_to_proto, timings_from_proto};
 use clap::Args;
 use std::time::{Duration, Instant};
 
@@ -35,14 +36,6 @@ pub struct SendArgs {
     /// Wait up to this many seconds for the service to become reachable.
     #[arg(long, env = "WYSIWYD_CONNECT_TIMEOUT_S", default_value_t = 60.0)]
     pub connect_timeout_s: f64,
-}
-
-fn method_to_proto(m: Method) -> proto::Method {
-    match m {
-        Method::Wysiwyd => proto::Method::Wysiwyd,
-        Method::Nearest => proto::Method::Nearest,
-        Method::IpBasic => proto::Method::Ipbasic,
-    }
 }
 
 async fn connect(url: &str, timeout: Duration) -> anyhow::Result<DensifierClient<tonic::transport::Channel>> {
@@ -158,20 +151,4 @@ fn print_response(r: &proto::DensifyResponse) {
         }
     }
     println!("{total} virtual points in all");
-}
-
-fn timings_from_proto(t: proto::StageTimings) -> crate::frame::StageTimings {
-    crate::frame::StageTimings {
-        decode_us: t.decode_us,
-        frustum_us: t.frustum_us,
-        split_us: t.split_us,
-        ifst_queue_us: t.ifst_queue_us,
-        ifst_compute_us: t.ifst_compute_us,
-        mesh_us: t.mesh_us,
-        mdcnet_queue_us: t.mdcnet_queue_us,
-        mdcnet_compute_us: t.mdcnet_compute_us,
-        unproject_us: t.unproject_us,
-        encode_us: t.encode_us,
-        total_us: t.total_us,
-    }
 }

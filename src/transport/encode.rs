@@ -61,6 +61,23 @@ pub fn timings_to_proto(t: &StageTimings) -> proto::StageTimings {
     }
 }
 
+/// The inverse of [`timings_to_proto`], for clients reading a response.
+pub fn timings_from_proto(t: proto::StageTimings) -> StageTimings {
+    StageTimings {
+        decode_us: t.decode_us,
+        frustum_us: t.frustum_us,
+        split_us: t.split_us,
+        ifst_queue_us: t.ifst_queue_us,
+        ifst_compute_us: t.ifst_compute_us,
+        mesh_us: t.mesh_us,
+        mdcnet_queue_us: t.mdcnet_queue_us,
+        mdcnet_compute_us: t.mdcnet_compute_us,
+        unproject_us: t.unproject_us,
+        encode_us: t.encode_us,
+        total_us: t.total_us,
+    }
+}
+
 fn micros(from: Instant, to: Instant) -> u64 {
     u64::try_from(to.saturating_duration_since(from).as_micros()).unwrap_or(u64::MAX)
 }
