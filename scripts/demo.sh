@@ -9,7 +9,7 @@ once=false
 
 scripts/setup-ort.sh
 cargo build --release --locked --bin wysiwyd
-bin=target/release/wysiwyd
+bin="${CARGO_TARGET_DIR:-target}/release/wysiwyd"
 grpc=${WYSIWYD_GRPC_ADDR:-127.0.0.1:50051}
 http=${WYSIWYD_HTTP_ADDR:-127.0.0.1:8080}
 
