@@ -12,6 +12,27 @@ use parry3d::na::{Matrix3, Matrix3x4, Matrix4, Vector3, Vector4};
 /// Points closer than this to the camera plane are never projected.
 pub const MIN_DEPTH_M: f64 = 0.1;
 
+/// A real KITTI calibration (drive 2011_09_26, the devkit's frame 000001):
+/// the synthetic camera uses it, and tests build their frames on it.
+pub const KITTI_P2: [f64; 12] =
+    [721.5377, 0.0, 609.5593, 44.85728, 0.0, 721.5377, 172.854, 0.2163791, 0.0, 0.0, 1.0, 0.002745884];
+pub const KITTI_R0_RECT: [f64; 9] =
+    [0.9999239, 0.00983776, -0.007445048, -0.009869795, 0.9999421, -0.004278459, 0.007402527, 0.004351614, 0.9999631];
+pub const KITTI_TR_VELO_TO_CAM: [f64; 12] = [
+    0.007533745,
+    -0.9999714,
+    -0.000616602,
+    -0.004069766,
+    0.01480249,
+    0.0007280733,
+    -0.9998902,
+    -0.07631618,
+    0.9998621,
+    0.00752379,
+    0.01480755,
+    -0.2717806,
+];
+
 #[derive(Clone, Debug, PartialEq)]
 pub struct Calibration {
     projection: Matrix3x4<f64>,
@@ -132,35 +153,8 @@ impl Error {
 mod tests {
     use super::*;
 
-    // KITTI frame 000001's calibration (numbers as in the public devkit files).
     fn kitti() -> Calibration {
-        let p2 = [721.5377, 0.0, 609.5593, 44.85728, 0.0, 721.5377, 172.854, 0.2163791, 0.0, 0.0, 1.0, 0.002745884];
-        let r0 = [
-            0.9999239,
-            0.00983776,
-            -0.007445048,
-            -0.009869795,
-            0.9999421,
-            -0.004278459,
-            0.007402527,
-            0.004351614,
-            0.9999631,
-        ];
-        let tr = [
-            0.007533745,
-            -0.9999714,
-            -0.000616602,
-            -0.004069766,
-            0.01480249,
-            0.0007280733,
-            -0.9998902,
-            -0.07631618,
-            0.9998621,
-            0.00752379,
-            0.01480755,
-            -0.2717806,
-        ];
-        match Calibration::kitti(&p2, &r0, &tr) {
+        match Calibration::kitti(&KITTI_P2, &KITTI_R0_RECT, &KITTI_TR_VELO_TO_CAM) {
             Ok(c) => c,
             Err(e) => panic!("{e}"),
         }

@@ -6,7 +6,7 @@
 
 use crate::contract::{IFST_BINS, KDE_BANDWIDTH_M, MDC_MAX_VERTICES};
 use crate::frame::Point;
-use crate::geometry::Calibration;
+use crate::geometry::{Calibration, KITTI_P2, KITTI_R0_RECT, KITTI_TR_VELO_TO_CAM};
 use crate::masks::Mask;
 use crate::methods::{grid::grid_vertices, ipbasic::ipbasic, nearest::nearest};
 use crate::pipeline::{frustum, ifst_input, mesh, split, unproject};
@@ -17,33 +17,7 @@ const W: u32 = 1242;
 const H: u32 = 375;
 
 fn kitti_calib() -> Calibration {
-    let p2 = [721.5377, 0.0, 609.5593, 44.85728, 0.0, 721.5377, 172.854, 0.2163791, 0.0, 0.0, 1.0, 0.002745884];
-    let r0 = [
-        0.9999239,
-        0.00983776,
-        -0.007445048,
-        -0.009869795,
-        0.9999421,
-        -0.004278459,
-        0.007402527,
-        0.004351614,
-        0.9999631,
-    ];
-    let tr = [
-        0.007533745,
-        -0.9999714,
-        -0.000616602,
-        -0.004069766,
-        0.01480249,
-        0.0007280733,
-        -0.9998902,
-        -0.07631618,
-        0.9998621,
-        0.00752379,
-        0.01480755,
-        -0.2717806,
-    ];
-    Calibration::kitti(&p2, &r0, &tr).unwrap()
+    Calibration::kitti(&KITTI_P2, &KITTI_R0_RECT, &KITTI_TR_VELO_TO_CAM).unwrap()
 }
 
 /// An ellipse inscribed in the box, like a segmentation mask.

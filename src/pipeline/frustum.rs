@@ -121,6 +121,7 @@ pub fn gather(points: &[Point], calib: &Calibration, image_w: u32, image_h: u32,
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::geometry::{KITTI_P2, KITTI_R0_RECT, KITTI_TR_VELO_TO_CAM};
 
     /// Camera looking down lidar +x: cam = (-y, -z, x); f = 100, c = (50, 40).
     fn calib() -> Calibration {
@@ -161,33 +162,7 @@ mod tests {
 
     #[test]
     fn matches_the_calibration_projection_on_kitti() {
-        let p2 = [721.5377, 0.0, 609.5593, 44.85728, 0.0, 721.5377, 172.854, 0.2163791, 0.0, 0.0, 1.0, 0.002745884];
-        let r0 = [
-            0.9999239,
-            0.00983776,
-            -0.007445048,
-            -0.009869795,
-            0.9999421,
-            -0.004278459,
-            0.007402527,
-            0.004351614,
-            0.9999631,
-        ];
-        let tr = [
-            0.007533745,
-            -0.9999714,
-            -0.000616602,
-            -0.004069766,
-            0.01480249,
-            0.0007280733,
-            -0.9998902,
-            -0.07631618,
-            0.9998621,
-            0.00752379,
-            0.01480755,
-            -0.2717806,
-        ];
-        let c = Calibration::kitti(&p2, &r0, &tr).unwrap();
+        let c = Calibration::kitti(&KITTI_P2, &KITTI_R0_RECT, &KITTI_TR_VELO_TO_CAM).unwrap();
         let points: Vec<Point> =
             (0..400).map(|i| [5.0 + (i % 20) as f32 * 2.0, (i / 20) as f32 - 10.0, -1.0, 0.0]).collect();
         let all = Mask { x0: 0, y0: 0, width: 1242, height: 375, bits: vec![true; 1242 * 375] };

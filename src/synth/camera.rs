@@ -15,24 +15,7 @@ pub const IMAGE_HEIGHT: u32 = 375;
 pub const MAX_CAMERA_RANGE_M: Real = 200.0;
 
 /// KITTI's raw matrices (drive 2011_09_26, as in the devkit's frame 000001).
-pub const KITTI_P2: [f64; 12] =
-    [721.5377, 0.0, 609.5593, 44.85728, 0.0, 721.5377, 172.854, 0.2163791, 0.0, 0.0, 1.0, 0.002745884];
-pub const KITTI_R0_RECT: [f64; 9] =
-    [0.9999239, 0.00983776, -0.007445048, -0.009869795, 0.9999421, -0.004278459, 0.007402527, 0.004351614, 0.9999631];
-pub const KITTI_TR_VELO_TO_CAM: [f64; 12] = [
-    0.007533745,
-    -0.9999714,
-    -0.000616602,
-    -0.004069766,
-    0.01480249,
-    0.0007280733,
-    -0.9998902,
-    -0.07631618,
-    0.9998621,
-    0.00752379,
-    0.01480755,
-    -0.2717806,
-];
+pub use crate::geometry::{KITTI_P2, KITTI_R0_RECT, KITTI_TR_VELO_TO_CAM};
 
 /// The camera: calibration and image size, and rays in the world frame.
 #[derive(Clone, Debug)]

@@ -23,24 +23,7 @@ pub const KITTI_ROOT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/dat
 pub const KITTI_IDS: [&str; 3] = ["000000", "000001", "000008"];
 
 /// KITTI frame 000001's calibration (the devkit's numbers).
-pub const P2: [f64; 12] =
-    [721.5377, 0.0, 609.5593, 44.85728, 0.0, 721.5377, 172.854, 0.2163791, 0.0, 0.0, 1.0, 0.002745884];
-pub const R0_RECT: [f64; 9] =
-    [0.9999239, 0.00983776, -0.007445048, -0.009869795, 0.9999421, -0.004278459, 0.007402527, 0.004351614, 0.9999631];
-pub const TR_VELO_TO_CAM: [f64; 12] = [
-    0.007533745,
-    -0.9999714,
-    -0.000616602,
-    -0.004069766,
-    0.01480249,
-    0.0007280733,
-    -0.9998902,
-    -0.07631618,
-    0.9998621,
-    0.00752379,
-    0.01480755,
-    -0.2717806,
-];
+pub use wysiwyd::geometry::{KITTI_P2 as P2, KITTI_R0_RECT as R0_RECT, KITTI_TR_VELO_TO_CAM as TR_VELO_TO_CAM};
 pub const IMAGE_W: u32 = 1242;
 pub const IMAGE_H: u32 = 375;
 
