@@ -40,21 +40,21 @@ gen train 1 "$TRAIN_FRAMES" "$S/synth_train"
 gen val 2 "$VAL_FRAMES" "$S/synth_val"
 
 stamp "samples with truth-kept points"
-cut() { # data out [extra args]
+cut_samples() { # data out [extra args]
   local data=$1 out=$2; shift 2
   $BIN export-samples --data "$data" --out "$out" "$@" > "$out.log" 2>&1 || { cat "$out.log"; exit 1; }
   tail -n 1 "$out.log"
 }
-cut "$S/synth_train" "$S/train"
-cut "$S/synth_val" "$S/val"
+cut_samples "$S/synth_train" "$S/train"
+cut_samples "$S/synth_val" "$S/val"
 
 stamp "IFST (eq. 10)"
 $PY train/train.py --stage ifst --train "$S/train" --val "$S/val" --ckpt "$CK" --epochs "$IFST_EPOCHS" --lr 3e-3 --max-cost 8192 --max-b 128
 
 stamp "export IFST, then re-cut the MDCNet items from IFST-kept points (paper V-A)"
 $PY train/export.py --weights-ifst "$CK/ifst.pt" --out "$S/models" > /dev/null
-cut "$S/synth_train" "$S/train_ifst" --ifst "$S/models/ifst.onnx"
-cut "$S/synth_val" "$S/val_ifst" --ifst "$S/models/ifst.onnx"
+cut_samples "$S/synth_train" "$S/train_ifst" --ifst "$S/models/ifst.onnx"
+cut_samples "$S/synth_val" "$S/val_ifst" --ifst "$S/models/ifst.onnx"
 grep -h "mIoU" "$S/train_ifst.log" "$S/val_ifst.log" || true
 
 stamp "MDCNet (eq. 11)"

@@ -152,8 +152,8 @@ def train_ifst(a, device) -> dict:
             break
     facts = {
         "loss": "eq. 10 BCE",
-        "train_samples": os.path.abspath(a.train),
-        "val_samples": os.path.abspath(a.val),
+        "train_samples": os.path.relpath(a.train),
+        "val_samples": os.path.relpath(a.val),
         "train_source": tr.index.get("source"),
         "val_source": va.index.get("source"),
         "train_items": tr.n_ifst,
@@ -299,8 +299,8 @@ def train_mdc(a, device) -> dict:
             break
     facts = {
         "loss": f"eq. 11: sum_k lambda_k MSE_k (lambda {list(LAMBDA_STAGE)}) + {OMEGA_EDGE} L_edge + {OMEGA_CON} L_con, lambda_m 1.0",
-        "train_samples": os.path.abspath(a.train),
-        "val_samples": os.path.abspath(a.val),
+        "train_samples": os.path.relpath(a.train),
+        "val_samples": os.path.relpath(a.val),
         "train_source": tr.index.get("source"),
         "val_source": va.index.get("source"),
         "kept_from": tr.index.get("kept_from"),
