@@ -9,9 +9,9 @@ mod common;
 use common::*;
 use futures::StreamExt;
 use prost::Message as _;
-use wysiwyd::geometry::kitti::points_to_bytes;
-use wysiwyd::proto;
-use wysiwyd::proto::densify_stream_response::Outcome;
+use wysiwyd_core::geometry::kitti::points_to_bytes;
+use wysiwyd_proto as proto;
+use wysiwyd_proto::densify_stream_response::Outcome;
 
 struct Case {
     name: &'static str,
@@ -49,7 +49,7 @@ fn rle_mut(r: &mut proto::DensifyRequest, i: usize) -> &mut proto::CocoRle {
 }
 
 fn cases() -> Vec<Case> {
-    let limits = wysiwyd::config::Limits::default();
+    let limits = wysiwyd_core::config::Limits::default();
     let case = |name, request, field, says| Case { name, request, field, json_field: None, says };
     let mut out = vec![
         case(

@@ -3,7 +3,7 @@
 
 use std::path::Path;
 use std::process::Command;
-use wysiwyd::synth::{write_dataset, Split, SynthConfig};
+use wysiwyd_data::synth::{write_dataset, Split, SynthConfig};
 mod common;
 use common::kitti_dir;
 

@@ -5,11 +5,11 @@
 use serde_json::Value;
 use std::path::Path;
 use std::process::Command;
-use wysiwyd::eval::score::{score_instance, FrameInput, InstanceInput};
-use wysiwyd::eval::{load_synth_frame, MaskChoice};
-use wysiwyd::frame::{InstanceResult, Method};
-use wysiwyd::pipeline::frustum;
-use wysiwyd::synth::{write_dataset, Split, SynthConfig};
+use wysiwyd_core::frame::{InstanceResult, Method};
+use wysiwyd_core::pipeline::frustum;
+use wysiwyd_data::eval::score::{score_instance, FrameInput, InstanceInput};
+use wysiwyd_data::eval::{load_synth_frame, MaskChoice};
+use wysiwyd_data::synth::{write_dataset, Split, SynthConfig};
 
 const KITTI_ROOT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/kitti/training");
 

@@ -4,8 +4,8 @@
 
 use std::path::Path;
 use std::process::Command;
-use wysiwyd::eval::load_synth_frame;
-use wysiwyd::synth::{write_dataset, Split, SynthConfig};
+use wysiwyd_data::eval::load_synth_frame;
+use wysiwyd_data::synth::{write_dataset, Split, SynthConfig};
 mod common;
 use common::kitti_dir;
 

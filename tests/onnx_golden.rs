@@ -9,8 +9,8 @@ use ndarray::{ArrayD, IxDyn};
 use serde::Deserialize;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
-use wysiwyd::contract::ModelKind;
-use wysiwyd::infer::{ModelSession, TensorData};
+use wysiwyd_core::contract::ModelKind;
+use wysiwyd_core::infer::{ModelSession, TensorData};
 
 #[derive(Deserialize)]
 struct Tolerance {

@@ -7,10 +7,10 @@
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Instant;
-use wysiwyd::config::BatchConfig;
-use wysiwyd::contract::{ModelKind, IFST_BUCKETS, IFST_MAX_POINTS, MDC_BUCKETS, MDC_MAX_VERTICES};
-use wysiwyd::error::Error;
-use wysiwyd::infer::{start, warm_up_ifst, warm_up_mdcnet, BatchModel, IfstModel, MdcnetModel, ModelSession};
+use wysiwyd_core::config::BatchConfig;
+use wysiwyd_core::contract::{ModelKind, IFST_BUCKETS, IFST_MAX_POINTS, MDC_BUCKETS, MDC_MAX_VERTICES};
+use wysiwyd_core::error::Error;
+use wysiwyd_core::infer::{start, warm_up_ifst, warm_up_mdcnet, BatchModel, IfstModel, MdcnetModel, ModelSession};
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -109,7 +109,7 @@ fn bundled_models_run_padded_batches() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn batchers_over_real_sessions() {
-    let ifst = start::<IfstModel>(&root().join("models/ifst.onnx"), &BatchConfig::ifst_default()).await.unwrap();
+    let ifst = start::<IfstModel>(&root().join("models/ifst.onnx"), &BatchConfig::default()).await.unwrap();
     assert_eq!(ifst.meta.kind, ModelKind::Ifst);
     assert_eq!(ifst.meta.warm_up.len(), 2 * IFST_BUCKETS.len());
     let ifst = Arc::new(ifst.batcher);
@@ -127,10 +127,10 @@ async fn batchers_over_real_sessions() {
         println!("ifst n {n}: batch {} queue {:?} compute {:?}", done.batch_size, done.queue, done.compute);
     }
     let err = ifst.submit(Arc::new(IfstModel::dummy_item(IFST_MAX_POINTS + 1)), None).await.unwrap_err();
-    assert_eq!(err.kind, wysiwyd::error::ErrorKind::InvalidArgument);
+    assert_eq!(err.kind, wysiwyd_core::error::ErrorKind::InvalidArgument);
     ifst.shutdown().await;
 
-    let mdc = start::<MdcnetModel>(&root().join("models/mdcnet.onnx"), &BatchConfig::mdcnet_default()).await.unwrap();
+    let mdc = start::<MdcnetModel>(&root().join("models/mdcnet.onnx"), &BatchConfig::default()).await.unwrap();
     let mdc = Arc::new(mdc.batcher);
     let subs: Vec<_> = [(10usize, 5usize), (64, 512), (200, 100), (MDC_MAX_VERTICES, 512)]
         .into_iter()
@@ -147,7 +147,7 @@ async fn batchers_over_real_sessions() {
         println!("mdcnet v2 {v}: batch {} queue {:?} compute {:?}", done.batch_size, done.queue, done.compute);
     }
     let err = mdc.submit(Arc::new(MdcnetModel::dummy_item(MDC_MAX_VERTICES + 1, 8)), None).await.unwrap_err();
-    assert_eq!(err.kind, wysiwyd::error::ErrorKind::InvalidArgument);
+    assert_eq!(err.kind, wysiwyd_core::error::ErrorKind::InvalidArgument);
     assert!(err.message.contains("largest bucket (256)"), "{err}");
     mdc.shutdown().await;
 }

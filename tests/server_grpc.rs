@@ -13,8 +13,8 @@ use tonic_reflection::pb::v1::server_reflection_client::ServerReflectionClient;
 use tonic_reflection::pb::v1::server_reflection_request::MessageRequest;
 use tonic_reflection::pb::v1::server_reflection_response::MessageResponse;
 use tonic_reflection::pb::v1::ServerReflectionRequest;
-use wysiwyd::proto;
-use wysiwyd::proto::densify_stream_response::Outcome;
+use wysiwyd_proto as proto;
+use wysiwyd_proto::densify_stream_response::Outcome;
 
 const SERVICE: &str = "wysiwyd.v1.Densifier";
 

@@ -8,13 +8,13 @@ use prost::Message as _;
 use reqwest::StatusCode;
 use serde_json::Value;
 use std::collections::HashMap;
-use wysiwyd::proto;
+use wysiwyd_proto as proto;
 
 fn client() -> reqwest::Client {
     reqwest::Client::builder().build().unwrap()
 }
 
-async fn post_json(servers: &wysiwyd::transport::Servers, body: &Value) -> reqwest::Response {
+async fn post_json(servers: &wysiwyd_server::Servers, body: &Value) -> reqwest::Response {
     client()
         .post(http_url(servers, "/v1/densify"))
         .header("content-type", "application/json")
@@ -24,7 +24,7 @@ async fn post_json(servers: &wysiwyd::transport::Servers, body: &Value) -> reqwe
         .unwrap()
 }
 
-async fn post_proto(servers: &wysiwyd::transport::Servers, req: &proto::DensifyRequest) -> reqwest::Response {
+async fn post_proto(servers: &wysiwyd_server::Servers, req: &proto::DensifyRequest) -> reqwest::Response {
     client()
         .post(http_url(servers, "/v1/densify"))
         .header("content-type", "application/x-protobuf")
@@ -73,7 +73,7 @@ async fn info_reports_the_contract() {
     let resp = client().get(http_url(&servers, "/v1/info")).send().await.unwrap();
     assert_eq!(resp.status(), StatusCode::OK);
     let v: Value = resp.json().await.unwrap();
-    assert_eq!(v["contract"], wysiwyd::contract::CONTRACT);
+    assert_eq!(v["contract"], wysiwyd_core::contract::CONTRACT);
     assert!(v["models"].is_array() && v["methods"].is_array(), "{v}");
     assert!(v["default_method"].is_string(), "{v}");
 }
@@ -95,7 +95,7 @@ fn samples(text: &str) -> Vec<(String, f64)> {
         .collect()
 }
 
-async fn scrape(servers: &wysiwyd::transport::Servers) -> String {
+async fn scrape(servers: &wysiwyd_server::Servers) -> String {
     let resp = client().get(http_url(servers, "/metrics")).send().await.unwrap();
     assert_eq!(resp.status(), StatusCode::OK);
     assert!(resp.headers()["content-type"].to_str().unwrap().starts_with("text/plain"));
@@ -209,7 +209,7 @@ async fn unsupported_content_type_is_415() {
 #[tokio::test]
 async fn body_above_the_limit_is_413() {
     let (core, servers) = start_servers().await;
-    let limit = wysiwyd::transport::server::max_request_bytes(core.limits());
+    let limit = wysiwyd_server::server::max_request_bytes(core.limits());
     let resp = client()
         .post(http_url(&servers, "/v1/densify"))
         .header("content-type", "application/x-protobuf")

@@ -3,9 +3,11 @@
 //! agree on the objects.
 
 use std::path::Path;
-use wysiwyd::geometry::kitti::{points_from_bytes, read_labels, KittiCalib};
-use wysiwyd::masks::coco::read_coco;
-use wysiwyd::synth::{generate_frame, reference_frame, write_dataset, write_reference, Split, SynthConfig, SynthFrame};
+use wysiwyd_core::geometry::kitti::{points_from_bytes, read_labels, KittiCalib};
+use wysiwyd_core::sources::coco::read_coco;
+use wysiwyd_data::synth::{
+    generate_frame, reference_frame, write_dataset, write_reference, Split, SynthConfig, SynthFrame,
+};
 
 fn summary(f: &SynthFrame) -> String {
     let mut s =
@@ -83,7 +85,7 @@ fn lidar_depth_agrees_with_dense_depth_on_objects() {
 
 #[test]
 fn thread_count_does_not_change_the_frame() {
-    use wysiwyd::synth::{generate_frame_with, FrameOptions};
+    use wysiwyd_data::synth::{generate_frame_with, FrameOptions};
     let one = generate_frame_with(3, 1, Split::Train, &FrameOptions { image: false, threads: 1 });
     let four = generate_frame_with(3, 1, Split::Train, &FrameOptions { image: false, threads: 4 });
     assert_eq!(one.points, four.points);
@@ -217,7 +219,10 @@ fn dump() {
 #[ignore = "writes to $WYSIWYD_SYNTH_DUMP for inspection"]
 fn dump_overlay() {
     let Ok(dir) = std::env::var("WYSIWYD_SYNTH_DUMP") else { return };
-    let f = wysiwyd::synth::reference::reference_frame_with(&wysiwyd::synth::FrameOptions { image: true, threads: 0 });
+    let f = wysiwyd_data::synth::reference::reference_frame_with(&wysiwyd_data::synth::FrameOptions {
+        image: true,
+        threads: 0,
+    });
     let (w, h) = (f.image_w, f.image_h);
     let mut img = image::RgbImage::from_raw(w, h, f.image.clone().unwrap()).unwrap();
     for p in img.pixels_mut() {
@@ -259,7 +264,7 @@ fn thread_cpu() -> std::time::Duration {
 fn stage_timings() {
     use rand::SeedableRng;
     use std::time::Instant;
-    use wysiwyd::synth::{camera, lidar, reference};
+    use wysiwyd_data::synth::{camera, lidar, reference};
     let t = Instant::now();
     let layout = reference::reference_layout();
     let t_layout = t.elapsed();
@@ -273,9 +278,13 @@ fn stage_timings() {
     let cam = camera::Camera::kitti().unwrap();
     let mut hits = camera::PixelHits::new(cam.width, cam.height);
     let t = Instant::now();
-    hits.cast_box(&scene, &cam, &wysiwyd::masks::PixelBox { x_min: 0, y_min: 0, x_max: cam.width, y_max: cam.height });
+    hits.cast_box(
+        &scene,
+        &cam,
+        &wysiwyd_core::masks::PixelBox { x_min: 0, y_min: 0, x_max: cam.width, y_max: cam.height },
+    );
     let t_image = t.elapsed();
-    let opts1 = wysiwyd::synth::FrameOptions { image: false, threads: 1 };
+    let opts1 = wysiwyd_data::synth::FrameOptions { image: false, threads: 1 };
     let (mut t_frame, mut c_frame, mut t_all) =
         (std::time::Duration::MAX, std::time::Duration::MAX, std::time::Duration::MAX);
     let mut f = reference_frame();
@@ -293,7 +302,7 @@ fn stage_timings() {
         "layout {t_layout:.2?}, build {t_build:.2?} ({} parts), lidar {t_scan:.2?} ({} points), full image cast {t_image:.2?}, whole frame on 1 thread {t_frame:.2?} wall, {c_frame:.2?} cpu; on {} threads {t_all:.2?} wall ({} instances) (best of 3)",
         scene.parts.len(),
         s.points.len(),
-        wysiwyd::synth::par::default_threads(),
+        wysiwyd_data::synth::par::default_threads(),
         f.instances.len()
     );
 }
@@ -303,7 +312,7 @@ fn stage_timings() {
 /// ground hits carry the ground's normal.
 #[test]
 fn no_ray_below_the_horizon_escapes() {
-    use wysiwyd::synth::{camera, layout, scene::Owner, seeds};
+    use wysiwyd_data::synth::{camera, layout, scene::Owner, seeds};
     let cam = camera::Camera::kitti().unwrap();
     for index in 0..3 {
         let fs = seeds::frame_seed(Split::Val, 1, index);

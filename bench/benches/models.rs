@@ -6,9 +6,9 @@
 //! `wysiwyd-bench --model-only --batch-sizes 1,2,4,8,16`.
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use wysiwyd::config::CoreConfig;
-use wysiwyd::infer::{ContractModel, IfstModel, MdcnetModel};
 use wysiwyd_bench::models::{batch_of, bucket_group};
+use wysiwyd_core::config::CoreConfig;
+use wysiwyd_core::infer::{ContractModel, IfstModel, MdcnetModel};
 
 fn one_batch<M: ContractModel>(c: &mut Criterion, config: &CoreConfig, threads: usize, cost: usize, items: &[M::Item])
 where

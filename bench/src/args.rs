@@ -8,7 +8,7 @@ use clap::Parser;
 use std::path::PathBuf;
 use wysiwyd::cli::core_args::CoreArgs;
 use wysiwyd::client::SourceArgs;
-use wysiwyd::synth::Split;
+use wysiwyd_data::synth::Split;
 
 /// Load generator for the wysiwyd service: latency, throughput, errors and
 /// the server's stage breakdown per load level, and the service overhead
@@ -62,9 +62,9 @@ pub struct BenchArgs {
     #[arg(long, env = "WYSIWYD_BENCH_DEADLINE_MS", default_value_t = 0)]
     pub deadline_ms: u32,
 
-    /// `options.pixel_stride` of every request: 0 = the vertex lattice, k = every k-th mask pixel.
-    #[arg(long, env = "WYSIWYD_BENCH_PIXEL_STRIDE", default_value_t = 0)]
-    pub pixel_stride: u32,
+    /// `options.pixel_stride` of every request.
+    #[command(flatten)]
+    pub stride: wysiwyd::cli::output_args::PixelStride,
 
     /// Closed loop: requests in flight, one level per value (default 1).
     #[arg(long, env = "WYSIWYD_BENCH_CONCURRENCY", value_delimiter = ',', conflicts_with = "rate")]

@@ -11,7 +11,11 @@ use tokio::sync::mpsc;
 use tokio::time::Instant;
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::transport::Channel;
-use wysiwyd::proto::{self, densifier_client::DensifierClient, densify_stream_response::Outcome as StreamOutcome};
+use wysiwyd_core::frame::StageTimings;
+use wysiwyd_proto::{
+    self as proto, densifier_client::DensifierClient, densify_stream_response::Outcome as StreamOutcome,
+};
+use wysiwyd_server::proto_map::timings_to_proto;
 
 /// What one request came to.
 #[derive(Clone, Debug, PartialEq)]
@@ -44,7 +48,7 @@ pub struct Payloads {
 impl Payloads {
     pub fn new(requests: Vec<proto::DensifyRequest>) -> Arc<Payloads> {
         let protobuf = requests.iter().map(|r| bytes::Bytes::from(r.encode_to_vec())).collect();
-        let json = requests.iter().map(|r| bytes::Bytes::from(wysiwyd::transport::json::request_to_json(r))).collect();
+        let json = requests.iter().map(|r| bytes::Bytes::from(wysiwyd_server::json::request_to_json(r))).collect();
         Arc::new(Payloads { requests, protobuf, json })
     }
 
@@ -116,9 +120,9 @@ impl Conn {
             Conn::Stream(s) => s.send(request.clone()).await,
             Conn::Http { client, url, json } => {
                 let (body, kind) = if *json {
-                    (payloads.json.get(index), wysiwyd::transport::http::JSON)
+                    (payloads.json.get(index), wysiwyd_server::http::JSON)
                 } else {
-                    (payloads.protobuf.get(index), wysiwyd::transport::http::PROTOBUF)
+                    (payloads.protobuf.get(index), wysiwyd_server::http::PROTOBUF)
                 };
                 let body = body.cloned().unwrap_or_default();
                 http_send(client, url, body, kind, *json).await
@@ -196,21 +200,9 @@ pub fn json_outcome(body: &[u8]) -> Outcome {
     let Ok(v) = serde_json::from_slice::<serde_json::Value>(body) else {
         return Outcome::Err("BAD_RESPONSE".into());
     };
-    let t = &v["timings"];
-    let f = |name: &str| t[name].as_u64().unwrap_or(0);
-    let timings = proto::StageTimings {
-        decode_us: f("decode_us"),
-        frustum_us: f("frustum_us"),
-        split_us: f("split_us"),
-        ifst_queue_us: f("ifst_queue_us"),
-        ifst_compute_us: f("ifst_compute_us"),
-        mesh_us: f("mesh_us"),
-        mdcnet_queue_us: f("mdcnet_queue_us"),
-        mdcnet_compute_us: f("mdcnet_compute_us"),
-        unproject_us: f("unproject_us"),
-        encode_us: f("encode_us"),
-        total_us: f("total_us"),
-    };
+    // The JSON `timings` object is the core's `StageTimings`, field for field.
+    let timings =
+        serde_json::from_value::<StageTimings>(v["timings"].clone()).map(|t| timings_to_proto(&t)).unwrap_or_default();
     let instances = v["instances"].as_array().map_or(0, |a| a.len() as u32);
     Outcome::Ok { instances, timings }
 }

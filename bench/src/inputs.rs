@@ -5,14 +5,16 @@
 
 use crate::args::BenchArgs;
 use wysiwyd::client::{from_synth, SourceFrame};
-use wysiwyd::frame::Method;
-use wysiwyd::proto;
-use wysiwyd::transport::encode::method_to_proto;
+use wysiwyd_core::frame::Method;
+use wysiwyd_proto as proto;
+use wysiwyd_server::proto_map::method_to_proto;
 
 pub fn load(args: &BenchArgs) -> anyhow::Result<Vec<SourceFrame>> {
     match args.synthetic {
         Some(0) => anyhow::bail!("--synthetic 0: give at least one frame"),
-        Some(n) => Ok((0..n).map(|i| from_synth(wysiwyd::synth::generate_frame(args.seed, i, args.split))).collect()),
+        Some(n) => {
+            Ok((0..n).map(|i| from_synth(wysiwyd_data::synth::generate_frame(args.seed, i, args.split))).collect())
+        }
         None => Ok(vec![args.source.load()?]),
     }
 }
@@ -35,7 +37,7 @@ pub fn requests(frames: &[SourceFrame], method: Method, args: &BenchArgs) -> Vec
     let options = proto::Options {
         method: method_to_proto(method) as i32,
         deadline_ms: args.deadline_ms,
-        pixel_stride: args.pixel_stride,
+        pixel_stride: args.stride.pixel_stride,
         ..proto::Options::default()
     };
     frames.iter().map(|f| f.to_request(options)).collect()
@@ -46,13 +48,13 @@ pub fn requests(frames: &[SourceFrame], method: Method, args: &BenchArgs) -> Vec
 /// models on exactly the service's inputs.
 pub fn stage_inputs(
     frame: &SourceFrame,
-    config: wysiwyd::config::CoreConfig,
-) -> anyhow::Result<wysiwyd::pipeline::StageInputs> {
+    config: wysiwyd_core::config::CoreConfig,
+) -> anyhow::Result<crate::capture::StageInputs> {
     let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
     runtime.block_on(async {
-        let core = wysiwyd::pipeline::Core::start(config).await.map_err(|e| anyhow::anyhow!("{e}"))?;
-        let f = frame.to_frame(wysiwyd::frame::Options::default()).map_err(|e| anyhow::anyhow!("{e}"))?;
-        let inputs = core.model_inputs(f).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+        let core = wysiwyd_core::Core::start(config).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+        let f = frame.to_frame(wysiwyd_core::frame::Options::default()).map_err(|e| anyhow::anyhow!("{e}"))?;
+        let inputs = crate::capture::capture(&core, &f).await.map_err(|e| anyhow::anyhow!("{e}"))?;
         core.shutdown().await;
         Ok(inputs)
     })

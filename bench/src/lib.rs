@@ -9,6 +9,7 @@
 #![forbid(unsafe_code)]
 
 pub mod args;
+pub mod capture;
 pub mod conn;
 pub mod inputs;
 pub mod load;
@@ -28,7 +29,7 @@ use std::sync::Arc;
 use std::time::Duration;
 use target::{Endpoint, GrpcMode, Target};
 use window::{Plan, WindowSize};
-use wysiwyd::pipeline::Core;
+use wysiwyd_core::Core;
 
 fn plan(args: &BenchArgs) -> anyhow::Result<Plan> {
     if !(args.duration.is_finite() && args.duration > 0.0) {
@@ -117,8 +118,8 @@ pub async fn run(args: BenchArgs) -> anyhow::Result<Report> {
         };
         let mut inputs = Vec::new();
         for f in &frames {
-            let frame = f.to_frame(wysiwyd::frame::Options::default()).map_err(|e| anyhow::anyhow!("{e}"))?;
-            inputs.push(core.model_inputs(frame).await.map_err(|e| anyhow::anyhow!("{e}"))?);
+            let frame = f.to_frame(wysiwyd_core::frame::Options::default()).map_err(|e| anyhow::anyhow!("{e}"))?;
+            inputs.push(capture::capture(core, &frame).await.map_err(|e| anyhow::anyhow!("{e}"))?);
         }
         if args.model_only || args.overhead {
             let m = models::model_only(core, &inputs, args.model_repeats).await?;

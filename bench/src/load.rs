@@ -25,8 +25,8 @@ use tokio::sync::{mpsc, Semaphore};
 use tokio::task::JoinSet;
 use tokio::time::Instant;
 use tonic::transport::Channel;
-use wysiwyd::proto::densifier_client::DensifierClient;
-use wysiwyd::proto::DensifyRequest;
+use wysiwyd_proto::densifier_client::DensifierClient;
+use wysiwyd_proto::DensifyRequest;
 
 /// What every level of one endpoint shares.
 pub struct Driver {

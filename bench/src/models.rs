@@ -1,18 +1,19 @@
 //! The models without the service: the same frames' IFST and MDCNet items
 //! (built once, up front, by the service's own preprocessing via
-//! `Core::model_inputs`) timed through the same batchers and sessions the
+//! `crate::capture`) timed through the same batchers and sessions the
 //! service uses, so "service overhead" compares like with like. And one
 //! batch of each model at fixed batch sizes, on real instances (the model
 //! card's per-batch-size table).
 
+use crate::capture::StageInputs;
 use futures::future::join_all;
 use serde::Serialize;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 use wysiwyd::client::percentile;
-use wysiwyd::config::CoreConfig;
-use wysiwyd::infer::{BatchModel, ContractModel, Done, IfstModel, MdcnetModel};
-use wysiwyd::pipeline::{Core, StageInputs};
+use wysiwyd_core::config::CoreConfig;
+use wysiwyd_core::infer::{BatchModel, ContractModel, Done, IfstModel, MdcnetModel};
+use wysiwyd_core::Core;
 
 /// Medians over every (pass, frame) of the model-only mode, ms per frame.
 #[derive(Clone, Debug, Serialize)]
@@ -191,7 +192,7 @@ mod tests {
         fn cost(item: &usize) -> usize {
             *item
         }
-        fn run(&mut self, items: &[usize], _: usize) -> wysiwyd::error::Result<Vec<()>> {
+        fn run(&mut self, items: &[usize], _: usize) -> wysiwyd_core::error::Result<Vec<()>> {
             Ok(vec![(); items.len()])
         }
     }

@@ -12,7 +12,7 @@ use std::io::Write as _;
 use std::path::Path;
 use wysiwyd::cli::report::median_stages;
 use wysiwyd::client::percentile;
-use wysiwyd::transport::encode::timings_from_proto;
+use wysiwyd_server::proto_map::timings_from_proto;
 
 /// Median per server stage, ms, in pipeline order (written as a JSON object
 /// whose keys keep that order).
@@ -330,7 +330,7 @@ mod tests {
     use crate::conn::Sample;
     use std::time::Duration;
     use tokio::time::Instant;
-    use wysiwyd::proto::StageTimings;
+    use wysiwyd_proto::StageTimings;
 
     #[test]
     fn a_level_counts_served_and_refused_frames() {

@@ -5,9 +5,9 @@
 use crate::target::{Scheme, Target};
 use std::net::SocketAddr;
 use std::sync::Arc;
-use wysiwyd::config::CoreConfig;
-use wysiwyd::pipeline::Core;
-use wysiwyd::transport::Servers;
+use wysiwyd_core::config::CoreConfig;
+use wysiwyd_core::Core;
+use wysiwyd_server::Servers;
 
 /// The running in-process service.
 pub struct Spawned {
@@ -49,7 +49,7 @@ pub async fn start(config: CoreConfig, targets: &[Target]) -> anyhow::Result<(Sp
     let http = bind_addr(targets, Scheme::Http)?;
     println!("starting the service in-process (models in {})", config.models_dir.display());
     let core = Arc::new(Core::start(config).await.map_err(|e| anyhow::anyhow!("{e}"))?);
-    let servers = wysiwyd::transport::start(core.clone(), grpc, http).await?;
+    let servers = wysiwyd_server::start(core.clone(), grpc, http).await?;
     let rewritten = targets
         .iter()
         .map(|t| Target {

@@ -2,10 +2,10 @@
 //! `densify`): models, limits and batching. Each flag can also be set by an
 //! environment variable, for containers.
 
-use crate::config::{BatchConfig, CoreConfig, Limits};
 use clap::Args;
 use std::path::PathBuf;
 use std::time::Duration;
+use wysiwyd_core::config::{BatchConfig, CoreConfig, Limits};
 
 #[derive(Args, Debug, Clone)]
 pub struct CoreArgs {
@@ -34,43 +34,43 @@ pub struct CoreArgs {
     pub max_mask_box_pixels: u64,
 
     /// IFST batcher: most padded points in one batch.
-    #[arg(long, env = "WYSIWYD_IFST_MAX_BATCH_COST", default_value_t = BatchConfig::ifst_default().max_batch_cost)]
+    #[arg(long, env = "WYSIWYD_IFST_MAX_BATCH_COST", default_value_t = BatchConfig::default().max_batch_cost)]
     pub ifst_max_batch_cost: usize,
 
     /// IFST batcher: longest wait (ms) of a batch's first instance for company.
-    #[arg(long, env = "WYSIWYD_IFST_MAX_DELAY_MS", default_value_t = 2.0)]
+    #[arg(long, env = "WYSIWYD_IFST_MAX_DELAY_MS", default_value_t = default_delay_ms())]
     pub ifst_max_delay_ms: f64,
 
     /// IFST batcher: waiting instances beyond which requests get RESOURCE_EXHAUSTED.
-    #[arg(long, env = "WYSIWYD_IFST_QUEUE", default_value_t = BatchConfig::ifst_default().queue_capacity)]
+    #[arg(long, env = "WYSIWYD_IFST_QUEUE", default_value_t = BatchConfig::default().queue_capacity)]
     pub ifst_queue: usize,
 
     /// IFST: session worker threads (one ONNX session each).
-    #[arg(long, env = "WYSIWYD_IFST_WORKERS", default_value_t = BatchConfig::ifst_default().workers)]
+    #[arg(long, env = "WYSIWYD_IFST_WORKERS", default_value_t = BatchConfig::default().workers)]
     pub ifst_workers: usize,
 
     /// IFST: ONNX Runtime intra-op threads per session.
-    #[arg(long, env = "WYSIWYD_IFST_THREADS", default_value_t = BatchConfig::ifst_default().intra_threads)]
+    #[arg(long, env = "WYSIWYD_IFST_THREADS", default_value_t = BatchConfig::default().intra_threads)]
     pub ifst_threads: usize,
 
     /// MDCNet batcher: most padded vertices in one batch.
-    #[arg(long, env = "WYSIWYD_MDCNET_MAX_BATCH_COST", default_value_t = BatchConfig::mdcnet_default().max_batch_cost)]
+    #[arg(long, env = "WYSIWYD_MDCNET_MAX_BATCH_COST", default_value_t = BatchConfig::default().max_batch_cost)]
     pub mdcnet_max_batch_cost: usize,
 
     /// MDCNet batcher: longest wait (ms) of a batch's first instance for company.
-    #[arg(long, env = "WYSIWYD_MDCNET_MAX_DELAY_MS", default_value_t = 2.0)]
+    #[arg(long, env = "WYSIWYD_MDCNET_MAX_DELAY_MS", default_value_t = default_delay_ms())]
     pub mdcnet_max_delay_ms: f64,
 
     /// MDCNet batcher: waiting instances beyond which requests get RESOURCE_EXHAUSTED.
-    #[arg(long, env = "WYSIWYD_MDCNET_QUEUE", default_value_t = BatchConfig::mdcnet_default().queue_capacity)]
+    #[arg(long, env = "WYSIWYD_MDCNET_QUEUE", default_value_t = BatchConfig::default().queue_capacity)]
     pub mdcnet_queue: usize,
 
     /// MDCNet: session worker threads (one ONNX session each).
-    #[arg(long, env = "WYSIWYD_MDCNET_WORKERS", default_value_t = BatchConfig::mdcnet_default().workers)]
+    #[arg(long, env = "WYSIWYD_MDCNET_WORKERS", default_value_t = BatchConfig::default().workers)]
     pub mdcnet_workers: usize,
 
     /// MDCNet: ONNX Runtime intra-op threads per session.
-    #[arg(long, env = "WYSIWYD_MDCNET_THREADS", default_value_t = BatchConfig::mdcnet_default().intra_threads)]
+    #[arg(long, env = "WYSIWYD_MDCNET_THREADS", default_value_t = BatchConfig::default().intra_threads)]
     pub mdcnet_threads: usize,
 
     /// Intensity written on virtual points.
@@ -80,6 +80,10 @@ pub struct CoreArgs {
     /// Instances with fewer IFST-kept points fall back to the `nearest` method.
     #[arg(long, env = "WYSIWYD_MIN_KEPT_POINTS", default_value_t = CoreConfig::default().min_kept_points)]
     pub min_kept_points: usize,
+}
+
+fn default_delay_ms() -> f64 {
+    BatchConfig::default().max_queue_delay.as_secs_f64() * 1000.0
 }
 
 fn millis(ms: f64) -> Duration {

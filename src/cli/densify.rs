@@ -4,9 +4,9 @@ use super::core_args::CoreArgs;
 use super::output_args::OutputArgs;
 use super::report::{print_instances, print_timings};
 use crate::client::SourceArgs;
-use crate::pipeline::{Core, RequestTiming};
 use clap::Args;
 use std::path::PathBuf;
+use wysiwyd_core::{Core, RequestTiming};
 
 #[derive(Args, Debug)]
 pub struct DensifyArgs {

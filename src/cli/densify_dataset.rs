@@ -13,14 +13,14 @@
 use super::core_args::CoreArgs;
 use super::output_args::OutputArgs;
 use crate::client::SourceArgs;
-use crate::eval::dataset::frame_ids;
-use crate::frame::Method;
-use crate::pipeline::{Core, RequestTiming};
 use anyhow::{bail, Context};
 use clap::Args;
 use futures::StreamExt;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
+use wysiwyd_core::frame::Method;
+use wysiwyd_core::{Core, RequestTiming};
+use wysiwyd_data::eval::dataset::frame_ids;
 
 #[derive(Args, Debug)]
 pub struct DensifyDatasetArgs {
@@ -111,7 +111,7 @@ async fn one_frame(core: &Core, args: &DensifyDatasetArgs, method: Method, dir: 
     }
     let source = source_for(args, &id);
     let options = args.output.options(method);
-    let loaded = tokio::task::spawn_blocking(move || -> anyhow::Result<crate::frame::Frame> {
+    let loaded = tokio::task::spawn_blocking(move || -> anyhow::Result<wysiwyd_core::frame::Frame> {
         let s = source.load()?;
         s.to_frame(options).map_err(|e| anyhow::anyhow!("{e}"))
     })

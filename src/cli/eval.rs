@@ -2,19 +2,21 @@
 //! with `--leave-out`, on frames without it (KITTI with box-derived masks).
 
 use super::core_args::CoreArgs;
-use crate::eval::dataset::frame_ids;
-use crate::eval::leave_out::{LeaveOutMetrics, MATCH_PX};
-use crate::eval::metrics::LEAK_M;
-use crate::eval::plot::{plot_by_distance, Series};
-use crate::eval::score::{DenseMetrics, BOX_MARGIN_M};
-use crate::eval::{band, groups, load_kitti_frame, load_synth_frame, EvalFrame, MaskChoice, Record, Report, Run};
-use crate::frame::Method;
-use crate::pipeline::Core;
 use anyhow::{bail, Context};
 use clap::{Args, ValueEnum};
 use serde::Serialize;
 use serde_json::json;
 use std::path::{Path, PathBuf};
+use wysiwyd_core::frame::Method;
+use wysiwyd_core::Core;
+use wysiwyd_data::eval::dataset::frame_ids;
+use wysiwyd_data::eval::leave_out::{LeaveOutMetrics, MATCH_PX};
+use wysiwyd_data::eval::metrics::LEAK_M;
+use wysiwyd_data::eval::plot::{plot_by_distance, Series};
+use wysiwyd_data::eval::score::{DenseMetrics, BOX_MARGIN_M};
+use wysiwyd_data::eval::{
+    band, groups, load_kitti_frame, load_synth_frame, EvalFrame, MaskChoice, Record, Report, Run,
+};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum MasksArg {
@@ -75,10 +77,8 @@ pub struct EvalArgs {
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
 
-    /// 0: score the methods' vertex lattice (at most 256 virtual points per instance). k >= 1:
-    /// fill every k-th mask pixel from it first (1 = every pixel), as `options.pixel_stride`.
-    #[arg(long, default_value_t = 0)]
-    pub pixel_stride: u32,
+    #[command(flatten)]
+    pub stride: super::output_args::PixelStride,
 
     #[command(flatten)]
     pub core: CoreArgs,
@@ -187,17 +187,19 @@ async fn dense_eval(
     }
     let mut runs: Vec<(MaskChoice, Run<_>)> = choices
         .iter()
-        .flat_map(|&c| methods.iter().map(move |&m| (c, Run::new(m, c.name()).with_pixel_stride(args.pixel_stride))))
+        .flat_map(|&c| {
+            methods.iter().map(move |&m| (c, Run::new(m, c.name()).with_pixel_stride(args.stride.pixel_stride)))
+        })
         .collect();
     for (i, id) in source.ids.iter().enumerate() {
         progress(i, source.ids.len(), id);
         let frame = source.load(id)?;
         for (choice, run) in &mut runs {
-            crate::eval::dense_frame(core, &frame, *choice, run).await?;
+            wysiwyd_data::eval::dense_frame(core, &frame, *choice, run).await?;
         }
     }
     let records: Vec<Record<DenseMetrics>> = runs.iter().map(|(_, r)| r.dense_record(served_by)).collect();
-    print!("{}", crate::eval::report::dense_tables(&records));
+    print!("{}", wysiwyd_data::eval::report::dense_tables(&records));
     let settings = json!({
         "frames": source.ids.len(),
         "leak_threshold_m": LEAK_M,
@@ -205,8 +207,8 @@ async fn dense_eval(
         "box_margin_m": BOX_MARGIN_M,
         "distance_bins": groups::DISTANCE_BINS,
         "distance_by": "label camera depth (z of the 3D box's bottom centre)",
-        "max_vertices_per_instance": crate::contract::MDC_MAX_VERTICES,
-        "pixel_stride": args.pixel_stride,
+        "max_vertices_per_instance": wysiwyd_core::contract::MDC_MAX_VERTICES,
+        "pixel_stride": args.stride.pixel_stride,
     });
     write_outputs(args, "dense", &source.root, settings, &records, |m: &DenseMetrics| m.depth.with_truth.mae_m)
 }
@@ -224,17 +226,19 @@ async fn leave_out_eval(
     let label = |c: MaskChoice| if source.kitti { "boxes" } else { c.name() };
     let mut runs: Vec<(MaskChoice, Run<_>)> = choices
         .iter()
-        .flat_map(|&c| methods.iter().map(move |&m| (c, Run::new(m, label(c)).with_pixel_stride(args.pixel_stride))))
+        .flat_map(|&c| {
+            methods.iter().map(move |&m| (c, Run::new(m, label(c)).with_pixel_stride(args.stride.pixel_stride)))
+        })
         .collect();
     for (i, id) in source.ids.iter().enumerate() {
         progress(i, source.ids.len(), id);
         let frame = source.load(id)?;
         for (choice, run) in &mut runs {
-            crate::eval::leave_out_frame(core, &frame, *choice, share, args.seed, run).await?;
+            wysiwyd_data::eval::leave_out_frame(core, &frame, *choice, share, args.seed, run).await?;
         }
     }
     let records: Vec<Record<LeaveOutMetrics>> = runs.iter().map(|(_, r)| r.leave_out_record(served_by)).collect();
-    print!("{}", crate::eval::report::leave_out_tables(&records));
+    print!("{}", wysiwyd_data::eval::report::leave_out_tables(&records));
     let settings = json!({
         "frames": source.ids,
         "leave_out": share,
@@ -244,8 +248,8 @@ async fn leave_out_eval(
         "hidden_from": "points inside the label's 3D box (no margin) whose pixel is in the mask",
         "distance_bins": groups::DISTANCE_BINS,
         // The vertex grid gets coarser as masks grow past this; coverage depends on it.
-        "max_vertices_per_instance": crate::contract::MDC_MAX_VERTICES,
-        "pixel_stride": args.pixel_stride,
+        "max_vertices_per_instance": wysiwyd_core::contract::MDC_MAX_VERTICES,
+        "pixel_stride": args.stride.pixel_stride,
     });
     write_outputs(args, "leave_out", &source.root, settings, &records, |m: &LeaveOutMetrics| m.mae_m)
 }

@@ -1,9 +1,9 @@
 //! `wysiwyd export-samples`: training samples cut with the service's own
-//! preprocessing (see `crate::samples`).
+//! preprocessing (see `wysiwyd_data::samples`).
 
-use crate::samples::{export, ExportConfig, Source};
-use crate::synth::Split;
 use std::path::PathBuf;
+use wysiwyd_data::samples::{export, ExportConfig, Source};
+use wysiwyd_data::synth::Split;
 
 /// Write IFST and MDCNet training samples (contract tensors + labels and
 /// depth targets) for every instance of every frame, cut on the noisy masks

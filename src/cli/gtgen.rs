@@ -1,18 +1,18 @@
 //! `wysiwyd gtgen`: dense visible-part depth truth for a KITTI folder (see
-//! [`crate::gtgen`]), optionally scored against exact synthetic truth.
+//! [`wysiwyd_data::gtgen`]), optionally scored against exact synthetic truth.
 
-use crate::eval::dataset::{frame_ids, load_synth_frame};
-use crate::eval::groups::{Grouped, DISTANCE_BINS};
-use crate::eval::report::{num, pct, table};
-use crate::gtgen::score::{score_frame, GtMetrics, GtTally, HIST_BIN_M};
-use crate::gtgen::write::{make_dirs, write_frame};
-use crate::gtgen::{build_pool, frame_truth, AlphaMode, GtgenConfig, MaskSource, Outcome};
-use crate::synth::par::par_map_blocks;
 use anyhow::{bail, Context};
 use clap::Args;
 use serde::Serialize;
 use serde_json::json;
 use std::path::PathBuf;
+use wysiwyd_data::eval::dataset::{frame_ids, load_synth_frame};
+use wysiwyd_data::eval::groups::{Grouped, DISTANCE_BINS};
+use wysiwyd_data::eval::report::{num, pct, table};
+use wysiwyd_data::gtgen::score::{score_frame, GtMetrics, GtTally, HIST_BIN_M};
+use wysiwyd_data::gtgen::write::{make_dirs, write_frame};
+use wysiwyd_data::gtgen::{build_pool, frame_truth, AlphaMode, GtgenConfig, MaskSource, Outcome};
+use wysiwyd_data::synth::par::par_map_blocks;
 
 /// Generate dense visible-part depth truth from 3D boxes, masks and lidar (paper III-B).
 ///
@@ -197,9 +197,9 @@ pub fn run(args: GtgenArgs) -> anyhow::Result<()> {
         "donor": cfg.donor,
         "alpha_scale": cfg.alpha_scale,
         "alpha_mode": cfg.alpha_mode,
-        "alpha": {"small_mask_pixels": crate::gtgen::hull::SMALL_MASK_PIXELS, "small": crate::gtgen::hull::ALPHA_SMALL, "large": crate::gtgen::hull::ALPHA_LARGE},
+        "alpha": {"small_mask_pixels": wysiwyd_data::gtgen::hull::SMALL_MASK_PIXELS, "small": wysiwyd_data::gtgen::hull::ALPHA_SMALL, "large": wysiwyd_data::gtgen::hull::ALPHA_LARGE},
         "pool_objects": pool.len(),
-        "heuristic": {"size_weight": crate::gtgen::donor::SIZE_WEIGHT, "coverage_weight": crate::gtgen::donor::COVERAGE_WEIGHT, "candidates": crate::gtgen::donor::CANDIDATES, "eps_max_points": crate::gtgen::donor::EPS_MAX_POINTS},
+        "heuristic": {"size_weight": wysiwyd_data::gtgen::donor::SIZE_WEIGHT, "coverage_weight": wysiwyd_data::gtgen::donor::COVERAGE_WEIGHT, "candidates": wysiwyd_data::gtgen::donor::CANDIDATES, "eps_max_points": wysiwyd_data::gtgen::donor::EPS_MAX_POINTS},
     });
     let manifest = json!({ "generator": "wysiwyd-gtgen/1", "frames": ids, "settings": settings, "counts": counts });
     let p = args.out.join("gtgen.json");

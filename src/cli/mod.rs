@@ -10,6 +10,7 @@ pub mod output_args;
 pub mod report;
 pub mod send;
 pub mod serve;
+pub mod synth;
 
 use clap::{Parser, Subcommand};
 
@@ -32,7 +33,7 @@ pub enum Command {
     /// Send a frame to a running service over gRPC and print the result.
     Send(send::SendArgs),
     /// Write synthetic KITTI-like frames with exact visible-part ground truth.
-    Synth(crate::synth::SynthArgs),
+    Synth(synth::SynthArgs),
     /// Score the pipeline against synthetic truth, or by leaving out lidar points on real frames.
     Eval(eval::EvalArgs),
     /// Write IFST/MDCNet training samples cut with the service's own preprocessing.
@@ -62,7 +63,7 @@ pub fn main() -> anyhow::Result<()> {
         Command::Densify(a) => runtime.block_on(densify::run(a)),
         Command::DensifyDataset(a) => runtime.block_on(densify_dataset::run(a)),
         Command::Send(a) => runtime.block_on(send::run(a)),
-        Command::Synth(a) => crate::synth::run_cli(a),
+        Command::Synth(a) => synth::run(a),
         Command::Eval(a) => runtime.block_on(eval::run(a)),
         Command::ExportSamples(a) => export_samples::run(a),
         Command::Gtgen(a) => gtgen::run(a),

@@ -1,28 +1,35 @@
 //! What `densify` and `densify-dataset` ask of the core and how they write
 //! it: one set of flags, so both tools name, default and honour them alike.
 
-use crate::frame::{Method, Options};
-use crate::geometry::kitti::{points5_to_bytes, points_to_bytes};
 use clap::Args;
+use wysiwyd_core::frame::{Method, Options};
+use wysiwyd_core::geometry::kitti::{points5_to_bytes, points_to_bytes};
 
 /// `--method` for every tool that takes one.
 pub fn parse_method(name: &str) -> anyhow::Result<Method> {
-    Method::parse(name).ok_or_else(|| anyhow::anyhow!("unknown --method {name:?}: use wysiwyd, nearest or ipbasic"))
+    Method::parse(name).ok_or_else(|| anyhow::anyhow!("unknown --method {name:?}: use {}", Method::choices()))
 }
 
 #[derive(Args, Clone, Debug)]
 pub struct OutputArgs {
     /// Method: wysiwyd (IFST + MDCNet), nearest or ipbasic.
-    #[arg(long, env = "WYSIWYD_METHOD", default_value = "wysiwyd")]
+    #[arg(long, env = "WYSIWYD_METHOD", default_value = Method::default().name())]
     pub method: String,
 
     /// Write a fifth channel, 0 for real and 1 for virtual points (as MVP does).
     #[arg(long, env = "WYSIWYD_FLAG_CHANNEL")]
     pub flag_channel: bool,
 
+    #[command(flatten)]
+    pub stride: PixelStride,
+}
+
+/// `--pixel-stride`, for every tool that sets `options.pixel_stride`.
+#[derive(Args, Clone, Copy, Debug, Default)]
+pub struct PixelStride {
     /// 0: virtual points at the vertex lattice (at most 256 per instance); k >= 1: one for every
     /// k-th mask pixel, depth filled in from the lattice (1 = every pixel).
-    #[arg(long, env = "WYSIWYD_PIXEL_STRIDE", default_value_t = 0)]
+    #[arg(long = "pixel-stride", env = "WYSIWYD_PIXEL_STRIDE", default_value_t = 0)]
     pub pixel_stride: u32,
 }
 
@@ -33,7 +40,13 @@ impl OutputArgs {
 
     /// The frame options: the merged cloud is what gets written.
     pub fn options(&self, method: Method) -> Options {
-        Options { method, deadline: None, return_merged: true, return_kept: false, pixel_stride: self.pixel_stride }
+        Options {
+            method,
+            deadline: None,
+            return_merged: true,
+            return_kept: false,
+            pixel_stride: self.stride.pixel_stride,
+        }
     }
 
     /// Floats per point in the written `.bin`.

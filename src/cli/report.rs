@@ -1,19 +1,19 @@
 //! Human-readable output shared by `densify` and `send`: per-instance lines
 //! and median stage timings over repeated runs.
 
-use crate::frame::{InstanceResult, StageTimings};
+use wysiwyd_core::frame::{InstanceResult, Stage, StageTimings};
 
 /// Median of each stage over `runs` (microseconds), in stage order.
 pub fn median_stages(runs: &[StageTimings]) -> Vec<(&'static str, u64)> {
-    let Some(first) = runs.first() else { return Vec::new() };
-    first
-        .stages()
+    if runs.is_empty() {
+        return Vec::new();
+    }
+    Stage::ALL
         .iter()
-        .enumerate()
-        .map(|(i, (name, _))| {
-            let mut v: Vec<u64> = runs.iter().filter_map(|t| t.stages().get(i).map(|s| s.1)).collect();
+        .map(|&stage| {
+            let mut v: Vec<u64> = runs.iter().map(|t| t.get(stage)).collect();
             v.sort_unstable();
-            (*name, v.get(v.len() / 2).copied().unwrap_or(0))
+            (stage.name(), v.get(v.len() / 2).copied().unwrap_or(0))
         })
         .collect()
 }

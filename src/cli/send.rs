@@ -2,10 +2,11 @@
 //! service and prints what came back (the README's demo uses it).
 
 use crate::client::{connect_grpc, percentile, SourceArgs};
-use crate::proto;
-use crate::transport::encode::{method_to_proto, timings_from_proto};
 use clap::Args;
 use std::time::{Duration, Instant};
+use wysiwyd_core::frame::Method;
+use wysiwyd_proto as proto;
+use wysiwyd_server::proto_map::{method_to_proto, timings_from_proto};
 
 #[derive(Args, Debug)]
 pub struct SendArgs {
@@ -17,7 +18,7 @@ pub struct SendArgs {
     pub source: SourceArgs,
 
     /// Method: wysiwyd (IFST + MDCNet), nearest or ipbasic.
-    #[arg(long, env = "WYSIWYD_METHOD", default_value = "wysiwyd")]
+    #[arg(long, env = "WYSIWYD_METHOD", default_value = Method::default().name())]
     pub method: String,
 
     /// Send the frame this many times (unary calls one after another, or one stream).

@@ -1,11 +1,11 @@
 //! `wysiwyd serve`: the gRPC + HTTP service on the given (default: bundled) models.
 
 use super::core_args::CoreArgs;
-use crate::pipeline::Core;
 use clap::Args;
 use std::net::SocketAddr;
 use std::sync::Arc;
 use std::time::Duration;
+use wysiwyd_core::Core;
 
 #[derive(Args, Debug)]
 pub struct ServeArgs {
@@ -28,11 +28,11 @@ pub struct ServeArgs {
 pub async fn run(args: ServeArgs) -> anyhow::Result<()> {
     let mut config = args.core.to_config();
     config.drain_timeout = Duration::from_secs_f64(args.drain_timeout_s.max(0.0));
-    let _ = crate::metrics::install();
+    let _ = wysiwyd_server::exporter::install();
     tracing::info!(models = %config.models_dir.display(), "loading models");
     let core = Arc::new(Core::start(config).await.map_err(|e| anyhow::anyhow!("{e}"))?);
     tracing::info!(grpc = %args.grpc_addr, http = %args.http_addr, "serving");
-    crate::transport::serve(core, args.grpc_addr, args.http_addr, shutdown_signal()).await
+    wysiwyd_server::serve(core, args.grpc_addr, args.http_addr, shutdown_signal()).await
 }
 
 /// Resolves on SIGTERM (Kubernetes) or ctrl-c.

@@ -2,21 +2,22 @@
 //! bench client: load a frame from KITTI files or the synthetic generator,
 //! and turn it into a core [`Frame`] or a wire [`proto::DensifyRequest`].
 
-use crate::error::Result;
-use crate::frame::{Frame, Instance, Options, Point};
-use crate::geometry::kitti::{points_to_bytes, KittiCalib, KittiFrame};
-use crate::masks::{coco, encode_compressed, from_boxes};
-use crate::proto;
 use anyhow::Context;
 use clap::Args;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
+use wysiwyd_core::error::Result;
+use wysiwyd_core::frame::{Frame, Instance, Options, Point};
+use wysiwyd_core::geometry::kitti::{points_to_bytes, KittiCalib, KittiFrame};
+use wysiwyd_core::masks::encode_compressed;
+use wysiwyd_core::sources::{coco, from_boxes};
+use wysiwyd_proto as proto;
 
 mod percentile;
 pub use percentile::percentile;
 
 /// Largest gRPC message a client sends or accepts (merged clouds of big frames).
-pub const MAX_GRPC_MESSAGE: usize = 256 << 20;
+pub const MAX_GRPC_MESSAGE: usize = wysiwyd_proto::MAX_MESSAGE_BYTES;
 
 /// Connects to the service's gRPC address, retrying every 250 ms for up to
 /// `timeout` (a service that is still loading its models refuses connections).
@@ -105,11 +106,11 @@ impl SourceArgs {
 
 /// The synthetic reference frame, with its segmenter-like (noisy) masks.
 pub fn reference() -> SourceFrame {
-    from_synth(crate::synth::reference_frame())
+    from_synth(wysiwyd_data::synth::reference_frame())
 }
 
 /// A synthetic frame as a client sees it: noisy masks, no ground truth.
-pub fn from_synth(f: crate::synth::SynthFrame) -> SourceFrame {
+pub fn from_synth(f: wysiwyd_data::synth::SynthFrame) -> SourceFrame {
     let instances = f
         .instances
         .iter()

@@ -10,20 +10,20 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 use tonic::transport::Channel;
-use wysiwyd::config::CoreConfig;
-use wysiwyd::geometry::kitti::{points_to_bytes, KittiFrame};
-use wysiwyd::geometry::Calibration;
-use wysiwyd::masks::{encode_compressed, encode_counts, Mask};
-use wysiwyd::pipeline::Core;
-use wysiwyd::proto;
-use wysiwyd::proto::densifier_client::DensifierClient;
-use wysiwyd::transport::Servers;
+use wysiwyd_core::config::CoreConfig;
+use wysiwyd_core::geometry::kitti::{points_to_bytes, KittiFrame};
+use wysiwyd_core::geometry::Calibration;
+use wysiwyd_core::masks::{encode_compressed, encode_counts, Mask};
+use wysiwyd_core::Core;
+use wysiwyd_proto as proto;
+use wysiwyd_proto::densifier_client::DensifierClient;
+use wysiwyd_server::Servers;
 
 pub const KITTI_ROOT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/kitti/training");
 pub const KITTI_IDS: [&str; 3] = ["000000", "000001", "000008"];
 
 /// KITTI frame 000001's calibration (the devkit's numbers).
-pub use wysiwyd::geometry::{KITTI_P2 as P2, KITTI_R0_RECT as R0_RECT, KITTI_TR_VELO_TO_CAM as TR_VELO_TO_CAM};
+pub use wysiwyd_core::geometry::{KITTI_P2 as P2, KITTI_R0_RECT as R0_RECT, KITTI_TR_VELO_TO_CAM as TR_VELO_TO_CAM};
 pub const IMAGE_W: u32 = 1242;
 pub const IMAGE_H: u32 = 375;
 
@@ -44,7 +44,7 @@ pub async fn start_core() -> Arc<Core> {
 pub async fn start_servers() -> (Arc<Core>, Servers) {
     let core = start_core().await;
     let any = "127.0.0.1:0".parse().unwrap();
-    let servers = wysiwyd::transport::start(core.clone(), any, any).await.unwrap();
+    let servers = wysiwyd_server::start(core.clone(), any, any).await.unwrap();
     (core, servers)
 }
 
@@ -59,7 +59,9 @@ pub async fn wait_ready(core: &Core) {
 
 pub async fn grpc_client(servers: &Servers) -> DensifierClient<Channel> {
     let channel = Channel::from_shared(format!("http://{}", servers.grpc)).unwrap().connect().await.unwrap();
-    DensifierClient::new(channel).max_decoding_message_size(256 << 20).max_encoding_message_size(256 << 20)
+    DensifierClient::new(channel)
+        .max_decoding_message_size(wysiwyd_proto::MAX_MESSAGE_BYTES)
+        .max_encoding_message_size(wysiwyd_proto::MAX_MESSAGE_BYTES)
 }
 
 pub async fn grpc_channel(servers: &Servers) -> Channel {
@@ -229,8 +231,11 @@ pub fn kitti_frame(id: &str) -> Option<TestFrame> {
     }
     let root = Path::new(KITTI_ROOT);
     let frame = KittiFrame::load(root, id).unwrap();
-    let instances =
-        wysiwyd::masks::from_boxes::masks_from_boxes(&frame, wysiwyd::masks::from_boxes::DEFAULT_DILATE_PX).unwrap();
+    let instances = wysiwyd_core::sources::from_boxes::masks_from_boxes(
+        &frame,
+        wysiwyd_core::sources::from_boxes::DEFAULT_DILATE_PX,
+    )
+    .unwrap();
     let calib = frame.calib.to_calibration().unwrap();
     let (w, h) = (frame.image_width, frame.image_height);
     let masks: Vec<(u64, Mask)> = instances.iter().map(|i| (i.id, i.mask.clone())).collect();

@@ -1,0 +1,99 @@
+//! Service configuration shared by `serve`, `densify` and the tests: request
+//! limits, batching knobs, worker pools. The CLI fills it from flags and
+//! environment variables (see `main.rs`); `Default` is what `serve` uses.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+/// Bounds a request must respect; exceeding one is INVALID_ARGUMENT naming it.
+#[derive(Clone, Debug)]
+pub struct Limits {
+    pub max_points: usize,
+    pub max_instances: usize,
+    /// Per instance, counted on the decoded mask.
+    pub max_mask_pixels: usize,
+    pub max_image_side: u32,
+    /// Per instance, the area of the mask's box (the decoded crop is one
+    /// byte per box pixel): checked before the crop is allocated, so a thin
+    /// diagonal mask over a huge image cannot make a request allocate
+    /// gigabytes.
+    pub max_mask_box_pixels: u64,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Limits {
+            max_points: 400_000,
+            max_instances: 64,
+            max_mask_pixels: 200_000,
+            max_image_side: 8192,
+            max_mask_box_pixels: 1 << 21,
+        }
+    }
+}
+
+/// Knobs of one model's dynamic batcher.
+#[derive(Clone, Debug)]
+pub struct BatchConfig {
+    /// Most padded units (points for IFST, vertices for MDCNet) in one batch.
+    pub max_batch_cost: usize,
+    /// Longest time the first item of a batch waits for company.
+    pub max_queue_delay: Duration,
+    /// Items waiting beyond this are refused at once (RESOURCE_EXHAUSTED).
+    pub queue_capacity: usize,
+    /// Session worker threads (one ONNX session each).
+    pub workers: usize,
+    /// ONNX Runtime intra-op threads per session.
+    pub intra_threads: usize,
+}
+
+/// Both models batch alike by default: the costs are in each model's own
+/// unit (points, vertices) and both buckets top out well below 8192.
+impl Default for BatchConfig {
+    fn default() -> Self {
+        BatchConfig {
+            max_batch_cost: 8192,
+            max_queue_delay: Duration::from_millis(2),
+            queue_capacity: 1024,
+            workers: 1,
+            intra_threads: 2,
+        }
+    }
+}
+
+#[derive(Clone, Debug)]
+pub struct CoreConfig {
+    pub models_dir: PathBuf,
+    /// libonnxruntime.so to load; None = $ORT_DYLIB_PATH, else the repository's .ort/.
+    pub ort_lib: Option<PathBuf>,
+    pub limits: Limits,
+    pub ifst: BatchConfig,
+    pub mdcnet: BatchConfig,
+    /// Intensity written on virtual points (KITTI intensities are in [0, 1]).
+    pub virtual_intensity: f32,
+    /// Instances with fewer IFST-kept points than this use the fallback method.
+    pub min_kept_points: usize,
+    /// How long in-flight frames may take to finish after SIGTERM.
+    pub drain_timeout: Duration,
+}
+
+impl Default for CoreConfig {
+    fn default() -> Self {
+        CoreConfig {
+            models_dir: default_models_dir(),
+            ort_lib: None,
+            limits: Limits::default(),
+            ifst: BatchConfig::default(),
+            mdcnet: BatchConfig::default(),
+            virtual_intensity: 0.0,
+            min_kept_points: 3,
+            drain_timeout: Duration::from_secs(10),
+        }
+    }
+}
+
+/// The bundled models shipped in the repository.
+pub fn default_models_dir() -> PathBuf {
+    // This crate lives in crates/wysiwyd-core; the models at the repository root.
+    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../models"))
+}

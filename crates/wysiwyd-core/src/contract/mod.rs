@@ -1,0 +1,122 @@
+//! The constants of model contract `wysiwyd-v1` (docs/model-contract.md).
+//! Rust preprocessing, the ONNX load checks and the exported samples all
+//! read these, so the model is served exactly the features it learned on.
+//! `items` holds the per-instance inputs built from them.
+
+pub mod items;
+
+pub const CONTRACT: &str = "wysiwyd-v1";
+
+pub const KDE_BANDWIDTH_M: f32 = 0.3;
+
+pub const IFST_MAX_POINTS: usize = 1024;
+/// Padded sizes of `P`; the last is `IFST_MAX_POINTS` (no item is larger, so a
+/// larger bucket would only cost warm-up time and memory).
+pub const IFST_BUCKETS: [usize; 4] = [128, 256, 512, 1024];
+pub const IFST_XYZ_SCALE_M: f32 = 8.0;
+pub const IFST_XYZ_CLIP: f32 = 2.0;
+pub const IFST_BINS: usize = 8;
+pub const IFST_NEIGHBOURS: usize = 16;
+pub const IFST_THRESHOLD: f32 = 0.5;
+
+pub const MDC_MAX_LIDAR: usize = 512;
+pub const MDC_MAX_VERTICES: usize = 256;
+pub const MDC_DEPTH_SCALE_M: f32 = 2.0;
+pub const MDC_DEPTH_CLIP: f32 = 4.0;
+pub const MDC_KNN: usize = 16;
+pub const MDC_NBR: usize = 8;
+pub const MDC_UP: usize = 4;
+/// Padded sizes of `V2`; the last is `MDC_MAX_VERTICES`.
+pub const MDC_BUCKETS: [usize; 3] = [64, 128, 256];
+
+// A bucket list must end exactly at its cap: smaller leaves items unbatchable,
+// larger is never used.
+const _: () = assert!(IFST_BUCKETS[IFST_BUCKETS.len() - 1] == IFST_MAX_POINTS);
+const _: () = assert!(MDC_BUCKETS[MDC_BUCKETS.len() - 1] == MDC_MAX_VERTICES);
+
+/// Element type of a model input or output.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Dtype {
+    F32,
+    I64,
+}
+
+/// One named tensor of a model's signature, with its rank.
+#[derive(Clone, Copy, Debug)]
+pub struct TensorSpec {
+    pub name: &'static str,
+    pub dtype: Dtype,
+    pub rank: usize,
+}
+
+const fn f32s(name: &'static str, rank: usize) -> TensorSpec {
+    TensorSpec { name, dtype: Dtype::F32, rank }
+}
+const fn i64s(name: &'static str, rank: usize) -> TensorSpec {
+    TensorSpec { name, dtype: Dtype::I64, rank }
+}
+
+/// Which of the two models a file is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum ModelKind {
+    Ifst,
+    Mdcnet,
+}
+
+impl ModelKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            ModelKind::Ifst => "ifst",
+            ModelKind::Mdcnet => "mdcnet",
+        }
+    }
+    pub fn file_name(self) -> &'static str {
+        match self {
+            ModelKind::Ifst => "ifst.onnx",
+            ModelKind::Mdcnet => "mdcnet.onnx",
+        }
+    }
+    pub fn inputs(self) -> &'static [TensorSpec] {
+        match self {
+            ModelKind::Ifst => IFST_INPUTS,
+            ModelKind::Mdcnet => MDC_INPUTS,
+        }
+    }
+    pub fn outputs(self) -> &'static [TensorSpec] {
+        match self {
+            ModelKind::Ifst => IFST_OUTPUTS,
+            ModelKind::Mdcnet => MDC_OUTPUTS,
+        }
+    }
+}
+
+pub const IFST_INPUTS: &[TensorSpec] =
+    &[f32s("xyz", 3), f32s("uv", 3), i64s("bin", 2), i64s("nbr", 3), f32s("valid", 2), f32s("prior", 2)];
+pub const IFST_OUTPUTS: &[TensorSpec] = &[f32s("fg_logit", 2)];
+
+pub const MDC_INPUTS: &[TensorSpec] = &[
+    f32s("lidar_uv", 3),
+    f32s("lidar_depth", 2),
+    f32s("lidar_kde", 2),
+    f32s("lidar_valid", 2),
+    f32s("v0_uv", 3),
+    f32s("v0_valid", 2),
+    i64s("v0_knn", 3),
+    i64s("v0_nbr", 3),
+    f32s("v0_nbr_valid", 3),
+    f32s("v1_uv", 3),
+    f32s("v1_valid", 2),
+    i64s("v1_knn", 3),
+    i64s("v1_nbr", 3),
+    f32s("v1_nbr_valid", 3),
+    i64s("v1_up", 3),
+    f32s("v1_up_w", 3),
+    f32s("v2_uv", 3),
+    f32s("v2_valid", 2),
+    i64s("v2_knn", 3),
+    i64s("v2_nbr", 3),
+    f32s("v2_nbr_valid", 3),
+    i64s("v2_up", 3),
+    f32s("v2_up_w", 3),
+];
+pub const MDC_OUTPUTS: &[TensorSpec] = &[f32s("depth0", 2), f32s("depth1", 2), f32s("depth2", 2)];

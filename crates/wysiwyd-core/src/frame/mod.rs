@@ -1,0 +1,73 @@
+//! The core's view of a request and its result, independent of transport.
+//! gRPC and HTTP decode into [`Frame`] and encode from [`FrameResult`].
+
+use crate::geometry::Calibration;
+use crate::masks::Mask;
+use std::time::Instant;
+
+pub use crate::geometry::Point;
+pub use method::Method;
+pub use stages::{Stage, StageTimings};
+
+mod method;
+mod stages;
+
+#[derive(Clone, Debug)]
+pub struct Instance {
+    pub id: u64,
+    pub class_name: String,
+    pub score: f32,
+    pub mask: Mask,
+}
+
+#[derive(Clone, Debug, Default)]
+pub struct Options {
+    pub method: Method,
+    /// Absolute deadline; model work that has not started by then is rejected.
+    pub deadline: Option<Instant>,
+    pub return_merged: bool,
+    pub return_kept: bool,
+    /// 0: virtual points at the method's vertex lattice only (at most
+    /// `MDC_MAX_VERTICES` per instance). k >= 1: every k-th mask pixel in x
+    /// and y gets one, its depth filled in from the lattice
+    /// (`pipeline::fill`; 1 = every mask pixel).
+    pub pixel_stride: u32,
+}
+
+/// A decoded, validated frame.
+#[derive(Clone, Debug)]
+pub struct Frame {
+    pub frame_id: String,
+    pub points: Vec<Point>,
+    pub calib: Calibration,
+    pub image_width: u32,
+    pub image_height: u32,
+    pub instances: Vec<Instance>,
+    pub options: Options,
+}
+
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct InstanceResult {
+    pub id: u64,
+    pub class_name: String,
+    /// The method that produced `virtual_points` (after any fallback).
+    pub method: Method,
+    /// Why the requested method was not used, or why the result is empty.
+    pub fallback_reason: Option<String>,
+    /// Virtual points in the lidar frame (intensity = the configured value).
+    pub virtual_points: Vec<Point>,
+    /// IFST-kept real points (filled when the request asks for them).
+    pub kept_points: Vec<Point>,
+    pub kept_count: usize,
+    pub frustum_count: usize,
+}
+
+#[derive(Clone, Debug, Default)]
+pub struct FrameResult {
+    pub frame_id: String,
+    pub instances: Vec<InstanceResult>,
+    /// Original points plus virtual points with a flag channel
+    /// (x, y, z, intensity, 0 real / 1 virtual), when asked for.
+    pub merged: Option<Vec<[f32; 5]>>,
+    pub timings: StageTimings,
+}

@@ -1,0 +1,39 @@
+//! Metric names and the recording calls, through the `metrics` facade:
+//! names and labels are part of the public interface (README "Metrics");
+//! every histogram is in seconds. The exporter (Prometheus text on
+//! `/metrics`) is installed by the server crate; without one these calls
+//! cost nothing.
+
+use crate::frame::{Stage, StageTimings};
+
+pub const STAGE_DURATION: &str = "wysiwyd_stage_duration_seconds";
+pub const FRAME_DURATION: &str = "wysiwyd_frame_duration_seconds";
+pub const BATCH_SIZE: &str = "wysiwyd_batch_size";
+pub const QUEUE_DEPTH: &str = "wysiwyd_queue_depth";
+pub const REQUESTS_TOTAL: &str = "wysiwyd_requests_total";
+pub const INSTANCES_TOTAL: &str = "wysiwyd_instances_total";
+
+/// Records a served frame: every stage and the whole, per transport.
+pub fn record_frame(transport: &'static str, t: &StageTimings) {
+    for (stage, us) in t.stages().filter(|(s, _)| *s != Stage::Total) {
+        metrics::histogram!(STAGE_DURATION, "stage" => stage.name()).record(us as f64 / 1e6);
+    }
+    metrics::histogram!(FRAME_DURATION, "transport" => transport).record(t.total_us as f64 / 1e6);
+}
+
+/// Counts a request by transport and outcome (`ok` or a gRPC code name).
+pub fn record_request(transport: &'static str, outcome: &'static str) {
+    metrics::counter!(REQUESTS_TOTAL, "transport" => transport, "outcome" => outcome).increment(1);
+}
+
+pub fn record_instance(method: &'static str) {
+    metrics::counter!(INSTANCES_TOTAL, "method" => method).increment(1);
+}
+
+pub fn record_batch(model: &'static str, size: usize) {
+    metrics::histogram!(BATCH_SIZE, "model" => model).record(size as f64);
+}
+
+pub fn set_queue_depth(model: &'static str, depth: usize) {
+    metrics::gauge!(QUEUE_DEPTH, "model" => model).set(depth as f64);
+}

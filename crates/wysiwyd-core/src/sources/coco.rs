@@ -1,0 +1,271 @@
+//! COCO instances JSON, as detectors and segmenters write it, and the bridge
+//! from one image's annotations to the pipeline's [`Instance`]s.
+
+use crate::error::{Error, Result};
+use crate::frame::Instance;
+use crate::masks::{decode_rle, encode_compressed, rasterize_polygons, Mask, RleCounts};
+use anyhow::Context;
+use serde::{Deserialize, Serialize};
+use std::collections::{HashMap, HashSet};
+use std::path::Path;
+
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct CocoFile {
+    #[serde(default)]
+    pub images: Vec<CocoImage>,
+    #[serde(default)]
+    pub annotations: Vec<CocoAnnotation>,
+    #[serde(default)]
+    pub categories: Vec<CocoCategory>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CocoImage {
+    pub id: u64,
+    pub file_name: String,
+    pub width: u32,
+    pub height: u32,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CocoCategory {
+    pub id: u64,
+    pub name: String,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CocoAnnotation {
+    pub id: u64,
+    pub image_id: u64,
+    pub category_id: u64,
+    pub segmentation: Segmentation,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub score: Option<f64>,
+    /// `[x, y, width, height]`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bbox: Option<[f64; 4]>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub area: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub iscrowd: Option<u8>,
+    /// Not COCO: the synthetic-data generator stores the noise-free mask here
+    /// next to the noisy `segmentation` a real segmenter would have given.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub clean_segmentation: Option<Segmentation>,
+}
+
+/// A COCO segmentation: an RLE object or a list of polygons.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum Segmentation {
+    Rle(CocoRle),
+    Polygons(Vec<Vec<f32>>),
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CocoRle {
+    /// `[height, width]`.
+    pub size: Vec<u32>,
+    pub counts: CocoCounts,
+}
+
+/// `counts` is pycocotools' compressed string, or plain run lengths
+/// (what COCO uses for `iscrowd` annotations).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum CocoCounts {
+    Compressed(String),
+    Uncompressed(Vec<u32>),
+}
+
+impl Segmentation {
+    /// Decode against an image of `image_w` x `image_h`. Error fields are
+    /// relative (`size`, `counts`, `[1]` for the second polygon, ...).
+    pub fn decode(&self, image_w: u32, image_h: u32) -> Result<Mask> {
+        match self {
+            Segmentation::Rle(rle) => {
+                let counts = match &rle.counts {
+                    CocoCounts::Compressed(s) => RleCounts::Compressed(s),
+                    CocoCounts::Uncompressed(c) => RleCounts::Uncompressed(c),
+                };
+                decode_rle(&rle.size, counts, image_w, image_h).map_err(|mut e| {
+                    // Both forms live in the one JSON field `counts`.
+                    if e.field == "counts_compressed" {
+                        e.field = "counts".into();
+                    }
+                    e
+                })
+            }
+            Segmentation::Polygons(p) => rasterize_polygons(p, image_w, image_h).map_err(|mut e| {
+                // `polygons[1].xy[3]` -> `[1][3]`: the JSON has no named levels.
+                e.field = e.field.replacen("polygons", "", 1).replacen(".xy", "", 1);
+                e
+            }),
+        }
+    }
+
+    /// A compressed RLE of `mask` on an `image_w` x `image_h` image.
+    pub fn from_mask(mask: &Mask, image_w: u32, image_h: u32) -> Segmentation {
+        Segmentation::Rle(CocoRle {
+            size: vec![image_h, image_w],
+            counts: CocoCounts::Compressed(encode_compressed(mask, image_w, image_h)),
+        })
+    }
+}
+
+pub fn read_coco(path: impl AsRef<Path>) -> anyhow::Result<CocoFile> {
+    let path = path.as_ref();
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("parsing COCO JSON {}", path.display()))
+}
+
+pub fn write_coco(path: impl AsRef<Path>, coco: &CocoFile) -> anyhow::Result<()> {
+    let path = path.as_ref();
+    let text = serde_json::to_string(coco).context("encoding COCO JSON")?;
+    std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
+}
+
+/// The file name without folders and extension: `training/image_2/000001.png` -> `000001`.
+fn stem(file_name: &str) -> &str {
+    let base = file_name.rsplit(['/', '\\']).next().unwrap_or(file_name);
+    base.rsplit_once('.').map_or(base, |(s, _)| s)
+}
+
+/// The decoded instances of the image whose file name stem is `frame_id`
+/// (`000001` matches `000001.png` and `training/image_2/000001.png`).
+/// Instance id = annotation id, class = category name, score = the
+/// annotation's score or 1.0 (ground truth has none). Errors: no or several
+/// matching images (field `frame_id`), an unknown category, a repeated
+/// annotation id, a mask that does not decode (`annotations[i].segmentation...`).
+pub fn instances_for_image(coco: &CocoFile, frame_id: &str) -> Result<Vec<Instance>> {
+    let mut matching = coco.images.iter().filter(|im| stem(&im.file_name) == frame_id);
+    let image = matching.next().ok_or_else(|| {
+        Error::invalid("frame_id", format!("no image with file name stem {frame_id:?} in the COCO file"))
+    })?;
+    if let Some(other) = matching.next() {
+        return Err(Error::invalid(
+            "frame_id",
+            format!("several images match {frame_id:?}: {:?} and {:?}", image.file_name, other.file_name),
+        ));
+    }
+    let names: HashMap<u64, &str> = coco.categories.iter().map(|c| (c.id, c.name.as_str())).collect();
+    let mut seen = HashSet::new();
+    let mut out = Vec::new();
+    for (i, a) in coco.annotations.iter().enumerate().filter(|(_, a)| a.image_id == image.id) {
+        let at = format!("annotations[{i}]");
+        let class_name = names
+            .get(&a.category_id)
+            .ok_or_else(|| Error::invalid(format!("{at}.category_id"), format!("no category {}", a.category_id)))?;
+        if !seen.insert(a.id) {
+            return Err(Error::invalid(format!("{at}.id"), format!("annotation id {} repeats in the image", a.id)));
+        }
+        let mask = a.segmentation.decode(image.width, image.height).map_err(|e| e.at("segmentation").at(&at))?;
+        out.push(Instance { id: a.id, class_name: class_name.to_string(), score: a.score.unwrap_or(1.0) as f32, mask });
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const JSON: &str = r#"{
+      "images": [{"id": 7, "file_name": "training/image_2/000001.png", "width": 4, "height": 3},
+                 {"id": 8, "file_name": "000002.png", "width": 9, "height": 7}],
+      "categories": [{"id": 1, "name": "Car"}, {"id": 2, "name": "Cyclist"}],
+      "annotations": [
+        {"id": 11, "image_id": 7, "category_id": 1, "segmentation": {"size": [3, 4], "counts": "11133M"}, "score": 0.9},
+        {"id": 12, "image_id": 7, "category_id": 2, "segmentation": {"size": [3, 4], "counts": [0, 3, 9]},
+         "iscrowd": 1, "area": 3.0, "bbox": [0, 0, 1, 3]},
+        {"id": 13, "image_id": 7, "category_id": 1, "segmentation": [[0, 0, 2, 0, 2, 2, 0, 2]],
+         "clean_segmentation": [[0, 0, 1, 0, 1, 1]]},
+        {"id": 14, "image_id": 8, "category_id": 1, "segmentation": {"size": [7, 9], "counts": "6114100L10O0O0001010O400OL5"}}
+      ]
+    }"#;
+
+    fn parsed() -> CocoFile {
+        serde_json::from_str(JSON).unwrap()
+    }
+
+    #[test]
+    fn parses_all_segmentation_forms() {
+        let c = parsed();
+        assert!(matches!(
+            &c.annotations[0].segmentation,
+            Segmentation::Rle(CocoRle { counts: CocoCounts::Compressed(_), .. })
+        ));
+        assert!(matches!(
+            &c.annotations[1].segmentation,
+            Segmentation::Rle(CocoRle { counts: CocoCounts::Uncompressed(_), .. })
+        ));
+        assert!(matches!(&c.annotations[2].segmentation, Segmentation::Polygons(p) if p.len() == 1));
+        assert!(c.annotations[2].clean_segmentation.is_some());
+        assert_eq!(c.annotations[1].iscrowd, Some(1));
+    }
+
+    #[test]
+    fn instances_for_the_frame() {
+        let c = parsed();
+        let inst = instances_for_image(&c, "000001").unwrap();
+        assert_eq!(inst.iter().map(|i| i.id).collect::<Vec<_>>(), [11, 12, 13]);
+        assert_eq!(inst[0].class_name, "Car");
+        assert_eq!((inst[0].score, inst[1].score), (0.9, 1.0));
+        assert_eq!(inst[0].mask.pixel_count(), 6);
+        assert_eq!(inst[1].mask.pixels().collect::<Vec<_>>(), [(0, 0), (0, 1), (0, 2)]);
+        assert_eq!(inst[2].mask.pixel_count(), 4);
+        assert_eq!(instances_for_image(&c, "000002").unwrap()[0].mask.pixel_count(), 29);
+        assert_eq!(instances_for_image(&c, "000003").unwrap_err().field, "frame_id");
+        assert_eq!(stem("a\\b\\000004.jpg"), "000004");
+        assert_eq!(stem("000005"), "000005");
+    }
+
+    #[test]
+    fn bad_annotations_name_the_field() {
+        let mut c = parsed();
+        if let Segmentation::Rle(r) = &mut c.annotations[1].segmentation {
+            r.size = vec![4, 3];
+        }
+        let e = instances_for_image(&c, "000001").unwrap_err();
+        assert_eq!(e.field, "annotations[1].segmentation.size");
+        assert!(e.message.contains("mask of the wrong size"));
+
+        let mut c = parsed();
+        c.annotations[0].segmentation =
+            Segmentation::Rle(CocoRle { size: vec![3, 4], counts: CocoCounts::Compressed("11133".into()) });
+        assert_eq!(instances_for_image(&c, "000001").unwrap_err().field, "annotations[0].segmentation.counts");
+
+        let mut c = parsed();
+        c.annotations[2].segmentation = Segmentation::Polygons(vec![vec![0.0; 6], vec![0.0, 1.0]]);
+        assert_eq!(instances_for_image(&c, "000001").unwrap_err().field, "annotations[2].segmentation[1]");
+
+        let mut c = parsed();
+        c.annotations[1].category_id = 5;
+        assert_eq!(instances_for_image(&c, "000001").unwrap_err().field, "annotations[1].category_id");
+
+        let mut c = parsed();
+        c.annotations[1].id = 11;
+        assert_eq!(instances_for_image(&c, "000001").unwrap_err().field, "annotations[1].id");
+
+        let mut c = parsed();
+        c.images[1].file_name = "testing/000001.png".into();
+        assert!(instances_for_image(&c, "000001").unwrap_err().message.contains("several"));
+    }
+
+    #[test]
+    fn json_file_round_trip() {
+        let mut c = parsed();
+        let m = instances_for_image(&c, "000001").unwrap()[2].mask.clone();
+        c.annotations[2].clean_segmentation = Some(Segmentation::from_mask(&m, 4, 3));
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("coco.json");
+        write_coco(&p, &c).unwrap();
+        let back = read_coco(&p).unwrap();
+        assert_eq!(back, c);
+        let clean = back.annotations[2].clean_segmentation.as_ref().unwrap().decode(4, 3).unwrap();
+        assert_eq!(clean, m);
+        // Optional fields stay absent rather than becoming nulls.
+        let text = std::fs::read_to_string(&p).unwrap();
+        assert!(!text.contains("null"), "{text}");
+        assert!(read_coco(dir.path().join("missing.json")).is_err());
+    }
+}

@@ -1,0 +1,11 @@
+//! Offline data tools, on top of `wysiwyd-core` and never used by the
+//! serving crates: synthetic KITTI-like scenes with exact visible-part truth
+//! (`synth`), dense truth for real frames from 3D boxes (`gtgen`), scoring
+//! against either (`eval`), and training samples cut with the service's own
+//! preprocessing (`samples`).
+#![forbid(unsafe_code)]
+
+pub mod eval;
+pub mod gtgen;
+pub mod samples;
+pub mod synth;

@@ -1,0 +1,172 @@
+//! The HTTP API (axum):
+//!
+//! - `POST /v1/densify`: body `application/json` (see [`super::json`]) or
+//!   `application/x-protobuf` (`DensifyRequest` bytes); the response has the
+//!   request's content type. Errors are always the JSON error body of
+//!   [`super::status`], whatever the request's type, so they stay readable.
+//! - `GET /health/live`: 200 while the process serves HTTP at all.
+//! - `GET /health/ready`: 200 when the core is ready, 503 while it starts or drains.
+//! - `GET /metrics`: Prometheus text exposition.
+//! - `GET /v1/info`: the core's contract, models and methods as JSON.
+
+use super::process::Shared;
+use super::{json, status};
+use crate::proto;
+use axum::body::Bytes;
+use axum::extract::rejection::BytesRejection;
+use axum::extract::{DefaultBodyLimit, FromRequest, Request, State};
+use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
+use axum::response::{IntoResponse, Response};
+use axum::routing::{get, post};
+use axum::{Json, Router};
+use metrics_exporter_prometheus::PrometheusHandle;
+use prost::Message as _;
+use std::sync::Arc;
+use std::time::Instant;
+use wysiwyd_core::error::Error;
+
+pub const JSON: &str = "application/json";
+pub const PROTOBUF: &str = "application/x-protobuf";
+
+struct HttpState {
+    shared: Arc<Shared>,
+    metrics: Option<PrometheusHandle>,
+    body_limit: usize,
+}
+
+/// The router over the shared core. `body_limit` bounds `POST` bodies.
+pub fn router(shared: Arc<Shared>, metrics: Option<PrometheusHandle>, body_limit: usize) -> Router {
+    let state = Arc::new(HttpState { shared, metrics, body_limit });
+    Router::new()
+        .route("/v1/densify", post(densify))
+        .route("/v1/info", get(info))
+        .route("/health/live", get(live))
+        .route("/health/ready", get(ready))
+        .route("/metrics", get(scrape))
+        .layer(DefaultBodyLimit::max(body_limit))
+        .with_state(state)
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum BodyFormat {
+    Json,
+    Protobuf,
+}
+
+fn body_format(headers: &HeaderMap) -> Result<BodyFormat, Error> {
+    let raw = headers.get(header::CONTENT_TYPE).map(|v| v.to_str().unwrap_or("(not text)"));
+    let essence = raw.map(|s| s.split(';').next().unwrap_or("").trim().to_ascii_lowercase());
+    match essence.as_deref() {
+        Some("application/json") => Ok(BodyFormat::Json),
+        Some("application/x-protobuf" | "application/protobuf" | "application/vnd.google.protobuf") => {
+            Ok(BodyFormat::Protobuf)
+        }
+        _ => Err(Error::invalid(
+            "content-type",
+            format!(
+                "unsupported content type {}; send {JSON} or {PROTOBUF}",
+                raw.map_or_else(|| "(none)".to_string(), |s| format!("{s:?}"))
+            ),
+        )),
+    }
+}
+
+fn rejection_response(rej: BytesRejection, limit: usize) -> Response {
+    if rej.status() == StatusCode::PAYLOAD_TOO_LARGE {
+        let err = Error::invalid("body", format!("the body is above the limit of {limit} bytes"));
+        return status::http_error_with(StatusCode::PAYLOAD_TOO_LARGE, &err);
+    }
+    status::http_error(&Error::invalid("body", format!("could not read the body: {}", rej.body_text())))
+}
+
+async fn densify(State(st): State<Arc<HttpState>>, req: Request) -> Response {
+    let received = Instant::now();
+    let format = match body_format(req.headers()) {
+        Ok(f) => f,
+        Err(e) => {
+            wysiwyd_core::metrics::record_request("http", e.kind.code_name());
+            return status::http_error_with(StatusCode::UNSUPPORTED_MEDIA_TYPE, &e);
+        }
+    };
+    let body = match Bytes::from_request(req, &()).await {
+        Ok(b) => b,
+        Err(rej) => {
+            wysiwyd_core::metrics::record_request("http", "INVALID_ARGUMENT");
+            return rejection_response(rej, st.body_limit);
+        }
+    };
+    let parse = || match format {
+        BodyFormat::Json => json::request_from_json(&body),
+        BodyFormat::Protobuf => proto::DensifyRequest::decode(body.as_ref())
+            .map_err(|e| Error::invalid("", format!("the body is not a valid wysiwyd.v1.DensifyRequest: {e}"))),
+    };
+    let resp = match st.shared.densify("http", received, parse).await {
+        Ok(r) => r,
+        Err(e) if format == BodyFormat::Json => return status::http_error(&json::error_in_json_terms(e)),
+        Err(e) => return status::http_error(&e),
+    };
+    match format {
+        BodyFormat::Protobuf => with_content_type(resp.encode_to_vec().into_response(), PROTOBUF),
+        BodyFormat::Json => match json::response_to_json(&resp) {
+            Ok(bytes) => with_content_type(bytes.into_response(), JSON),
+            Err(e) => status::http_error(&e),
+        },
+    }
+}
+
+fn with_content_type(mut resp: Response, content_type: &'static str) -> Response {
+    resp.headers_mut().insert(header::CONTENT_TYPE, HeaderValue::from_static(content_type));
+    resp
+}
+
+async fn info(State(st): State<Arc<HttpState>>) -> Response {
+    Json(crate::info::Info::of(&st.shared.core)).into_response()
+}
+
+async fn live() -> Response {
+    Json(serde_json::json!({"live": true})).into_response()
+}
+
+async fn ready(State(st): State<Arc<HttpState>>) -> Response {
+    let ready = st.shared.core.is_ready();
+    let code = if ready { StatusCode::OK } else { StatusCode::SERVICE_UNAVAILABLE };
+    (code, Json(serde_json::json!({"ready": ready}))).into_response()
+}
+
+async fn scrape(State(st): State<Arc<HttpState>>) -> Response {
+    match &st.metrics {
+        Some(handle) => {
+            let mut resp = handle.render().into_response();
+            resp.headers_mut()
+                .insert(header::CONTENT_TYPE, HeaderValue::from_static("text/plain; version=0.0.4; charset=utf-8"));
+            resp
+        }
+        None => status::http_error(&Error::unavailable(
+            "no Prometheus recorder: another metrics recorder was installed in this process first",
+        )),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn headers(ct: Option<&'static str>) -> HeaderMap {
+        let mut h = HeaderMap::new();
+        if let Some(ct) = ct {
+            h.insert(header::CONTENT_TYPE, HeaderValue::from_static(ct));
+        }
+        h
+    }
+
+    #[test]
+    fn content_types() {
+        assert_eq!(body_format(&headers(Some("application/json"))), Ok(BodyFormat::Json));
+        assert_eq!(body_format(&headers(Some("Application/JSON; charset=utf-8"))), Ok(BodyFormat::Json));
+        assert_eq!(body_format(&headers(Some("application/x-protobuf"))), Ok(BodyFormat::Protobuf));
+        let e = body_format(&headers(Some("text/plain"))).unwrap_err();
+        assert_eq!(e.field, "content-type");
+        assert!(e.message.contains("\"text/plain\""), "{}", e.message);
+        assert!(body_format(&headers(None)).unwrap_err().message.contains("(none)"));
+    }
+}

@@ -1,0 +1,76 @@
+//! What `GET /v1/info` reports: the contract, both models with their
+//! batching, the methods and the request limits. Built from the core's
+//! state on each call; the JSON field names are part of the HTTP API.
+
+use serde::Serialize;
+use wysiwyd_core::core::LoadedModel;
+use wysiwyd_core::frame::Method;
+use wysiwyd_core::{contract, Core};
+
+#[derive(Clone, Debug, Serialize)]
+pub struct Info {
+    pub contract: String,
+    pub models: Vec<ModelInfo>,
+    pub methods: Vec<String>,
+    pub default_method: String,
+    pub limits: LimitsInfo,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct LimitsInfo {
+    pub max_points: usize,
+    pub max_instances: usize,
+    pub max_mask_pixels: usize,
+    pub max_mask_box_pixels: u64,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct ModelInfo {
+    pub name: String,
+    pub path: String,
+    /// `untrained` (random init) or `trained`, from the file's metadata.
+    pub weights: String,
+    pub hparams: serde_json::Value,
+    pub max_batch_cost: usize,
+    pub max_queue_delay_ms: f64,
+    pub queue_capacity: usize,
+    pub workers: usize,
+    pub intra_threads: usize,
+    pub buckets: Vec<usize>,
+}
+
+impl ModelInfo {
+    fn new(m: &LoadedModel) -> Self {
+        let cfg = &m.batching;
+        ModelInfo {
+            name: m.meta.kind.name().into(),
+            path: m.meta.path.display().to_string(),
+            weights: m.meta.weights.clone(),
+            hparams: m.meta.hparams.clone(),
+            max_batch_cost: cfg.max_batch_cost,
+            max_queue_delay_ms: cfg.max_queue_delay.as_secs_f64() * 1000.0,
+            queue_capacity: cfg.queue_capacity,
+            workers: cfg.workers,
+            intra_threads: cfg.intra_threads,
+            buckets: m.buckets.to_vec(),
+        }
+    }
+}
+
+impl Info {
+    pub fn of(core: &Core) -> Info {
+        let l = core.limits();
+        Info {
+            contract: contract::CONTRACT.into(),
+            models: core.models().iter().map(ModelInfo::new).collect(),
+            methods: Method::ALL.iter().map(|m| m.name().to_string()).collect(),
+            default_method: Method::default().name().into(),
+            limits: LimitsInfo {
+                max_points: l.max_points,
+                max_instances: l.max_instances,
+                max_mask_pixels: l.max_mask_pixels,
+                max_mask_box_pixels: l.max_mask_box_pixels,
+            },
+        }
+    }
+}

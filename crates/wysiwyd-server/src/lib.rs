@@ -1,0 +1,25 @@
+//! The wysiwyd transports: gRPC (tonic) and HTTP (axum), thin over the
+//! serving core (`wysiwyd-core`).
+//!
+//! Every request, whatever its wire form, takes the same path:
+//! wire bytes -> `proto::DensifyRequest` (HTTP-JSON is first converted into
+//! that message, see [`json`]) -> [`decode::decode_request`] (the one place
+//! requests are validated) -> `Core::densify` -> [`encode::encode_response`]
+//! -> wire bytes. Errors are mapped to gRPC codes and HTTP statuses only in
+//! [`status`], so both transports reject the same input with the same words.
+#![forbid(unsafe_code)]
+
+pub mod decode;
+pub mod encode;
+pub mod exporter;
+pub mod grpc;
+pub mod http;
+pub mod info;
+pub mod json;
+mod process;
+pub mod proto_map;
+pub mod server;
+pub mod status;
+
+pub use server::{serve, start, Servers};
+pub use wysiwyd_proto as proto;

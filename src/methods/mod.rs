@@ -1,9 +1,0 @@
-//! Geometric baselines selectable per request: nearest and ipbasic. Both
-//! densify exactly the pixels MDCNet densifies (`grid`), so the three
-//! methods compare vertex for vertex.
-
-#[cfg(test)]
-mod bench;
-pub mod grid;
-pub mod ipbasic;
-pub mod nearest;
