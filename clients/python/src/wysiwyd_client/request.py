@@ -9,7 +9,7 @@ import numpy as np
 
 from ._proto import densify_pb2 as pb
 from .calibration import CalibrationLike, calibration_proto
-from .masks import MaskLike, image_size_of, mask_to_proto
+from .masks import BitmapCrop, MaskLike, image_size_of, mask_to_proto
 
 #: Method names as the server spells them in JSON and in ``wysiwyd --method``.
 METHODS = {"wysiwyd": pb.METHOD_WYSIWYD, "nearest": pb.METHOD_NEAREST, "ipbasic": pb.METHOD_IPBASIC}
@@ -54,7 +54,7 @@ def to_instance(obj: InstanceLike, index: int) -> Instance:
     """
     if isinstance(obj, Instance):
         return obj
-    if isinstance(obj, (np.ndarray, list, tuple, pb.Mask)) or (isinstance(obj, Mapping) and "counts" in obj):
+    if isinstance(obj, (np.ndarray, list, tuple, BitmapCrop, pb.Mask)) or (isinstance(obj, Mapping) and "counts" in obj):
         return Instance(id=index, mask=obj)  # type: ignore[arg-type]
     if isinstance(obj, Mapping):
         mask = obj.get("mask", obj.get("segmentation"))
