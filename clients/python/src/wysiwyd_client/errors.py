@@ -12,8 +12,9 @@ from grpc_status import rpc_status
 #: (today's server; it will also send google.rpc.BadRequest).
 FIELD_METADATA = "wysiwyd-field"
 
-# What grpc-core itself says when a message exceeds this side's limit: also
-# RESOURCE_EXHAUSTED, but resending the same message cannot help.
+# What grpc-core itself says when a message exceeds this side's limit (e.g.
+# "Stream removed (CLIENT: Received message larger than max (4715032 vs.
+# 4194304))"): also RESOURCE_EXHAUSTED, but resending cannot help.
 _LOCAL_SIZE_ERRORS = ("Received message larger than max", "Sent message larger than max")
 
 
@@ -65,7 +66,7 @@ class WysiwydError(Exception):
         if self.code == grpc.StatusCode.UNAVAILABLE:
             return True
         if self.code == grpc.StatusCode.RESOURCE_EXHAUSTED:
-            return not self.message.startswith(_LOCAL_SIZE_ERRORS)
+            return not any(m in self.message for m in _LOCAL_SIZE_ERRORS)
         return False
 
     @classmethod

@@ -1,0 +1,70 @@
+"""HTTP /v1/densify from Python: protobuf bodies today, canonical proto3 JSON (json_format) to come."""
+
+from __future__ import annotations
+
+import base64
+import json
+import urllib.error
+import urllib.request
+
+import numpy as np
+import pytest
+from google.protobuf import json_format
+
+from wysiwyd_client import Instance, build_request, pb
+
+from _frames import CALIB, box_frame
+
+
+def _post(url: str, body: bytes, content_type: str):
+    req = urllib.request.Request(url, data=body, method="POST", headers={"Content-Type": content_type})
+    try:
+        with urllib.request.urlopen(req, timeout=60) as r:
+            return r.status, r.headers.get("Content-Type", ""), r.read()
+    except urllib.error.HTTPError as e:
+        return e.code, e.headers.get("Content-Type", ""), e.read()
+
+
+def _request():
+    f = box_frame()
+    return build_request(f.points, CALIB, [Instance(7, f.mask, "Car", 0.9)], frame_id="http", method="wysiwyd", return_kept=True)
+
+
+def _check(resp: pb.DensifyResponse):
+    assert resp.frame_id == "http" and len(resp.instances) == 1
+    inst = resp.instances[0]
+    assert inst.id == 7 and inst.method == pb.METHOD_WYSIWYD and inst.virtual_count > 0
+    v = np.frombuffer(inst.virtual_points, "<f4").reshape(-1, 4)
+    assert len(v) == inst.virtual_count and np.isfinite(v).all()
+    assert inst.kept_count > 0 and resp.timings.total_us > 0
+
+
+def test_protobuf_body(server):
+    status, ctype, body = _post(f"{server.http}/v1/densify", _request().SerializeToString(), "application/x-protobuf")
+    assert status == 200, body[:300]
+    assert ctype.startswith("application/x-protobuf")
+    _check(pb.DensifyResponse.FromString(body))
+
+
+@pytest.mark.xfail(
+    strict=False,
+    reason="the HTTP JSON is a hand-written mirror today (snake_case only, lowercase method names, "
+    "masks as COCO objects, bitmap data_b64, numeric uint64); the lead is switching /v1/densify to "
+    "canonical proto3 JSON (pbjson), which accepts json_format output in both spellings",
+)
+@pytest.mark.parametrize("preserving", [False, True], ids=["lowerCamelCase", "proto_field_names"])
+def test_canonical_proto3_json(server, preserving):
+    request = _request()
+    body = json_format.MessageToJson(request, preserving_proto_field_name=preserving)
+    if not preserving:
+        assert '"imageWidth"' in body and '"frameId"' in body
+    assert '"METHOD_WYSIWYD"' in body and '"id": "7"' in body  # enum names, uint64 as a string
+    status, ctype, answer = _post(f"{server.http}/v1/densify", body.encode(), "application/json")
+    assert status == 200, answer[:400]
+    assert ctype.startswith("application/json")
+    resp = json_format.Parse(answer, pb.DensifyResponse())  # canonical JSON back, too
+    _check(resp)
+    raw = json.loads(answer)
+    first = raw["instances"][0]
+    key = "virtualPoints" if "virtualPoints" in first else "virtual_points"
+    assert len(base64.b64decode(first[key])) == 16 * resp.instances[0].virtual_count
