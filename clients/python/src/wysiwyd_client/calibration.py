@@ -58,14 +58,14 @@ class KittiCalibration:
         missing = [k for k in ("P2", "R0_rect", "Tr_velo_to_cam") if k not in entries]
         if missing:
             raise ValueError(f"{path}: missing {', '.join(missing)} (a KITTI object-detection calib file has them)")
-        return cls(entries["P2"], entries["R0_rect"], entries["Tr_velo_to_cam"])
+        return cls(*(np.asarray(entries[k]) for k in ("P2", "R0_rect", "Tr_velo_to_cam")))
 
     @classmethod
     def from_dict(cls, d: Mapping[str, object]) -> "KittiCalibration":
         """From ``{"P2": ..., "R0_rect": ..., "Tr_velo_to_cam": ...}`` (any case, flat or 2D)."""
         lower = {_ALIASES.get(k, k).lower(): v for k, v in d.items()}
         try:
-            return cls(lower["p2"], lower["r0_rect"], lower["tr_velo_to_cam"])
+            return cls(*(np.asarray(lower[k], dtype=np.float64) for k in ("p2", "r0_rect", "tr_velo_to_cam")))
         except KeyError as err:
             raise ValueError(f"KITTI calibration dict lacks {err.args[0]!r}") from None
 
@@ -130,7 +130,7 @@ def to_calibration(calibration: CalibrationLike) -> Union[KittiCalibration, Gene
             lower = {k.lower(): v for k, v in calibration.items()}
             if "lidar_to_camera" not in lower:
                 raise ValueError("generic calibration dict needs 'K' and 'lidar_to_camera'")
-            return GenericCalibration(lower["k"], lower["lidar_to_camera"])
+            return GenericCalibration(np.asarray(lower["k"], dtype=np.float64), np.asarray(lower["lidar_to_camera"], dtype=np.float64))
         return KittiCalibration.from_dict(calibration)
     raise TypeError(f"unsupported calibration type {type(calibration).__name__}")
 

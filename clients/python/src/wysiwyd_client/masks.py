@@ -21,7 +21,7 @@ server's: its errors name the field (``instances[2].mask.rle.counts``).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Mapping, Optional, Sequence, Tuple, Union
+from typing import Any, Mapping, Optional, Sequence, Tuple, Union, cast
 
 import numpy as np
 
@@ -45,7 +45,7 @@ def _is_number(v: object) -> bool:
 
 
 def rle_to_proto(rle: Mapping[str, object]) -> pb.Mask:
-    size = [int(v) for v in rle["size"]]  # type: ignore[union-attr]
+    size = [int(v) for v in cast(Any, rle["size"])]
     counts = rle.get("counts")
     if isinstance(counts, (bytes, bytearray)):
         return pb.Mask(rle=pb.CocoRle(size=size, counts_compressed=bytes(counts).decode("ascii")))
@@ -108,7 +108,7 @@ def mask_to_proto(mask: MaskLike) -> pb.Mask:
 def image_size_of(mask: MaskLike) -> Optional[Tuple[int, int]]:
     """(height, width) of the image a mask states it belongs to, when it says (RLE, full bitmap)."""
     if isinstance(mask, Mapping) and "size" in mask:
-        h, w = (int(v) for v in mask["size"])  # type: ignore[union-attr]
+        h, w = (int(v) for v in cast(Any, mask["size"]))
         return h, w
     if isinstance(mask, np.ndarray) and mask.ndim == 2:
         return int(mask.shape[0]), int(mask.shape[1])

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Mapping, Optional, Sequence, Tuple, Union
+from typing import Any, Dict, Mapping, Optional, Sequence, Tuple, Union, cast
 
 import numpy as np
 
@@ -13,7 +13,7 @@ from .masks import BitmapCrop, MaskLike, image_size_of, mask_to_proto
 
 #: Method names as the server spells them in JSON and in ``wysiwyd --method``.
 METHODS = {"wysiwyd": pb.METHOD_WYSIWYD, "nearest": pb.METHOD_NEAREST, "ipbasic": pb.METHOD_IPBASIC}
-_METHOD_NAMES = {v: k for k, v in METHODS.items()}
+_METHOD_NAMES: Dict[int, str] = {int(v): k for k, v in METHODS.items()}
 
 
 def method_value(method: Union[str, int, None]) -> int:
@@ -61,10 +61,10 @@ def to_instance(obj: InstanceLike, index: int) -> Instance:
         if mask is None:
             raise ValueError(f"instances[{index}]: a dict instance needs 'mask' or 'segmentation'")
         return Instance(
-            id=int(obj.get("id", index)),  # type: ignore[arg-type]
+            id=int(cast(Any, obj.get("id", index))),
             mask=mask,  # type: ignore[arg-type]
             class_name=str(obj.get("class_name", obj.get("category", ""))),
-            score=float(obj.get("score", 1.0)),  # type: ignore[arg-type]
+            score=float(cast(Any, obj.get("score", 1.0))),
         )
     raise TypeError(f"instances[{index}]: expected an Instance or a dict, got {type(obj).__name__}")
 
@@ -152,7 +152,7 @@ def build_request(
             for inst in insts
         ],
         options=pb.Options(
-            method=method_value(method),
+            method=cast(Any, method_value(method)),
             deadline_ms=int(deadline_ms),
             return_merged=bool(return_merged),
             return_kept=bool(return_kept),
