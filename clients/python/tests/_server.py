@@ -90,11 +90,12 @@ def _ready(http: str) -> bool:
 
 
 def start_server(binary: Path, ort: Path, log_dir: Path, extra: Sequence[str] = (), name: str = "server",
-                 ready_timeout_s: float = 180.0) -> Server:
-    """Spawns ``wysiwyd serve`` on free loopback ports and waits for ``/health/ready``."""
+                 ready_timeout_s: float = 180.0, grpc_port: Optional[int] = None) -> Server:
+    """Spawns ``wysiwyd serve`` on free loopback ports (or the given gRPC one) and waits for ``/health/ready``."""
     last_error = ""
+    fixed_grpc = grpc_port
     for attempt in range(3):
-        grpc_port, http_port = free_port(), free_port()
+        grpc_port, http_port = fixed_grpc or free_port(), free_port()
         log = log_dir / f"{name}-{attempt}.log"
         args: List[str] = [
             str(binary), "serve",

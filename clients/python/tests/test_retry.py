@@ -138,3 +138,29 @@ def test_timeout_is_the_whole_budget(flaky):
     with Client(target, retry=RetryPolicy(max_attempts=100), timeout=0.5) as c, pytest.raises(WysiwydError) as info:
         c.densify(f.points, CALIB, [f.mask])
     assert time.monotonic() - t0 < 1.0 and 2 <= info.value.attempts <= 3
+
+
+def test_unavailable_until_the_server_is_up(binary, ort_lib, tmp_path):
+    """A call made before the server listens is retried on UNAVAILABLE and lands once it is ready."""
+    from _server import free_port
+
+    port = free_port()
+    f = box_frame()
+    codes = []
+    policy = RetryPolicy(max_attempts=200, initial_backoff_s=0.05, max_backoff_s=0.3)
+    outcome: dict = {}
+    with Client(f"127.0.0.1:{port}", retry=policy, timeout=120, on_retry=lambda a, e, d: codes.append(e.code)) as c:
+        assert not c.ready(timeout=1)
+        worker = threading.Thread(target=lambda: outcome.update(r=c.densify(f.points, CALIB, [f.mask])))
+        worker.start()
+        time.sleep(0.5)  # the call is already failing and retrying
+        server = start_server(binary, ort_lib, tmp_path, name="late", grpc_port=port)
+        try:
+            worker.join(timeout=120)
+            c.wait_ready(timeout=10)
+        finally:
+            server.stop()
+    r = outcome["r"]
+    assert len(r.instances[0].virtual_points) > 0 and r.attempts == len(codes) + 1 >= 2
+    # Refused while nothing listened (the server binds once its models are warm).
+    assert set(codes) == {grpc.StatusCode.UNAVAILABLE}

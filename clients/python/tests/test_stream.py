@@ -60,11 +60,13 @@ def test_stream_bounds_frames_in_flight(client):
     got = 0
     for item in client.densify_stream(source(), in_flight=2):
         assert not isinstance(item, WysiwydError)
-        # Frames taken from the source but not answered: the in-flight ones,
-        # plus the one the sender holds while it waits for a slot.
+        # Frames taken from the source and not yet seen here: this answer,
+        # the (at most 2) in flight after its slot was freed, and the one
+        # the sender holds while it waits for the next slot. Unbounded, the
+        # sender would have drained all 10 small frames at once.
         most_ahead = max(most_ahead, pulled - got)
         got += 1
-    assert got == 10 and 1 <= most_ahead <= 3
+    assert got == 10 and 1 <= most_ahead <= 2 + 2
 
 
 def test_stream_raises_what_the_client_cannot_build(client):
