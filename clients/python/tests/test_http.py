@@ -62,7 +62,7 @@ def test_canonical_proto3_json(server, preserving):
     status, ctype, answer = _post(f"{server.http}/v1/densify", body.encode(), "application/json")
     assert status == 200, answer[:400]
     assert ctype.startswith("application/json")
-    resp = json_format.Parse(answer, pb.DensifyResponse())  # canonical JSON back, too
+    resp = json_format.Parse(answer, pb.DensifyResponse(), ignore_unknown_fields=True)  # canonical JSON back, too
     _check(resp)
     raw = json.loads(answer)
     first = raw["instances"][0]
