@@ -118,3 +118,13 @@ def test_reference_frame(client, reference_dir):
     assert t.ms("total") == pytest.approx(t.total_us / 1000)
     assert set(t.as_ms()) >= {"decode", "ifst_queue", "mdcnet_compute", "total"}
     assert t.total_us >= t.split_us + t.mesh_us
+
+
+def test_fallback_is_reported(client, frame):
+    """A mask with almost no lidar points in it: IFST keeps too few and the server falls back to nearest."""
+    in_mask = inside_box(project(frame.points), frame.box_px, slack=0)
+    sparse = frame.points[np.r_[np.flatnonzero(~in_mask), np.flatnonzero(in_mask)[:2]]]
+    inst = client.densify(sparse, CALIB, [frame.mask], method="wysiwyd").instances[0]
+    assert inst.frustum_count == 2
+    assert inst.method == "nearest" and inst.fallback_reason and "IFST kept" in inst.fallback_reason
+    assert len(inst.virtual_points) > 0
