@@ -10,7 +10,7 @@ from .request import Frame
 from .result import DensifyResult
 
 #: The server's largest response (tonic max_encoding_message_size in
-#: src/transport/server.rs, 256 MiB). grpc's default receive limit, 4 MiB,
+#: wysiwyd_proto::MAX_MESSAGE_BYTES in crates/wysiwyd-proto, 256 MiB). grpc's default receive limit, 4 MiB,
 #: is below a merged cloud or a pixel_stride=1 answer of a real frame.
 MAX_MESSAGE_BYTES = 256 << 20
 
