@@ -10,4 +10,4 @@ scripts/setup-ort.sh
 cargo fmt --all -- --check
 cargo clippy --workspace --all-targets --locked -- -D warnings
 cargo test --workspace --all-targets --locked
-WYSIWYD_BIN="${CARGO_TARGET_DIR:-target}/debug/wysiwyd" clients/python/run-tests.sh
+WYSIWYD_BIN="${CARGO_TARGET_DIR:-$PWD/target}/debug/wysiwyd" clients/python/run-tests.sh
