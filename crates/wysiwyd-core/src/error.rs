@@ -4,6 +4,7 @@
 //! person can act on.
 
 use std::fmt;
+use std::time::Duration;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ErrorKind {
@@ -45,13 +46,20 @@ pub struct Error {
     /// the error is not about one field.
     pub field: String,
     pub message: String,
+    /// A stable machine-readable reason in UPPER_SNAKE_CASE (google.rpc
+    /// `ErrorInfo.reason`, e.g. `QUEUE_FULL`, `DEADLINE_UNREACHABLE`);
+    /// empty = the kind's own code name.
+    pub reason: &'static str,
+    /// When a retry may succeed (overload, draining): google.rpc
+    /// `RetryInfo` on gRPC, `Retry-After` on HTTP.
+    pub retry_after: Option<Duration>,
 }
 
 pub type Result<T, E = Error> = std::result::Result<T, E>;
 
 impl Error {
     pub fn new(kind: ErrorKind, field: impl Into<String>, message: impl Into<String>) -> Self {
-        Error { kind, field: field.into(), message: message.into() }
+        Error { kind, field: field.into(), message: message.into(), reason: "", retry_after: None }
     }
     pub fn invalid(field: impl Into<String>, message: impl Into<String>) -> Self {
         Self::new(ErrorKind::InvalidArgument, field, message)
@@ -73,6 +81,27 @@ impl Error {
     }
     pub fn unimplemented(field: impl Into<String>, message: impl Into<String>) -> Self {
         Self::new(ErrorKind::Unimplemented, field, message)
+    }
+
+    /// Sets the stable reason (`ErrorInfo.reason`).
+    pub fn with_reason(mut self, reason: &'static str) -> Self {
+        self.reason = reason;
+        self
+    }
+
+    /// Sets the retry hint.
+    pub fn with_retry_after(mut self, after: Duration) -> Self {
+        self.retry_after = Some(after);
+        self
+    }
+
+    /// The stable reason, or the kind's code name when none was set.
+    pub fn reason(&self) -> &'static str {
+        if self.reason.is_empty() {
+            self.kind.code_name()
+        } else {
+            self.reason
+        }
     }
 
     /// Prefix the field path with a parent, so nested validators can report
