@@ -1,0 +1,131 @@
+# The service pods. Pod Security "restricted": non-root (the image's numeric
+# user), read-only root filesystem, no privilege escalation, no capabilities,
+# the runtime's seccomp profile.
+apiVersion: apps/v1
+kind: Deployment
+metadata:
+  name: wysiwyd
+  labels:
+    app.kubernetes.io/name: wysiwyd
+    app.kubernetes.io/component: server
+spec:
+  # No `replicas`: the HorizontalPodAutoscaler owns it (hpa.yaml), and a
+  # re-apply would otherwise reset the count it chose.
+  revisionHistoryLimit: 5
+  selector:
+    matchLabels:
+      app.kubernetes.io/name: wysiwyd
+      app.kubernetes.io/component: server
+  strategy:
+    type: RollingUpdate
+    rollingUpdate:
+      # Start the new pod (model load and warm-up) before an old one stops.
+      maxSurge: 1
+      maxUnavailable: 0
+  template:
+    metadata:
+      labels:
+        app.kubernetes.io/name: wysiwyd
+        app.kubernetes.io/component: server
+    spec:
+      automountServiceAccountToken: false
+      # preStop sleep (5 s) + drain (WYSIWYD_DRAIN_TIMEOUT_S, 20 s) + 10 s of
+      # margin; past this the kubelet sends SIGKILL.
+      terminationGracePeriodSeconds: 35
+      securityContext:
+        runAsNonRoot: true
+        runAsUser: 10001
+        runAsGroup: 10001
+        seccompProfile:
+          type: RuntimeDefault
+      topologySpreadConstraints:
+        # Spread over zones and nodes, but schedule anyway when it cannot
+        # (a small cluster should still scale up). pod-template-hash spreads
+        # each rollout's pods on their own.
+        - maxSkew: 1
+          topologyKey: topology.kubernetes.io/zone
+          whenUnsatisfiable: ScheduleAnyway
+          labelSelector:
+            matchLabels:
+              app.kubernetes.io/name: wysiwyd
+              app.kubernetes.io/component: server
+          matchLabelKeys: [pod-template-hash]
+        - maxSkew: 1
+          topologyKey: kubernetes.io/hostname
+          whenUnsatisfiable: ScheduleAnyway
+          labelSelector:
+            matchLabels:
+              app.kubernetes.io/name: wysiwyd
+              app.kubernetes.io/component: server
+          matchLabelKeys: [pod-template-hash]
+      containers:
+        - name: wysiwyd
+          image: wysiwyd:latest
+          imagePullPolicy: IfNotPresent
+          args: [serve]
+          ports:
+            - {name: grpc, containerPort: 50051, protocol: TCP}
+            - {name: http, containerPort: 8080, protocol: TCP}
+          env:
+            - {name: WYSIWYD_GRPC_ADDR, value: "0.0.0.0:50051"}
+            - {name: WYSIWYD_HTTP_ADDR, value: "0.0.0.0:8080"}
+            - {name: WYSIWYD_DRAIN_TIMEOUT_S, value: "20"}
+            - {name: RUST_LOG, value: info}
+            # Thread counts follow the CPU limit (rounded up to whole cores):
+            # tokio's worker threads and each model's ONNX Runtime intra-op
+            # threads, as on the 2-core machine the README's figures are from.
+            - name: TOKIO_WORKER_THREADS
+              valueFrom:
+                resourceFieldRef: {containerName: wysiwyd, resource: limits.cpu, divisor: "1"}
+            - name: WYSIWYD_IFST_THREADS
+              valueFrom:
+                resourceFieldRef: {containerName: wysiwyd, resource: limits.cpu, divisor: "1"}
+            - name: WYSIWYD_MDCNET_THREADS
+              valueFrom:
+                resourceFieldRef: {containerName: wysiwyd, resource: limits.cpu, divisor: "1"}
+          resources:
+            # requests == limits: Guaranteed QoS, so the pod keeps whole
+            # cores and the latency figures hold.
+            requests: {cpu: "2", memory: 1Gi}
+            limits: {cpu: "2", memory: 1Gi}
+          startupProbe:
+            # Model load and warm-up at every bucket shape: up to 2 minutes.
+            grpc: {port: 50051}
+            periodSeconds: 2
+            timeoutSeconds: 3
+            failureThreshold: 60
+          readinessProbe:
+            # grpc.health.v1: SERVING once the models are warm, NOT_SERVING
+            # while draining. A saturated pod answers late, not never: 3 s
+            # timeouts, 3 misses before it leaves the endpoints.
+            grpc: {port: 50051}
+            periodSeconds: 5
+            timeoutSeconds: 3
+            failureThreshold: 3
+            successThreshold: 1
+          livenessProbe:
+            # The process answers; a full queue is not a reason to restart it.
+            httpGet: {path: /health/live, port: http}
+            periodSeconds: 10
+            timeoutSeconds: 5
+            failureThreshold: 6
+          lifecycle:
+            preStop:
+              # Keeps serving while the endpoint removal reaches every
+              # kube-proxy and client resolver; SIGTERM (the drain) follows.
+              # The `sleep` action (Kubernetes >= 1.30) because the image
+              # has no shell and no sleep binary to exec.
+              sleep: {seconds: 5}
+          securityContext:
+            allowPrivilegeEscalation: false
+            readOnlyRootFilesystem: true
+            privileged: false
+            capabilities:
+              drop: [ALL]
+          volumeMounts:
+            - {name: tmp, mountPath: /tmp}
+      volumes:
+        # The root filesystem is read-only; anything that wants a scratch
+        # file (ONNX Runtime, a profiler) gets a small tmpfs.
+        - name: tmp
+          emptyDir: {medium: Memory, sizeLimit: 64Mi}
