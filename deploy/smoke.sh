@@ -179,6 +179,11 @@ served=$(printf '%s\n' "$metrics" | awk '/^wysiwyd_requests_total\{/ && /transpo
 grep -q '^wysiwyd_frame_duration_seconds_count{transport="grpc"}' <<<"$metrics" || fail "no wysiwyd_frame_duration_seconds for grpc"
 echo "metrics: wysiwyd_requests_total{transport=\"grpc\",outcome=\"ok\"} = $served (sent $frames)"
 
+# Peak resident memory so far (VmHWM of the server process, seen from the host).
+pid=$("$ENGINE" inspect --format '{{.State.Pid}}' "$NAME")
+peak_rss=$(awk '/^VmHWM:/ { printf "%.0f MB", $2 / 1024 }' "/proc/$pid/status" 2>/dev/null || echo unknown)
+echo "peak RSS after the frames: $peak_rss"
+
 # --- drain -------------------------------------------------------------------
 t_term=$(now)
 "$ENGINE" kill --signal TERM "$NAME" >/dev/null
@@ -194,3 +199,4 @@ echo "engine:         $ENGINE ($TARGET target)"
 echo "image:          $IMAGE  $(awk -v b="$size_bytes" 'BEGIN { printf "%.1f MB", b / 1e6 }')  (version $label_version, contract $label_contract, user $image_user)"
 echo "start-to-ready: $ready_ms ms"
 echo "frames served:  $frames"
+echo "peak RSS:       $peak_rss"
