@@ -68,6 +68,7 @@ elapsed_ms() { awk -v a="$1" -v b="$2" 'BEGIN { printf "%.0f", (b - a) * 1000 }'
 
 cleanup() {
   "$ENGINE" rm -f "$NAME" >/dev/null 2>&1 || true
+  rm -f /tmp/"$NAME"-build.log /tmp/"$NAME"-run.log
 }
 trap cleanup EXIT
 trap 'exit 130' INT TERM
@@ -85,7 +86,7 @@ if [ "$BUILD" = 1 ]; then
       mmdebstrap --quiet --variant=extract --include=libc6,libgcc-s1,libstdc++6,tzdata,netbase \
         --dpkgopt='path-exclude=/usr/share/doc/*' --dpkgopt='path-exclude=/usr/share/man/*' \
         --dpkgopt='path-exclude=/usr/share/locale/*' bookworm "$tmp/base.tar"
-      "$ENGINE" import "$tmp/base.tar" "$LOCAL_BASE_IMAGE" >/dev/null
+      "$ENGINE" import "$tmp/base.tar" "$LOCAL_BASE_IMAGE" >/dev/null 2>&1
       rm -rf "$tmp"
     fi
     build_args+=(--build-arg "RUNTIME_IMAGE=$LOCAL_BASE_IMAGE")
@@ -126,7 +127,10 @@ fi
 t_start=$(now)
 "${RUN_CMD[@]}" -d --name "$NAME" --network host "${mounts[@]}" \
   -e WYSIWYD_GRPC_ADDR="127.0.0.1:${GRPC_PORT}" -e WYSIWYD_HTTP_ADDR="127.0.0.1:${HTTP_PORT}" \
-  -e WYSIWYD_DRAIN_TIMEOUT_S=10 "$IMAGE" serve >/dev/null
+  -e WYSIWYD_DRAIN_TIMEOUT_S=10 "$IMAGE" serve >/dev/null 2>/tmp/"$NAME"-run.log \
+  || { cat /tmp/"$NAME"-run.log; fail "container did not start"; }
+# (podman without systemd logs that it cannot schedule the HEALTHCHECK timer;
+# the check itself is run below with `podman healthcheck run`.)
 
 # Readiness: HTTP /health/ready turns 200 once both models are loaded and warmed.
 ready=0
