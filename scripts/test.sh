@@ -11,3 +11,7 @@ cargo fmt --all -- --check
 cargo clippy --workspace --all-targets --locked -- -D warnings
 cargo test --workspace --all-targets --locked
 WYSIWYD_BIN="${CARGO_TARGET_DIR:-$PWD/target}/debug/wysiwyd" clients/python/run-tests.sh
+# The Kubernetes manifests, validated against the Kubernetes schemas (strict).
+python3 -m venv .venv-deploy
+.venv-deploy/bin/pip install --quiet --disable-pip-version-check -r deploy/tests/requirements.txt
+.venv-deploy/bin/python -m pytest -q -p no:cacheprovider deploy/tests
