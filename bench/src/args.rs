@@ -140,6 +140,16 @@ pub struct BenchArgs {
     #[arg(long, env = "WYSIWYD_BENCH_BATCH_REPEATS", default_value_t = 11)]
     pub batch_repeats: usize,
 
+    /// Profile both models with ONNX Runtime's per-node profiler on the frames' real batches
+    /// (as batched at one frame in flight) and report time per op type and a roofline estimate;
+    /// the raw Chrome-trace profiles are written to this folder.
+    #[arg(long, env = "WYSIWYD_BENCH_PROFILE_OPS")]
+    pub profile_ops: Option<PathBuf>,
+
+    /// Passes over the frames' batches for --profile-ops.
+    #[arg(long, env = "WYSIWYD_BENCH_PROFILE_PASSES", default_value_t = 5)]
+    pub profile_passes: usize,
+
     /// Wait up to this many seconds for an external target to become reachable.
     #[arg(long, env = "WYSIWYD_BENCH_CONNECT_TIMEOUT_S", default_value_t = 60.0)]
     pub connect_timeout_s: f64,

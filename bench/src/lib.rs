@@ -15,6 +15,7 @@ pub mod inputs;
 pub mod load;
 pub mod models;
 pub mod plot;
+pub mod profile;
 pub mod report;
 pub mod schedule;
 pub mod spawn;
@@ -84,7 +85,7 @@ pub async fn run(args: BenchArgs) -> anyhow::Result<Report> {
     if wants_load && targets.is_empty() {
         anyhow::bail!("give --target grpc://host:port or http://host:port, --spawn-server, or --model-only");
     }
-    let needs_models = args.model_only || args.overhead || !args.batch_sizes.is_empty();
+    let needs_models = args.model_only || args.overhead || !args.batch_sizes.is_empty() || args.profile_ops.is_some();
     let config = args.core.to_config();
 
     // The in-process service, when asked for; its core also serves the model-only mode.
@@ -107,6 +108,7 @@ pub async fn run(args: BenchArgs) -> anyhow::Result<Report> {
 
     let mut model_only = None;
     let mut batch_sizes = Vec::new();
+    let mut op_profile = None;
     if needs_models {
         let owned;
         let core: &Core = match &spawned {
@@ -141,6 +143,14 @@ pub async fn run(args: BenchArgs) -> anyhow::Result<Report> {
                 );
             }
         }
+        if let Some(dir) = args.profile_ops.clone() {
+            let (config, passes) = (config.clone(), args.profile_passes);
+            let p = tokio::task::spawn_blocking(move || profile::op_profile(&config, &inputs, passes, &dir))
+                .await
+                .map_err(|e| anyhow::anyhow!("the profiling task failed: {e}"))??;
+            profile::print(&p);
+            op_profile = Some(p);
+        }
     }
     if let Some(mut s) = spawned.take() {
         s.stop().await?;
@@ -163,6 +173,7 @@ pub async fn run(args: BenchArgs) -> anyhow::Result<Report> {
         model_only,
         overhead,
         batch_sizes,
+        op_profile,
     };
     if let Some(p) = &args.json {
         report::write_json(p, &report)?;

@@ -185,6 +185,8 @@ pub struct Report {
     pub overhead: Vec<Overhead>,
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub batch_sizes: Vec<BatchTiming>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub op_profile: Option<crate::profile::OpProfile>,
 }
 
 pub const TABLE_HEADER: &str = "transport      load  req   ok     fps  inst/s   p50ms   p90ms   p95ms   p99ms   maxms  ifst q/c ms   mdc q/c ms  srv ms  stable errors";

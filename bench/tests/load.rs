@@ -213,6 +213,42 @@ async fn model_only_times_both_models_on_the_frames_instances() {
     assert_eq!(v["batch_sizes"].as_array().unwrap().len(), 4);
 }
 
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn op_profile_splits_each_models_kernel_time_by_op_type() {
+    let dir = tempfile::tempdir().unwrap();
+    let (json, prof) = (dir.path().join("p.json"), dir.path().join("profiles"));
+    let argv = [
+        "wysiwyd-bench",
+        "--model-only",
+        "--reference",
+        "--model-repeats",
+        "1",
+        "--profile-ops",
+        prof.to_str().unwrap(),
+        "--profile-passes",
+        "1",
+        "--json",
+        json.to_str().unwrap(),
+    ];
+    let report = wysiwyd_bench::run(BenchArgs::try_parse_from(argv).unwrap()).await.unwrap();
+    let p = report.op_profile.unwrap();
+    let models: Vec<&str> = p.models.iter().map(|m| m.model).collect();
+    assert_eq!(models, ["ifst", "mdcnet"]);
+    for m in &p.models {
+        let shares: f64 = m.ops.iter().map(|o| o.share).sum();
+        assert!((shares - 1.0).abs() < 1e-6, "{m:?}");
+        assert!(m.kernel_ms_per_frame > 0.0 && m.kernel_ms_per_frame <= m.run_ms_per_frame, "{m:?}");
+        assert!(m.ops.iter().any(|o| o.op == "MatMul"), "{:?}", m.ops);
+        assert!(m.matmul_gflop_per_frame > 0.0 && m.mbytes_per_frame > 0.0, "{m:?}");
+        assert!(m.batches_per_frame > 0);
+    }
+    assert!(p.roofline.peak_gflops > 0.0 && p.roofline.copy_gbs > 0.0, "{:?}", p.roofline);
+    // ORT's raw profiles are kept for a trace viewer.
+    assert_eq!(std::fs::read_dir(&prof).unwrap().count(), 2);
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(v["op_profile"]["models"].as_array().unwrap().len(), 2);
+}
+
 #[tokio::test]
 async fn bad_arguments_say_what_is_wrong() {
     let run = |argv: &[&str]| {

@@ -21,6 +21,22 @@ impl IfstModel {
         Ok(IfstModel { session: ModelSession::load(path, ModelKind::Ifst, intra_threads)? })
     }
 
+    /// Wraps a session already loaded (and contract-checked) as this model.
+    pub fn from_session(session: ModelSession) -> Result<IfstModel> {
+        if session.kind() != ModelKind::Ifst {
+            return Err(crate::error::Error::internal(format!(
+                "a {} session cannot serve as {}",
+                session.kind().name(),
+                ModelKind::Ifst.name()
+            )));
+        }
+        Ok(IfstModel { session })
+    }
+
+    pub fn session_mut(&mut self) -> &mut ModelSession {
+        &mut self.session
+    }
+
     pub fn session(&self) -> &ModelSession {
         &self.session
     }

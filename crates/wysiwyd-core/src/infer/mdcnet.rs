@@ -39,6 +39,22 @@ impl MdcnetModel {
         Ok(MdcnetModel { session: ModelSession::load(path, ModelKind::Mdcnet, intra_threads)? })
     }
 
+    /// Wraps a session already loaded (and contract-checked) as this model.
+    pub fn from_session(session: ModelSession) -> Result<MdcnetModel> {
+        if session.kind() != ModelKind::Mdcnet {
+            return Err(crate::error::Error::internal(format!(
+                "a {} session cannot serve as {}",
+                session.kind().name(),
+                ModelKind::Mdcnet.name()
+            )));
+        }
+        Ok(MdcnetModel { session })
+    }
+
+    pub fn session_mut(&mut self) -> &mut ModelSession {
+        &mut self.session
+    }
+
     pub fn session(&self) -> &ModelSession {
         &self.session
     }

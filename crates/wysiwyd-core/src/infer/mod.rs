@@ -20,6 +20,6 @@ pub use batcher::{BatchModel, Batcher, Done};
 pub use ifst::IfstModel;
 pub use mdcnet::{MdcnetModel, MdcnetOutput};
 pub use runtime::{environment, init_runtime};
-pub use session::{ModelSession, Outputs, TensorData};
+pub use session::{ModelSession, Outputs, SessionSettings, TensorData};
 pub use start::{start, ContractModel, ModelMeta, Started};
 pub use warmup::{warm_up, warm_up_ifst, warm_up_mdcnet, WarmUpRun};

@@ -55,6 +55,25 @@ impl From<ArrayD<i64>> for TensorData {
     }
 }
 
+/// How an ONNX Runtime session is set up. `serve` uses the default apart
+/// from the thread count; the bench varies the rest to measure them.
+#[derive(Clone, Debug)]
+pub struct SessionSettings {
+    pub intra_threads: usize,
+    /// Spinning intra-op threads burn the cores the rest of the pipeline
+    /// needs between batches; off unless measured to pay.
+    pub spinning: bool,
+    /// Write ONNX Runtime's per-node profile (Chrome trace JSON) to files
+    /// starting with this prefix; see [`ModelSession::end_profiling`].
+    pub profile_prefix: Option<PathBuf>,
+}
+
+impl SessionSettings {
+    pub fn threads(intra_threads: usize) -> Self {
+        SessionSettings { intra_threads, spinning: false, profile_prefix: None }
+    }
+}
+
 /// Outputs of one run by contract name (every contract output is float32).
 pub type Outputs = HashMap<&'static str, ArrayD<f32>>;
 
@@ -143,6 +162,11 @@ impl ModelSession {
     /// names this contract and model and carries weights and hparams; every
     /// contract input and output is there with its element type and rank.
     pub fn load(path: &Path, kind: ModelKind, intra_threads: usize) -> Result<ModelSession> {
+        Self::load_with(path, kind, &SessionSettings::threads(intra_threads))
+    }
+
+    /// [`ModelSession::load`] with every session setting given.
+    pub fn load_with(path: &Path, kind: ModelKind, settings: &SessionSettings) -> Result<ModelSession> {
         if !path.is_file() {
             return Err(load_error(path, "file", "does not exist (or is not a file)"));
         }
@@ -150,18 +174,18 @@ impl ModelSession {
         let builder_err = |e: ort::Error<ort::session::builder::SessionBuilder>| {
             load_error(path, "file", format!("cannot configure an ONNX Runtime session: {e}"))
         };
-        let session = Session::builder(&env)
+        let mut builder = Session::builder(&env)
             .map_err(|e| load_error(path, "file", format!("cannot create an ONNX Runtime session: {e}")))?
-            .with_intra_threads(intra_threads.max(1))
+            .with_intra_threads(settings.intra_threads.max(1))
             .map_err(builder_err)?
-            // Spinning intra-op threads burn the cores the rest of the
-            // pipeline needs between batches; latency costs little without it.
-            .with_intra_op_spinning(false)
-            .map_err(builder_err)?
-            .commit_from_file(path)
-            .map_err(|e| {
-                load_error(path, "file", format!("ONNX Runtime cannot load it (corrupt or not ONNX?): {e}"))
-            })?;
+            .with_intra_op_spinning(settings.spinning)
+            .map_err(builder_err)?;
+        if let Some(prefix) = &settings.profile_prefix {
+            builder = builder.with_profiling(prefix).map_err(builder_err)?;
+        }
+        let session = builder.commit_from_file(path).map_err(|e| {
+            load_error(path, "file", format!("ONNX Runtime cannot load it (corrupt or not ONNX?): {e}"))
+        })?;
 
         let metadata =
             session.metadata().map_err(|e| load_error(path, "metadata", format!("cannot read metadata: {e}")))?;
@@ -227,6 +251,16 @@ impl ModelSession {
     /// `untrained` (random init) or `trained`, from the file's metadata.
     pub fn weights(&self) -> &str {
         &self.weights
+    }
+
+    /// Ends a profiled session's profile and returns the file it was written
+    /// to (sessions loaded with `profile_prefix` only).
+    pub fn end_profiling(&mut self) -> Result<PathBuf> {
+        let name = self.kind.name();
+        self.session
+            .end_profiling()
+            .map(PathBuf::from)
+            .map_err(|e| Error::internal(format!("{name}: cannot end profiling: {e}")))
     }
 
     /// The architecture knobs the file was exported with.
