@@ -8,7 +8,7 @@ use futures::future::join_all;
 use std::sync::Arc;
 use wysiwyd_core::contract::items::{IfstItem, MeshItem};
 use wysiwyd_core::error::Result;
-use wysiwyd_core::frame::Frame;
+use wysiwyd_core::frame::{Deadline, Frame};
 use wysiwyd_core::pipeline::work::{FrameWork, MeshArgs};
 use wysiwyd_core::Core;
 
@@ -28,17 +28,17 @@ pub struct StageInputs {
 /// every stage's input.
 pub async fn capture(core: &Core, frame: &Frame) -> Result<StageInputs> {
     let mut work = FrameWork::gather(frame);
-    let items = work.ifst_inputs();
+    let items = work.ifst_inputs(Deadline::NONE)?;
     let submits = items.iter().map(|(_, item)| core.ifst_batcher().submit(item.clone(), None));
     let ifst_done = join_all(submits).await.into_iter().collect::<Result<Vec<_>>>()?;
     let logits: Vec<&[f32]> = ifst_done.iter().map(|d| d.output.as_slice()).collect();
     let mesh_args = work.keep(&items, &logits, core.config().min_kept_points);
-    let meshes = work.meshes(&mesh_args);
+    let meshes = work.meshes(&mesh_args, Deadline::NONE)?;
     let submits = meshes.iter().map(|(_, item)| core.mdcnet_batcher().submit(item.clone(), None));
     let mdc_done = join_all(submits).await.into_iter().collect::<Result<Vec<_>>>()?;
     let depth2: Vec<&[f32]> = mdc_done.iter().map(|d| d.output.depth2.as_slice()).collect();
     work.depths(&meshes, &depth2);
-    work.fill();
+    work.fill(Deadline::NONE)?;
     Ok(StageInputs {
         ifst: items.into_iter().map(|(_, i)| i).collect(),
         mesh_args,

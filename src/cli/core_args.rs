@@ -2,10 +2,10 @@
 //! `densify`): models, limits and batching. Each flag can also be set by an
 //! environment variable, for containers.
 
-use clap::Args;
+use clap::{Args, ValueEnum};
 use std::path::PathBuf;
 use std::time::Duration;
-use wysiwyd_core::config::{BatchConfig, CoreConfig, Limits};
+use wysiwyd_core::config::{BatchConfig, CoreConfig, Limits, OverloadPolicy};
 
 #[derive(Args, Debug, Clone)]
 pub struct CoreArgs {
@@ -32,6 +32,25 @@ pub struct CoreArgs {
     /// Largest box (width x height pixels) of one instance mask.
     #[arg(long, env = "WYSIWYD_MAX_MASK_BOX_PIXELS", default_value_t = Limits::default().max_mask_box_pixels)]
     pub max_mask_box_pixels: u64,
+
+    /// Most frustum-stage work in one frame (points x instances); a request above it is refused at decode.
+    #[arg(long, env = "WYSIWYD_MAX_WORK", default_value_t = Limits::default().max_work)]
+    pub max_work: u64,
+
+    /// Largest response a request may ask for (bytes, estimated from pixel_stride, return_merged,
+    /// return_kept before anything is computed).
+    #[arg(long, env = "WYSIWYD_MAX_RESPONSE_BYTES", default_value_t = Limits::default().max_response_bytes)]
+    pub max_response_bytes: u64,
+
+    /// Deadline (ms from receipt) of a request that sets none; 0 = none.
+    #[arg(long, env = "WYSIWYD_DEFAULT_DEADLINE_MS", default_value_t = default_deadline_ms())]
+    pub default_deadline_ms: u64,
+
+    /// A frame whose learned path cannot meet its deadline: refuse it at once (RESOURCE_EXHAUSTED,
+    /// DEADLINE_UNREACHABLE, with a retry hint) unless it sets options.allow_degrade, or degrade it
+    /// (some instances served by `nearest`).
+    #[arg(long, env = "WYSIWYD_OVERLOAD_POLICY", value_enum, default_value_t = Policy::from(OverloadPolicy::default()))]
+    pub overload_policy: Policy,
 
     /// IFST batcher: most padded points in one batch.
     #[arg(long, env = "WYSIWYD_IFST_MAX_BATCH_COST", default_value_t = BatchConfig::default().max_batch_cost)]
@@ -82,6 +101,35 @@ pub struct CoreArgs {
     pub min_kept_points: usize,
 }
 
+/// `--overload-policy` (the CLI spelling of [`OverloadPolicy`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum Policy {
+    Refuse,
+    Degrade,
+}
+
+impl From<OverloadPolicy> for Policy {
+    fn from(p: OverloadPolicy) -> Self {
+        match p {
+            OverloadPolicy::Refuse => Policy::Refuse,
+            OverloadPolicy::Degrade => Policy::Degrade,
+        }
+    }
+}
+
+impl From<Policy> for OverloadPolicy {
+    fn from(p: Policy) -> Self {
+        match p {
+            Policy::Refuse => OverloadPolicy::Refuse,
+            Policy::Degrade => OverloadPolicy::Degrade,
+        }
+    }
+}
+
+fn default_deadline_ms() -> u64 {
+    Limits::default().default_deadline.map_or(0, |d| u64::try_from(d.as_millis()).unwrap_or(u64::MAX))
+}
+
 fn default_delay_ms() -> f64 {
     BatchConfig::default().max_queue_delay.as_secs_f64() * 1000.0
 }
@@ -101,6 +149,9 @@ impl CoreArgs {
                 max_instances: self.max_instances,
                 max_mask_pixels: self.max_mask_pixels,
                 max_mask_box_pixels: self.max_mask_box_pixels,
+                max_work: self.max_work,
+                max_response_bytes: self.max_response_bytes,
+                default_deadline: (self.default_deadline_ms > 0).then(|| Duration::from_millis(self.default_deadline_ms)),
                 ..d.limits
             },
             ifst: BatchConfig {
@@ -120,6 +171,7 @@ impl CoreArgs {
             virtual_intensity: self.virtual_intensity,
             min_kept_points: self.min_kept_points,
             drain_timeout: d.drain_timeout,
+            overload_policy: self.overload_policy.into(),
         }
     }
 }

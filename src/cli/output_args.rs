@@ -46,6 +46,7 @@ impl OutputArgs {
             return_merged: true,
             return_kept: false,
             pixel_stride: self.stride.pixel_stride,
+            allow_degrade: false,
         }
     }
 

@@ -180,6 +180,7 @@ pub fn synthetic_frame(frame_id: &str) -> TestFrame {
             return_merged: true,
             return_kept: true,
             pixel_stride: 0,
+            allow_degrade: false,
         }),
     };
     TestFrame { request, calib, masks: vec![(1, car_mask), (2, person_mask)] }

@@ -18,6 +18,17 @@ pub struct Limits {
     /// diagonal mask over a huge image cannot make a request allocate
     /// gigabytes.
     pub max_mask_box_pixels: u64,
+    /// Most frustum-stage work in one frame, in point tests: points x
+    /// instances (each instance's frustum may hold every point, so this
+    /// also bounds what the frustum stage allocates). Refused at decode.
+    pub max_work: u64,
+    /// Largest response a request may ask for (virtual points from
+    /// `pixel_stride`, `return_merged`, `return_kept`), estimated from the
+    /// request before anything is computed.
+    pub max_response_bytes: u64,
+    /// The deadline of a request that sets none (`options.deadline_ms`, or
+    /// on unary gRPC `grpc-timeout`); `None` = such a request has none.
+    pub default_deadline: Option<Duration>,
 }
 
 impl Default for Limits {
@@ -28,6 +39,13 @@ impl Default for Limits {
             max_mask_pixels: 200_000,
             max_image_side: 8192,
             max_mask_box_pixels: 1 << 21,
+            // A KITTI frame (~120-130k points) with 64 masks is ~8.3M.
+            max_work: 16_000_000,
+            // The gRPC message cap (`wysiwyd_proto::MAX_MESSAGE_BYTES`) is
+            // 256 MiB; a KITTI frame with 64 masks at pixel_stride 1 and
+            // return_merged is well under 64 MiB.
+            max_response_bytes: 64 << 20,
+            default_deadline: None,
         }
     }
 }
@@ -61,6 +79,19 @@ impl Default for BatchConfig {
     }
 }
 
+/// What a frame whose learned path cannot finish by its deadline gets.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum OverloadPolicy {
+    /// RESOURCE_EXHAUSTED (reason `DEADLINE_UNREACHABLE`) with a retry hint,
+    /// before any compute, unless the request sets `options.allow_degrade`.
+    #[default]
+    Refuse,
+    /// Every request may be degraded: the instances the time left cannot
+    /// carry through the models are served by `nearest` (the response names
+    /// them and why); refused only when even that cannot finish in time.
+    Degrade,
+}
+
 #[derive(Clone, Debug)]
 pub struct CoreConfig {
     pub models_dir: PathBuf,
@@ -75,6 +106,7 @@ pub struct CoreConfig {
     pub min_kept_points: usize,
     /// How long in-flight frames may take to finish after SIGTERM.
     pub drain_timeout: Duration,
+    pub overload_policy: OverloadPolicy,
 }
 
 impl Default for CoreConfig {
@@ -88,6 +120,7 @@ impl Default for CoreConfig {
             virtual_intensity: 0.0,
             min_kept_points: 3,
             drain_timeout: Duration::from_secs(10),
+            overload_policy: OverloadPolicy::default(),
         }
     }
 }

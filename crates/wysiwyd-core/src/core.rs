@@ -2,15 +2,28 @@
 //! reports readiness, drains, and runs a frame through the stages
 //! (`pipeline::work`), timing each. Both transports and the offline tools
 //! call [`Core::densify`].
+//!
+//! Under load a frame is answered on time or refused at once: before any
+//! compute it is admitted on its predicted completion (`infer::admission`:
+//! the CPU stages' measured time per instance plus both batchers'
+//! predictions), then refused (RESOURCE_EXHAUSTED, `DEADLINE_UNREACHABLE`,
+//! with a retry hint), degraded (some instances by `nearest`) or run; and
+//! between stages, and per instance inside the CPU stages, the deadline is
+//! checked so a late frame stops where it is.
 
-use crate::config::{BatchConfig, CoreConfig, Limits};
+use crate::config::{BatchConfig, CoreConfig, Limits, OverloadPolicy};
 use crate::contract::{self, ModelKind};
-use crate::error::{Error, Result};
-use crate::frame::{Frame, FrameResult, Method, StageTimings};
+use crate::error::Result;
+use crate::frame::{Deadline, Frame, FrameResult, Method, StageTimings};
+use crate::infer::admission::{self, Candidate, Decision, Forecast};
+use crate::infer::estimate::ServiceRate;
 use crate::infer::{self, Batcher, Done, IfstModel, MdcnetModel, ModelMeta};
+use crate::metrics;
+use crate::pipeline::budget;
 use crate::pipeline::work::FrameWork;
 use futures::future::join_all;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 /// When the request arrived and how long decoding it took.
@@ -41,6 +54,8 @@ pub struct Core {
     ifst: Batcher<IfstModel>,
     mdcnet: Batcher<MdcnetModel>,
     models: Vec<LoadedModel>,
+    /// CPU-stage time per instance of the frames served (units = instances).
+    cpu: Mutex<ServiceRate>,
 }
 
 /// Saturating microseconds.
@@ -71,7 +86,14 @@ impl Core {
             let (name, path) = (m.meta.kind.name(), m.meta.path.display());
             tracing::info!(model = name, path = %path, weights = %m.meta.weights, "model loaded and warmed");
         }
-        Ok(Core { config, ready: AtomicBool::new(true), ifst: ifst.batcher, mdcnet: mdc.batcher, models })
+        Ok(Core {
+            config,
+            ready: AtomicBool::new(true),
+            ifst: ifst.batcher,
+            mdcnet: mdc.batcher,
+            models,
+            cpu: Mutex::default(),
+        })
     }
 
     pub fn limits(&self) -> &Limits {
@@ -126,41 +148,137 @@ impl Core {
     /// the batchers then skip.
     pub async fn densify(&self, frame: Frame, timing: RequestTiming) -> Result<FrameResult> {
         let mut t = StageTimings { decode_us: timing.decode_us, ..StageTimings::default() };
-        if frame.options.deadline.is_some_and(|d| Instant::now() >= d) {
-            return Err(Error::deadline("the deadline passed before the frame was processed"));
+        let deadline = Deadline(frame.options.deadline);
+        deadline.check("before the frame was processed").inspect_err(|_| metrics::record_refusal("DEADLINE_PASSED"))?;
+        let (decision, forecast) = self.admit(&frame);
+        if let Decision::Refuse(err) = decision {
+            metrics::record_refusal(err.reason());
+            return Err(err);
         }
         let mut clock = Instant::now();
         let mut work = FrameWork::gather(&frame);
         t.frustum_us = lap(&mut clock);
+        if frame.options.return_kept {
+            let before_kept = budget::ResponseEstimate::of(&frame).bytes();
+            budget::check_kept(work.frustum_points(), before_kept, self.config.limits.max_response_bytes)?;
+        }
+        stage_done(deadline, "frustum")?;
 
         match frame.options.method {
-            Method::Wysiwyd => self.learned(&frame, &mut work, &mut t, &mut clock).await?,
+            Method::Wysiwyd => {
+                if decision == Decision::Degrade {
+                    self.degrade(&mut work, deadline);
+                }
+                self.learned(&mut work, deadline, &mut t, &mut clock).await?;
+            }
             geometric => {
-                work.geometric(geometric);
+                work.geometric(geometric, deadline).inspect_err(|_| metrics::record_refusal("DEADLINE_PASSED"))?;
                 // The geometric methods' per-pixel completion is what they have
                 // in place of mesh + MDCNet; it is timed as `mesh`.
                 t.mesh_us = lap(&mut clock);
             }
         }
+        stage_done(deadline, "mesh")?;
 
-        work.fill();
+        work.fill(deadline).inspect_err(|_| metrics::record_refusal("DEADLINE_PASSED"))?;
         let (instances, merged) = work.finish(self.config.virtual_intensity);
         t.unproject_us = lap(&mut clock);
         t.close(timing.received);
+        self.observe_cpu(&t, instances.len());
+        if let Some(predicted) = forecast.learned.filter(|_| frame.options.method == Method::Wysiwyd) {
+            metrics::record_prediction(predicted, timing.received.elapsed());
+        }
         Ok(FrameResult { frame_id: frame.frame_id, instances, merged, timings: t })
+    }
+
+    /// Predicted CPU-stage time of `instances` instances (zero before any frame).
+    fn cpu_time(&self, instances: usize) -> Duration {
+        let rate = *self.cpu.lock().unwrap_or_else(|p| p.into_inner());
+        rate.time_for(instances, 1).unwrap_or_default()
+    }
+
+    fn observe_cpu(&self, t: &StageTimings, instances: usize) {
+        let cpu_us = t.frustum_us + t.split_us + t.mesh_us + t.unproject_us;
+        let cpu = Duration::from_micros(cpu_us);
+        self.cpu.lock().unwrap_or_else(|p| p.into_inner()).observe(1, instances.max(1), cpu);
+    }
+
+    /// The frame's forecast (before any compute) and what it gets.
+    fn admit(&self, frame: &Frame) -> (Decision, Forecast) {
+        let n = frame.instances.len();
+        let cheap = self.cpu_time(n);
+        // The frame's own model work, at the average padded size per item.
+        let frame_units = |per_item: Option<f64>| per_item.map(|u| (u * n as f64).ceil() as usize);
+        let ifst = frame_units(self.ifst.item_units()).and_then(|u| self.ifst.predict(u));
+        let mdc = frame_units(self.mdcnet.item_units()).and_then(|u| self.mdcnet.predict(u));
+        let backlog = self.ifst.predict(0).unwrap_or_default() + self.mdcnet.predict(0).unwrap_or_default();
+        let forecast = Forecast {
+            remaining: Deadline(frame.options.deadline).remaining(Instant::now()),
+            learned: ifst.zip(mdc).map(|(i, m)| cheap + i + m),
+            cheap,
+            backlog,
+            idle: self.ifst.backlog_units() == 0 && self.mdcnet.backlog_units() == 0,
+        };
+        if frame.options.method != Method::Wysiwyd {
+            return (Decision::Learned, forecast);
+        }
+        let may_degrade = frame.options.allow_degrade || self.config.overload_policy == OverloadPolicy::Degrade;
+        (admission::decide(&forecast, may_degrade), forecast)
+    }
+
+    /// Serves by `nearest` the instances the time left cannot carry through
+    /// both models, keeping the learned path for those with the most
+    /// expected MAE gain per second of model time.
+    fn degrade(&self, work: &mut FrameWork<'_>, deadline: Deadline) {
+        let sizes = work.sizes();
+        let now = Instant::now();
+        let backlog = self.ifst.predict(0).unwrap_or_default() + self.mdcnet.predict(0).unwrap_or_default();
+        let budget = deadline
+            .remaining(now)
+            .unwrap_or_default()
+            .saturating_sub(self.cpu_time(sizes.len()))
+            .saturating_sub(backlog);
+        let units = |b: Result<usize>| b.unwrap_or(usize::MAX / 4);
+        let candidates: Vec<Candidate> = sizes
+            .iter()
+            .map(|s| {
+                let ifst = self.ifst.compute_time(units(self.ifst.bucket_for(s.ifst_points)));
+                let mdc = self.mdcnet.compute_time(units(self.mdcnet.bucket_for(s.mdc_vertices)));
+                Candidate {
+                    gain: admission::expected_gain(s.depth_m, s.mdc_vertices),
+                    cost: ifst.unwrap_or_default() + mdc.unwrap_or_default(),
+                }
+            })
+            .collect();
+        let keep = admission::choose(&candidates, budget);
+        let kept = keep.iter().filter(|k| **k).count();
+        let reason = format!(
+            "{DEGRADED_PREFIX}: the learned path could not finish by the deadline for every instance \
+             ({kept} of {} kept it, ranked by expected gain per model time)",
+            sizes.len()
+        );
+        let mut degraded = 0;
+        for (s, keep) in sizes.iter().zip(keep) {
+            if !keep {
+                work.degrade(s.instance, reason.clone());
+                degraded += 1;
+            }
+        }
+        metrics::record_degraded("DEADLINE", degraded);
     }
 
     /// IFST, then mesh, then MDCNet, with the fallbacks the contract needs.
     async fn learned(
         &self,
-        frame: &Frame,
         work: &mut FrameWork<'_>,
+        deadline: Deadline,
         t: &mut StageTimings,
         clock: &mut Instant,
     ) -> Result<()> {
-        let deadline = frame.options.deadline;
-        let items = work.ifst_inputs();
+        let items = work.ifst_inputs(deadline)?;
         t.split_us = lap(clock);
+        stage_done(deadline, "split")?;
+        let deadline = deadline.0;
 
         let started = Instant::now();
         let submits = items.iter().map(|(_, item)| self.ifst.submit(item.clone(), deadline));
@@ -170,7 +288,7 @@ impl Core {
 
         let logits: Vec<&[f32]> = ifst_done.iter().map(|d| d.output.as_slice()).collect();
         let args = work.keep(&items, &logits, self.config.min_kept_points);
-        let meshes = work.meshes(&args);
+        let meshes = work.meshes(&args, Deadline(deadline))?;
         t.mesh_us = lap(clock);
 
         let started = Instant::now();
@@ -183,6 +301,16 @@ impl Core {
         work.depths(&meshes, &depth2);
         Ok(())
     }
+}
+
+/// How a degraded instance's `fallback_reason` starts (clients and the
+/// bench count degraded instances by it).
+pub const DEGRADED_PREFIX: &str = "degraded under load";
+
+/// The deadline check at a stage boundary: `Err(DEADLINE_EXCEEDED)` naming
+/// the stage just finished.
+fn stage_done(deadline: Deadline, stage: &str) -> Result<()> {
+    deadline.check(&format!("after the {stage} stage")).inspect_err(|_| metrics::record_refusal("DEADLINE_PASSED"))
 }
 
 /// Microseconds since the clock was last restarted, and restarts it.

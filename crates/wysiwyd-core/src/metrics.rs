@@ -12,6 +12,16 @@ pub const BATCH_SIZE: &str = "wysiwyd_batch_size";
 pub const QUEUE_DEPTH: &str = "wysiwyd_queue_depth";
 pub const REQUESTS_TOTAL: &str = "wysiwyd_requests_total";
 pub const INSTANCES_TOTAL: &str = "wysiwyd_instances_total";
+/// Frames (or queued instances) refused or stopped for overload or time, by `reason`.
+pub const REFUSALS_TOTAL: &str = "wysiwyd_refusals_total";
+/// Instances served by a cheaper method to hold the deadline, by `reason`.
+pub const DEGRADED_INSTANCES_TOTAL: &str = "wysiwyd_degraded_instances_total";
+/// Per item, submit to the start of its batch, by `model` (seconds).
+pub const QUEUE_WAIT: &str = "wysiwyd_queue_wait_seconds";
+/// Admitted frames: the completion predicted at admission (seconds).
+pub const PREDICTED_DURATION: &str = "wysiwyd_predicted_frame_duration_seconds";
+/// Admitted frames: actual over predicted duration (1 = exact; unitless).
+pub const PREDICTION_RATIO: &str = "wysiwyd_prediction_ratio";
 
 /// Records a served frame: every stage and the whole, per transport.
 pub fn record_frame(transport: &'static str, t: &StageTimings) {
@@ -36,4 +46,24 @@ pub fn record_batch(model: &'static str, size: usize) {
 
 pub fn set_queue_depth(model: &'static str, depth: usize) {
     metrics::gauge!(QUEUE_DEPTH, "model" => model).set(depth as f64);
+}
+
+pub fn record_refusal(reason: &'static str) {
+    metrics::counter!(REFUSALS_TOTAL, "reason" => reason).increment(1);
+}
+
+pub fn record_degraded(reason: &'static str, instances: usize) {
+    metrics::counter!(DEGRADED_INSTANCES_TOTAL, "reason" => reason).increment(instances as u64);
+}
+
+pub fn record_queue_wait(model: &'static str, wait: std::time::Duration) {
+    metrics::histogram!(QUEUE_WAIT, "model" => model).record(wait.as_secs_f64());
+}
+
+/// An admitted frame's predicted and actual duration (receipt to answer).
+pub fn record_prediction(predicted: std::time::Duration, actual: std::time::Duration) {
+    metrics::histogram!(PREDICTED_DURATION).record(predicted.as_secs_f64());
+    if !predicted.is_zero() {
+        metrics::histogram!(PREDICTION_RATIO).record(actual.as_secs_f64() / predicted.as_secs_f64());
+    }
 }

@@ -17,6 +17,7 @@ use wysiwyd_core::error::{Error, Result};
 use wysiwyd_core::frame::{Frame, Instance, Method, Options, Point};
 use wysiwyd_core::geometry::{kitti, Calibration};
 use wysiwyd_core::masks::{self, Mask, RleCounts};
+use wysiwyd_core::pipeline::budget;
 
 /// Bytes per packed lidar point: four little-endian float32.
 pub const POINT_BYTES: usize = 16;
@@ -28,10 +29,14 @@ pub fn decode_request(req: proto::DensifyRequest, limits: &Limits, received: Ins
     check_image_side("image_width", image_width, limits)?;
     check_image_side("image_height", image_height, limits)?;
     let calib = decode_calibration(calibration)?;
-    let options = decode_options(options, received)?;
+    let options = decode_options(options, received, limits)?;
+    // Work budget on the counts alone, before the points and masks are decoded.
+    budget::check_work(points.len() / POINT_BYTES, instances.len(), limits.max_work)?;
     let points = decode_points(&points, limits)?;
     let instances = decode_instances(instances, image_width, image_height, limits)?;
-    Ok(Frame { frame_id, points, calib, image_width, image_height, instances, options })
+    let frame = Frame { frame_id, points, calib, image_width, image_height, instances, options };
+    budget::check_request(&frame, limits.max_response_bytes)?;
+    Ok(frame)
 }
 
 fn check_image_side(field: &str, side: u32, limits: &Limits) -> Result<()> {
@@ -107,8 +112,9 @@ fn method_numbers() -> String {
     format!("{} or {last}", all.join(", "))
 }
 
-/// Method, deadline (relative to `received`) and the optional outputs.
-pub fn decode_options(options: Option<proto::Options>, received: Instant) -> Result<Options> {
+/// Method, deadline (relative to `received`; `limits.default_deadline` when
+/// the request sets none) and the optional outputs.
+pub fn decode_options(options: Option<proto::Options>, received: Instant, limits: &Limits) -> Result<Options> {
     let o = options.unwrap_or_default();
     let method = match method_from_proto(o.method) {
         Some(m) => m,
@@ -119,13 +125,15 @@ pub fn decode_options(options: Option<proto::Options>, received: Instant) -> Res
             ))
         }
     };
-    let deadline = (o.deadline_ms > 0).then(|| received + Duration::from_millis(u64::from(o.deadline_ms)));
+    let after = (o.deadline_ms > 0).then(|| Duration::from_millis(u64::from(o.deadline_ms)));
+    let deadline = after.or(limits.default_deadline).map(|d| received + d);
     Ok(Options {
         method,
         deadline,
         return_merged: o.return_merged,
         return_kept: o.return_kept,
         pixel_stride: o.pixel_stride,
+        allow_degrade: o.allow_degrade,
     })
 }
 
@@ -227,7 +235,14 @@ mod tests {
     use super::*;
 
     fn limits() -> Limits {
-        Limits { max_points: 10, max_instances: 2, max_mask_pixels: 6, max_image_side: 100, max_mask_box_pixels: 400 }
+        Limits {
+            max_points: 10,
+            max_instances: 2,
+            max_mask_pixels: 6,
+            max_image_side: 100,
+            max_mask_box_pixels: 400,
+            ..Limits::default()
+        }
     }
 
     fn bytes(points: &[Point]) -> Vec<u8> {
@@ -268,6 +283,7 @@ mod tests {
                 return_merged: true,
                 return_kept: false,
                 pixel_stride: 3,
+                allow_degrade: false,
             }),
         }
     }

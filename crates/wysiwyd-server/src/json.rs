@@ -18,7 +18,7 @@
 //!                       | {"polygons": [[x0, y0, x1, y1, ...]]}
 //!                       | {"bitmap": {"x": 0, "y": 0, "width": 2, "height": 2, "data_b64": "..."}}}],
 //!  "options": {"method": "wysiwyd" | "nearest" | "ipbasic", "deadline_ms": 0,
-//!              "return_merged": false, "return_kept": false, "pixel_stride": 0}}
+//!              "return_merged": false, "return_kept": false, "pixel_stride": 0, "allow_degrade": false}}
 //! ```
 
 use crate::proto;
@@ -141,6 +141,8 @@ struct JsonOptions {
     return_kept: bool,
     #[serde(default)]
     pixel_stride: u32,
+    #[serde(default)]
+    allow_degrade: bool,
 }
 
 /// The JSON spelling of a method (lowercase, `frame::Method::name`).
@@ -196,6 +198,7 @@ fn convert_request(r: JsonRequest) -> Result<proto::DensifyRequest> {
             return_merged: o.return_merged,
             return_kept: o.return_kept,
             pixel_stride: o.pixel_stride,
+            allow_degrade: o.allow_degrade,
         }),
     };
     Ok(proto::DensifyRequest {
@@ -390,7 +393,7 @@ pub fn request_to_json(r: &proto::DensifyRequest) -> Vec<u8> {
         body["calibration"] = c;
     }
     if let Some(o) = &r.options {
-        let mut opts = json!({"deadline_ms": o.deadline_ms, "return_merged": o.return_merged, "return_kept": o.return_kept, "pixel_stride": o.pixel_stride});
+        let mut opts = json!({"deadline_ms": o.deadline_ms, "return_merged": o.return_merged, "return_kept": o.return_kept, "pixel_stride": o.pixel_stride, "allow_degrade": o.allow_degrade});
         if o.method != proto::Method::Unspecified as i32 {
             opts["method"] = json!(method_name(o.method));
         }
@@ -541,6 +544,7 @@ mod tests {
                 return_merged: true,
                 return_kept: false,
                 pixel_stride: 2,
+                allow_degrade: true,
             }),
         };
         assert_eq!(request_from_json(&request_to_json(&r)).unwrap(), r);

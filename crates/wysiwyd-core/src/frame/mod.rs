@@ -6,9 +6,11 @@ use crate::masks::Mask;
 use std::time::Instant;
 
 pub use crate::geometry::Point;
+pub use deadline::Deadline;
 pub use method::Method;
 pub use stages::{Stage, StageTimings};
 
+mod deadline;
 mod method;
 mod stages;
 
@@ -32,6 +34,9 @@ pub struct Options {
     /// and y gets one, its depth filled in from the lattice
     /// (`pipeline::fill`; 1 = every mask pixel).
     pub pixel_stride: u32,
+    /// The frame may be degraded under load (some instances served by
+    /// `nearest`) rather than refused; see `config::OverloadPolicy`.
+    pub allow_degrade: bool,
 }
 
 /// A decoded, validated frame.

@@ -25,6 +25,12 @@
 //!   is refused at once. Once its batch starts, an item finishes.
 //! - A caller that drops its `submit` future (client gone) closes its reply
 //!   channel; the item is removed before compute.
+//! - Admission by predicted completion: the batcher keeps a live
+//!   [`ServiceRate`] (padded units per second of compute, seeded by the
+//!   warm-up) and the padded units queued and computing, so
+//!   [`Batcher::predict`] says when work submitted now would be done. The
+//!   core refuses or degrades a frame that cannot finish by its deadline
+//!   before any of it is computed.
 //! - A model error fails only that batch. A panic in the model fails that
 //!   batch, drops the instance and builds a fresh one with `make_worker`; if
 //!   that fails the worker is gone, and with no worker left every waiting and
@@ -42,6 +48,8 @@
 //! does not jump ahead while a blocking task computes).
 
 use crate::config::BatchConfig;
+use super::estimate::ServiceRate;
+use super::warmup::WarmUpRun;
 use crate::error::{Error, Result};
 use crate::metrics;
 use futures::stream::{FuturesUnordered, StreamExt};
@@ -49,7 +57,7 @@ use std::collections::VecDeque;
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::pin::Pin;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use tokio::sync::{mpsc, oneshot};
 use tokio::time::Instant;
@@ -85,6 +93,8 @@ struct Pending<M: BatchModel> {
     item: M::Item,
     /// Index into the bucket list.
     bucket: usize,
+    /// Padded units (the bucket's size), for the backlog.
+    units: usize,
     enqueued: Instant,
     deadline: Option<Instant>,
     reply: Reply<M::Output>,
@@ -99,8 +109,29 @@ enum Msg<M: BatchModel> {
 struct Shared {
     /// Items waiting (submitted, not yet in a batch or answered).
     depth: AtomicUsize,
+    /// Their padded units.
+    queued_units: AtomicUsize,
+    /// Padded units of the batches computing.
+    running_units: AtomicUsize,
+    rate: Mutex<ServiceRate>,
     closed: AtomicBool,
     alive_workers: AtomicUsize,
+}
+
+impl Shared {
+    /// `items` waiting items holding `units` padded units left the queue.
+    fn dequeue(&self, items: usize, units: usize) {
+        self.depth.fetch_sub(items, Ordering::SeqCst);
+        self.queued_units.fetch_sub(units, Ordering::SeqCst);
+    }
+
+    fn rate(&self) -> ServiceRate {
+        *self.rate.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    fn observe(&self, items: usize, units: usize, compute: Duration) {
+        self.rate.lock().unwrap_or_else(|p| p.into_inner()).observe(items, units, compute);
+    }
 }
 
 /// Handle to one model's batcher. Cheap to share behind an `Arc`; dropping
@@ -109,6 +140,7 @@ pub struct Batcher<M: BatchModel> {
     name: &'static str,
     buckets: Vec<usize>,
     capacity: usize,
+    max_delay: Duration,
     tx: mpsc::UnboundedSender<Msg<M>>,
     shared: Arc<Shared>,
 }
@@ -139,6 +171,9 @@ impl<M: BatchModel> Batcher<M> {
         }
         let shared = Arc::new(Shared {
             depth: AtomicUsize::new(0),
+            queued_units: AtomicUsize::new(0),
+            running_units: AtomicUsize::new(0),
+            rate: Mutex::new(ServiceRate::default()),
             closed: AtomicBool::new(false),
             alive_workers: AtomicUsize::new(cfg.workers),
         });
@@ -157,7 +192,14 @@ impl<M: BatchModel> Batcher<M> {
             shutdown_waiters: Vec::new(),
         };
         runtime.spawn(scheduler.run(rx));
-        Ok(Batcher { name, buckets: buckets.to_vec(), capacity: cfg.queue_capacity, tx, shared })
+        Ok(Batcher {
+            name,
+            buckets: buckets.to_vec(),
+            capacity: cfg.queue_capacity,
+            max_delay: cfg.max_queue_delay,
+            tx,
+            shared,
+        })
     }
 
     pub fn name(&self) -> &'static str {
@@ -192,6 +234,40 @@ impl<M: BatchModel> Batcher<M> {
         self.shared.depth.load(Ordering::SeqCst)
     }
 
+    /// Seeds the service rate with warm-up batches (run on a worker before
+    /// the batcher existed), so admission has a prediction from the first
+    /// request on.
+    pub fn seed(&self, runs: &[WarmUpRun]) {
+        for r in runs {
+            self.shared.observe(r.batch_size, r.bucket.saturating_mul(r.batch_size), r.elapsed);
+        }
+    }
+
+    /// Padded units waiting and computing now.
+    pub fn backlog_units(&self) -> usize {
+        self.shared.queued_units.load(Ordering::SeqCst) + self.shared.running_units.load(Ordering::SeqCst)
+    }
+
+    /// Padded units of an average item, once a batch has run.
+    pub fn item_units(&self) -> Option<f64> {
+        self.shared.rate().item_units()
+    }
+
+    /// How long until `extra_units` more padded units submitted now would be
+    /// computed: everything waiting and computing, then them, at the
+    /// measured rate over the live workers, plus one batching delay. `None`
+    /// before any batch has been measured.
+    pub fn predict(&self, extra_units: usize) -> Option<Duration> {
+        let units = self.backlog_units().saturating_add(extra_units);
+        let compute = self.shared.rate().time_for(units, self.alive_workers())?;
+        Some(compute.saturating_add(self.max_delay.min(Duration::from_secs(1))))
+    }
+
+    /// Compute time of `units` padded units alone (no backlog, no delay).
+    pub fn compute_time(&self, units: usize) -> Option<Duration> {
+        self.shared.rate().time_for(units, self.alive_workers())
+    }
+
     /// Workers still able to compute (readiness should require > 0).
     pub fn alive_workers(&self) -> usize {
         self.shared.alive_workers.load(Ordering::SeqCst)
@@ -208,6 +284,7 @@ impl<M: BatchModel> Batcher<M> {
             return Err(Error::unavailable(format!("{}: no model worker is left", self.name)));
         }
         let bucket = self.bucket_index(M::cost(&item))?;
+        let units = self.buckets.get(bucket).copied().unwrap_or(0);
         let now = Instant::now();
         let deadline = deadline.map(Instant::from_std);
         if deadline.is_some_and(|d| d <= now) {
@@ -220,12 +297,15 @@ impl<M: BatchModel> Batcher<M> {
             .fetch_update(Ordering::SeqCst, Ordering::SeqCst, |d| (d < capacity).then_some(d + 1))
             .is_err()
         {
-            return Err(Error::exhausted(format!("{}: queue full ({capacity} instances waiting)", self.name)));
+            return Err(Error::exhausted(format!("{}: queue full ({capacity} instances waiting)", self.name))
+                .with_reason("QUEUE_FULL")
+                .with_retry_after(self.predict(0).unwrap_or(self.max_delay)));
         }
+        self.shared.queued_units.fetch_add(units, Ordering::SeqCst);
         let (reply, answer) = oneshot::channel();
-        let pending = Pending { item, bucket, enqueued: now, deadline, reply };
+        let pending = Pending { item, bucket, units, enqueued: now, deadline, reply };
         if self.tx.send(Msg::Item(pending)).is_err() {
-            self.shared.depth.fetch_sub(1, Ordering::SeqCst);
+            self.shared.dequeue(1, units);
             return Err(Error::unavailable(format!("{}: the batcher has stopped", self.name)));
         }
         answer.await.unwrap_or_else(|_| Err(Error::internal(format!("{}: the model worker stopped", self.name))))
@@ -323,7 +403,7 @@ impl<M: BatchModel> Scheduler<M> {
     }
 
     fn answer(&self, p: Pending<M>, err: Error) {
-        self.shared.depth.fetch_sub(1, Ordering::SeqCst);
+        self.shared.dequeue(1, p.units);
         let _ = p.reply.send(Err(err));
     }
 
@@ -331,34 +411,37 @@ impl<M: BatchModel> Scheduler<M> {
     fn purge(&mut self, now: Instant) {
         let name = self.name;
         let gone = |p: &Pending<M>| p.reply.is_closed() || p.deadline.is_some_and(|d| d <= now);
-        let mut removed = 0;
+        let (mut removed, mut units) = (0, 0);
         for q in &mut self.queues {
             if !q.iter().any(gone) {
                 continue;
             }
             for p in std::mem::take(q) {
-                if p.reply.is_closed() {
-                    removed += 1;
-                } else if gone(&p) {
-                    removed += 1;
-                    let _ = p.reply.send(Err(Error::deadline(format!("{name}: the deadline passed while queued"))));
-                } else {
+                if !gone(&p) {
                     q.push_back(p);
+                    continue;
+                }
+                removed += 1;
+                units += p.units;
+                if !p.reply.is_closed() {
+                    metrics::record_refusal("DEADLINE_PASSED_QUEUED");
+                    let _ = p.reply.send(Err(Error::deadline(format!("{name}: the deadline passed while queued"))));
                 }
             }
         }
-        self.shared.depth.fetch_sub(removed, Ordering::SeqCst);
+        self.shared.dequeue(removed, units);
     }
 
     fn fail_all(&mut self, err: impl Fn(&'static str) -> Error) {
-        let mut removed = 0;
+        let (mut removed, mut units) = (0, 0);
         for q in &mut self.queues {
             for p in q.drain(..) {
                 removed += 1;
+                units += p.units;
                 let _ = p.reply.send(Err(err(self.name)));
             }
         }
-        self.shared.depth.fetch_sub(removed, Ordering::SeqCst);
+        self.shared.dequeue(removed, units);
     }
 
     fn ready(&self, index: usize, now: Instant) -> Option<Instant> {
@@ -382,7 +465,7 @@ impl<M: BatchModel> Scheduler<M> {
             let Some(q) = self.queues.get_mut(index) else { return };
             let take = q.len().min(cap);
             let batch: Vec<Pending<M>> = q.drain(..take).collect();
-            self.shared.depth.fetch_sub(batch.len(), Ordering::SeqCst);
+            self.shared.dequeue(batch.len(), batch.iter().map(|p| p.units).sum());
             self.start_batch(worker, bucket, batch, now);
         }
     }
@@ -392,10 +475,15 @@ impl<M: BatchModel> Scheduler<M> {
         let Slot::Idle(mut model) = std::mem::replace(slot, Slot::Busy) else { return };
         metrics::record_batch(self.name, batch.len());
         let name = self.name;
+        let units = bucket.saturating_mul(batch.len());
+        self.shared.running_units.fetch_add(units, Ordering::SeqCst);
+        let shared = self.shared.clone();
         let mut items = Vec::with_capacity(batch.len());
         let mut replies = Vec::with_capacity(batch.len());
         for p in batch {
-            replies.push((p.reply, now.saturating_duration_since(p.enqueued)));
+            let queue = now.saturating_duration_since(p.enqueued);
+            metrics::record_queue_wait(name, queue);
+            replies.push((p.reply, queue));
             items.push(p.item);
         }
         let handle = tokio::task::spawn_blocking(move || {
@@ -403,6 +491,10 @@ impl<M: BatchModel> Scheduler<M> {
             let result = catch_unwind(AssertUnwindSafe(|| model.run(&items, bucket)));
             let compute = started.elapsed();
             let batch_size = items.len();
+            shared.running_units.fetch_sub(units, Ordering::SeqCst);
+            if matches!(result, Ok(Ok(_))) {
+                shared.observe(batch_size, units, compute);
+            }
             let fail = |replies: Vec<(Reply<M::Output>, Duration)>, err: Error| {
                 for (reply, _) in replies {
                     let _ = reply.send(Err(err.clone()));

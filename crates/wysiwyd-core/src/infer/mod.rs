@@ -7,7 +7,9 @@
 //! runs every bucket shape once before the service reports ready; `start`
 //! puts it together for `serve`.
 
+pub mod admission;
 pub mod batcher;
+pub mod estimate;
 pub mod ifst;
 pub mod mdcnet;
 pub mod pad;

@@ -97,6 +97,7 @@ pub async fn start<M: ContractModel>(path: &Path, cfg: &BatchConfig) -> Result<S
         })?;
         let meta = meta.lock().unwrap_or_else(|p| p.into_inner()).take();
         let meta = meta.ok_or_else(|| Error::internal(format!("{}: no worker was built", M::KIND.name())))?;
+        batcher.seed(&meta.warm_up);
         Ok(Started { batcher, meta })
     });
     task.await.map_err(|e| Error::internal(format!("loading {} failed: {e}", M::KIND.name())))?

@@ -2,6 +2,7 @@
 //! decode (transport) -> frustum -> split -> IFST -> mesh -> MDCNet -> [fill] -> unproject -> encode (transport).
 
 pub mod baselines;
+pub mod budget;
 pub mod fill;
 pub mod frustum;
 pub mod grid;

@@ -9,8 +9,9 @@ use super::grid::{grid_vertices, Grid};
 use super::ifst_input::{self, IfstItem};
 use super::mesh::{self, MeshItem};
 use super::{fill, split, unproject};
-use crate::contract::{IFST_BINS, KDE_BANDWIDTH_M, MDC_MAX_VERTICES};
-use crate::frame::{Frame, InstanceResult, Method};
+use crate::contract::{IFST_BINS, IFST_MAX_POINTS, KDE_BANDWIDTH_M, MDC_MAX_VERTICES};
+use crate::error::Result;
+use crate::frame::{Deadline, Frame, InstanceResult, Method};
 use crate::masks::Mask;
 use std::sync::Arc;
 
@@ -23,6 +24,19 @@ pub struct MeshArgs {
     pub kept_pixel: Vec<[f32; 2]>,
     pub kept_depth: Vec<f32>,
     pub kept_kde: Vec<f32>,
+}
+
+/// What admission weighs for one instance before its learned path runs.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct InstanceSize {
+    /// Index of the instance in the frame.
+    pub instance: usize,
+    /// IFST's input points (the frustum, subsampled to the contract's cap).
+    pub ifst_points: usize,
+    /// MDCNet's vertices at most (the lattice is capped, and never has more than the mask's pixels).
+    pub mdc_vertices: usize,
+    /// Median camera depth of the frustum, metres.
+    pub depth_m: f32,
 }
 
 /// A model input and the instance (index in the frame) it belongs to.
@@ -97,21 +111,63 @@ impl<'f> FrameWork<'f> {
         FrameWork { frame, instances }
     }
 
-    /// Every instance densified by a geometric method (`nearest`, `ipbasic`).
-    pub fn geometric(&mut self, method: Method) {
+    /// Every instance densified by a geometric method (`nearest`, `ipbasic`);
+    /// stops at the first instance that finds the deadline passed.
+    pub fn geometric(&mut self, method: Method, deadline: Deadline) -> Result<()> {
         let masks = self.frame.instances.iter().map(|i| &i.mask);
-        for (w, mask) in self.instances.iter_mut().zip(masks) {
+        for (k, (w, mask)) in self.instances.iter_mut().zip(masks).enumerate() {
+            deadline.check(&format!("in the {} stage (instance {k})", method.name()))?;
             w.geometric(mask, method, None);
+        }
+        Ok(())
+    }
+
+    /// Frustum points of all instances (what `return_kept` can return at most).
+    pub fn frustum_points(&self) -> u64 {
+        self.instances.iter().map(|w| w.frustum.len() as u64).sum()
+    }
+
+    /// The instances with frustum points, as admission weighs them.
+    pub fn sizes(&self) -> Vec<InstanceSize> {
+        let masks = self.frame.instances.iter().map(|i| &i.mask);
+        let mut out = Vec::new();
+        for (instance, (w, mask)) in self.instances.iter().zip(masks).enumerate() {
+            if w.frustum.is_empty() {
+                continue;
+            }
+            let mut depths = w.frustum.depths();
+            let mid = depths.len() / 2;
+            let depth_m = depths.select_nth_unstable_by(mid, f32::total_cmp).1.to_owned();
+            out.push(InstanceSize {
+                instance,
+                ifst_points: w.frustum.len().min(IFST_MAX_POINTS),
+                mdc_vertices: mask.pixel_count().min(MDC_MAX_VERTICES),
+                depth_m,
+            });
+        }
+        out
+    }
+
+    /// Serves instance `index` with `nearest` instead of the learned path
+    /// (degradation under load); `reason` goes in its `fallback_reason`.
+    pub fn degrade(&mut self, index: usize, reason: String) {
+        if let Some((w, mask)) = self.instance(index) {
+            w.geometric(mask, Method::Nearest, Some(reason));
         }
     }
 
     /// Stage "split" (Algorithm 1) and the IFST input of every instance with
-    /// frustum points; the others are marked as having none.
-    pub fn ifst_inputs(&mut self) -> Vec<Indexed<IfstItem>> {
+    /// frustum points that is still on the learned path; the others are
+    /// marked as having none. Checks the deadline before each instance.
+    pub fn ifst_inputs(&mut self, deadline: Deadline) -> Result<Vec<Indexed<IfstItem>>> {
         let (w_img, h_img) = (self.frame.image_width, self.frame.image_height);
         let mut items = Vec::new();
         let masks = self.frame.instances.iter().map(|i| &i.mask);
         for (index, (w, mask)) in self.instances.iter_mut().zip(masks).enumerate() {
+            deadline.check(&format!("in the split stage (instance {index})"))?;
+            if w.result.method != Method::Wysiwyd {
+                continue;
+            }
             if w.frustum.is_empty() {
                 w.result.fallback_reason = Some("no lidar points in the mask's frustum".into());
                 continue;
@@ -121,7 +177,7 @@ impl<'f> FrameWork<'f> {
             w.kde = s.kde;
             items.push((index, Arc::new(item)));
         }
-        items
+        Ok(items)
     }
 
     /// IFST's logits back onto each frustum (aligned with `items`). An
@@ -152,9 +208,10 @@ impl<'f> FrameWork<'f> {
 
     /// Stage "mesh": MDCNet's input per instance; a mask too thin for the
     /// coarse lattices (e.g. a two-pixel diagonal) falls back to `nearest`.
-    pub fn meshes(&mut self, args: &[MeshArgs]) -> Vec<Indexed<MeshItem>> {
+    pub fn meshes(&mut self, args: &[MeshArgs], deadline: Deadline) -> Result<Vec<Indexed<MeshItem>>> {
         let mut items = Vec::new();
         for a in args {
+            deadline.check(&format!("in the mesh stage (instance {})", a.instance))?;
             let Some((w, mask)) = self.instance(a.instance) else { continue };
             let built = mesh::build(mask, w.grid(mask), &a.kept_pixel, &a.kept_depth, &a.kept_kde);
             match built {
@@ -162,7 +219,7 @@ impl<'f> FrameWork<'f> {
                 None => w.geometric(mask, Method::Nearest, Some("the mask is too small for the mesh".into())),
             }
         }
-        items
+        Ok(items)
     }
 
     /// MDCNet's vertex depths (aligned with `items`) as virtual pixels.
@@ -176,18 +233,20 @@ impl<'f> FrameWork<'f> {
 
     /// With `options.pixel_stride > 0`, every k-th mask pixel gets a depth
     /// blended from the lattice (`fill`).
-    pub fn fill(&mut self) {
+    pub fn fill(&mut self, deadline: Deadline) -> Result<()> {
         let stride = self.frame.options.pixel_stride;
         if stride == 0 {
-            return;
+            return Ok(());
         }
         let masks = self.frame.instances.iter().map(|i| &i.mask);
-        for (w, mask) in self.instances.iter_mut().zip(masks) {
+        for (k, (w, mask)) in self.instances.iter_mut().zip(masks).enumerate() {
+            deadline.check(&format!("in the fill stage (instance {k})"))?;
             if !w.pixels_depth.is_empty() {
                 let lattice = w.grid(mask).stride;
                 w.pixels_depth = fill::fill(mask, lattice, &w.pixels_depth, stride);
             }
         }
+        Ok(())
     }
 
     /// The `unproject` input of every instance: (u, v, z) of its virtual points.

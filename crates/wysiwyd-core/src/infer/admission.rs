@@ -1,0 +1,168 @@
+//! Admission by predicted completion, and which instances keep the learned
+//! path when not all of them can: pure decisions over the predictions the
+//! batchers make ([`super::Batcher::predict`]), so they are tested without
+//! clocks or models.
+//!
+//! A frame is refused before any compute when its predicted completion is
+//! past its deadline, unless it may be degraded: then the instances the time
+//! left cannot carry through both models are served by `nearest`, chosen by
+//! expected MAE gain per second of model time ([`choose`]).
+
+use crate::error::Error;
+use std::time::Duration;
+
+/// What a frame gets.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Decision {
+    /// Every instance on the learned path.
+    Learned,
+    /// Some instances by `nearest`: pick them once their sizes are known.
+    Degrade,
+    /// RESOURCE_EXHAUSTED (`DEADLINE_UNREACHABLE`) with a retry hint.
+    Refuse(Error),
+}
+
+/// The predictions one frame is admitted on.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Forecast {
+    /// Time left before the deadline; `None` = no deadline.
+    pub remaining: Option<Duration>,
+    /// Predicted duration with every instance on the learned path (CPU
+    /// stages + both models' backlogs and the frame's own model work);
+    /// `None` = no batch measured yet.
+    pub learned: Option<Duration>,
+    /// Predicted duration with every instance degraded (CPU stages only).
+    pub cheap: Duration,
+    /// Time for the work already queued and computing to drain (the retry hint).
+    pub backlog: Duration,
+    /// Nothing waits or computes in either batcher.
+    pub idle: bool,
+}
+
+fn ms(d: Duration) -> f64 {
+    d.as_secs_f64() * 1000.0
+}
+
+/// Learned, degraded or refused. An idle service always tries the learned
+/// path: only running batches refresh the rate, so a stale, pessimistic
+/// estimate must not refuse every frame forever.
+pub fn decide(f: &Forecast, may_degrade: bool) -> Decision {
+    let (Some(remaining), Some(learned)) = (f.remaining, f.learned) else { return Decision::Learned };
+    if learned <= remaining || f.idle {
+        return Decision::Learned;
+    }
+    if may_degrade && f.cheap <= remaining {
+        return Decision::Degrade;
+    }
+    let err = Error::exhausted(format!(
+        "the frame would be answered in about {:.0} ms, past its deadline in {:.0} ms: the service is busy{}; \
+         retry later, with a longer deadline, or allow degradation (options.allow_degrade)",
+        ms(learned),
+        ms(remaining),
+        if may_degrade { " (even without the models it would not finish in time)" } else { "" },
+    ))
+    .with_reason("DEADLINE_UNREACHABLE")
+    .with_retry_after(f.backlog.max(Duration::from_millis(1)));
+    Decision::Refuse(err)
+}
+
+/// Expected depth-MAE gain of the learned path over `nearest`, metres per
+/// virtual point, by the instance's depth: `(up to this depth m, gain)`.
+/// From `wysiwyd eval --method all` on the synthetic test split (seed 3,
+/// noisy masks; README "Quality"): nearest minus wysiwyd MAE per distance
+/// bin, 0.358 - 0.047, 1.019 - 0.274, 1.815 - 1.014.
+pub const GAIN_BY_DEPTH: [(f32, f32); 3] = [(20.0, 0.311), (40.0, 0.745), (f32::INFINITY, 0.801)];
+
+/// Expected total absolute-error reduction of serving an instance at
+/// `depth_m` with `points` virtual points by the learned path.
+pub fn expected_gain(depth_m: f32, points: usize) -> f32 {
+    let per_point = GAIN_BY_DEPTH.iter().find(|(upto, _)| depth_m < *upto).map_or(0.0, |(_, g)| *g);
+    per_point * points as f32
+}
+
+/// One instance that could keep the learned path.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Candidate {
+    /// [`expected_gain`].
+    pub gain: f32,
+    /// Its model compute time (IFST + MDCNet at the measured rates).
+    pub cost: Duration,
+}
+
+/// Which candidates keep the learned path within `budget` of model time:
+/// greedily by gain per second (the knapsack's classic ratio rule; an
+/// instance that does not fit is skipped and smaller ones still may).
+pub fn choose(candidates: &[Candidate], budget: Duration) -> Vec<bool> {
+    let ratio = |c: &Candidate| f64::from(c.gain) / c.cost.as_secs_f64().max(1e-9);
+    let mut order: Vec<usize> = (0..candidates.len()).collect();
+    order.sort_by(|&a, &b| {
+        let (ra, rb) = (candidates.get(a).map_or(0.0, ratio), candidates.get(b).map_or(0.0, ratio));
+        rb.total_cmp(&ra)
+    });
+    let mut keep = vec![false; candidates.len()];
+    let mut left = budget;
+    for i in order {
+        let (Some(c), Some(k)) = (candidates.get(i), keep.get_mut(i)) else { continue };
+        if c.cost <= left {
+            left -= c.cost;
+            *k = true;
+        }
+    }
+    keep
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::error::ErrorKind;
+
+    fn ms(n: u64) -> Duration {
+        Duration::from_millis(n)
+    }
+
+    fn forecast(remaining: u64, learned: u64) -> Forecast {
+        Forecast { remaining: Some(ms(remaining)), learned: Some(ms(learned)), cheap: ms(10), backlog: ms(70), idle: false }
+    }
+
+    #[test]
+    fn in_time_is_learned_late_is_refused_with_a_retry_hint() {
+        assert_eq!(decide(&forecast(100, 90), false), Decision::Learned);
+        let Decision::Refuse(e) = decide(&forecast(100, 180), false) else { panic!("not refused") };
+        assert_eq!((e.kind, e.reason()), (ErrorKind::ResourceExhausted, "DEADLINE_UNREACHABLE"));
+        assert_eq!(e.retry_after, Some(ms(70)));
+        assert!(e.message.contains("180 ms") && e.message.contains("100 ms"), "{e}");
+    }
+
+    #[test]
+    fn no_deadline_no_estimate_or_an_idle_service_always_tries() {
+        assert_eq!(decide(&Forecast { remaining: None, ..forecast(0, 500) }, false), Decision::Learned);
+        assert_eq!(decide(&Forecast { learned: None, ..forecast(10, 0) }, false), Decision::Learned);
+        assert_eq!(decide(&Forecast { idle: true, ..forecast(10, 500) }, false), Decision::Learned);
+    }
+
+    #[test]
+    fn degradable_frames_degrade_while_the_cheap_path_fits() {
+        assert_eq!(decide(&forecast(100, 180), true), Decision::Degrade);
+        let f = Forecast { cheap: ms(120), ..forecast(100, 180) };
+        assert!(matches!(decide(&f, true), Decision::Refuse(_)));
+    }
+
+    #[test]
+    fn far_instances_gain_more_per_point() {
+        assert!(expected_gain(45.0, 100) > expected_gain(25.0, 100));
+        assert!(expected_gain(25.0, 100) > 2.0 * expected_gain(10.0, 100));
+        assert_eq!(expected_gain(10.0, 0), 0.0);
+    }
+
+    #[test]
+    fn choose_takes_the_best_ratio_first_and_fills_the_budget() {
+        let c = |gain, cost_ms| Candidate { gain, cost: ms(cost_ms) };
+        // Ratios: 1/ms, 2/ms, 0.5/ms, 3/ms.
+        let cands = [c(10.0, 10), c(40.0, 20), c(15.0, 30), c(15.0, 5)];
+        assert_eq!(choose(&cands, ms(25)), [false, true, false, true]);
+        // 5 + 20 + 10 = 35: the third best fits too.
+        assert_eq!(choose(&cands, ms(35)), [true, true, false, true]);
+        assert_eq!(choose(&cands, ms(0)), [false; 4]);
+        assert_eq!(choose(&cands, ms(1000)), [true; 4]);
+    }
+}

@@ -1,0 +1,73 @@
+#!/usr/bin/env bash
+# The overload run (README "Under load"): spawns `wysiwyd serve` on free
+# loopback ports, samples its RSS (/proc/<pid>/status VmRSS) every second,
+# measures the closed loop at 1 and 8 in flight, then drives an open-loop
+# Poisson load at FACTOR x the 8-in-flight throughput for DURATION seconds,
+# and prints the RSS of the first and last 10 s of that run.
+#
+#   scripts/overload.sh [-- extra `wysiwyd serve` flags]
+#
+# Environment: WYSIWYD_BIN, WYSIWYD_BENCH_BIN (default target/release/...),
+# OUT (default /tmp/overload), DURATION (60), FACTOR (2), DEADLINE_MS (0 =
+# none), BENCH_ARGS (extra wysiwyd-bench flags for the open-loop level).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+BIN=${WYSIWYD_BIN:-target/release/wysiwyd}
+BENCH=${WYSIWYD_BENCH_BIN:-target/release/wysiwyd-bench}
+OUT=${OUT:-/tmp/overload}
+DURATION=${DURATION:-60}
+FACTOR=${FACTOR:-2}
+DEADLINE_MS=${DEADLINE_MS:-0}
+[[ "${1:-}" == "--" ]] && shift
+mkdir -p "$OUT"
+
+free_port() { python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])'; }
+GRPC=$(free_port)
+HTTP=$(free_port)
+"$BIN" serve --grpc-addr "127.0.0.1:$GRPC" --http-addr "127.0.0.1:$HTTP" "$@" >"$OUT/server.log" 2>&1 &
+PID=$!
+SAMPLER=
+cleanup() {
+  [[ -n "$SAMPLER" ]] && kill "$SAMPLER" 2>/dev/null || true
+  kill "$PID" 2>/dev/null || true
+  wait "$PID" 2>/dev/null || true
+}
+trap cleanup EXIT
+for _ in $(seq 1 240); do
+  curl -sf "http://127.0.0.1:$HTTP/health/ready" >/dev/null && break
+  kill -0 "$PID" 2>/dev/null || { cat "$OUT/server.log"; exit 1; }
+  sleep 0.5
+done
+
+# One line a second: unix time (ms) and VmRSS (kB).
+(while kill -0 "$PID" 2>/dev/null; do
+  echo "$(date +%s%3N) $(awk '/VmRSS/ {print $2}' "/proc/$PID/status" 2>/dev/null)"
+  sleep 1
+done) >"$OUT/rss.txt" &
+SAMPLER=$!
+
+echo "load average before: $(cut -d' ' -f1-3 /proc/loadavg)"
+"$BENCH" --target "grpc://127.0.0.1:$GRPC" --reference --concurrency 1,8 --duration 5 --warmup 1 \
+  --max-windows 3 --json "$OUT/closed.json" | tee "$OUT/closed.txt"
+SAT=$(jq '[.levels[] | select(.concurrency == 8) | .throughput_fps][0]' "$OUT/closed.json")
+RATE=$(python3 -c "print(round($FACTOR * $SAT, 1))")
+echo "saturation $SAT frames/s -> open loop at $RATE/s for $DURATION s"
+START=$(date +%s%3N)
+# shellcheck disable=SC2086
+"$BENCH" --target "grpc://127.0.0.1:$GRPC" --reference --rate "$RATE" --arrivals poisson \
+  --duration "$DURATION" --warmup 0 --max-windows 1 --deadline-ms "$DEADLINE_MS" --max-in-flight 1024 \
+  ${BENCH_ARGS:-} --json "$OUT/open.json" | tee "$OUT/open.txt"
+END=$(date +%s%3N)
+echo "load average after: $(cut -d' ' -f1-3 /proc/loadavg)"
+python3 - "$OUT/rss.txt" "$START" "$END" <<'EOF'
+import sys, statistics
+path, start, end = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
+rows = [tuple(map(int, l.split())) for l in open(path) if len(l.split()) == 2]
+run = [(t, kb) for t, kb in rows if start <= t <= end]
+first = [kb for t, kb in run if t < start + 10_000]
+last = [kb for t, kb in run if t > end - 10_000]
+peak = max(kb for _, kb in rows)
+if first and last:
+    a, b = statistics.median(first) / 1024, statistics.median(last) / 1024
+    print(f"RSS open loop: first 10 s median {a:.0f} MB, last 10 s {b:.0f} MB, growth {100 * (b - a) / a:+.1f} %, peak (whole run) {peak / 1024:.0f} MB")
+EOF
