@@ -48,6 +48,23 @@ fn rle_mut(r: &mut proto::DensifyRequest, i: usize) -> &mut proto::CocoRle {
     }
 }
 
+/// A full-width band of `rows` rows from row `y0`, as uncompressed COCO
+/// counts (column-major: the runs alternate zeros and ones down each column).
+fn band(y0: u32, rows: u32) -> proto::Mask {
+    let mut counts = vec![y0];
+    for x in 0..IMAGE_W {
+        counts.push(rows);
+        counts.push(if x + 1 == IMAGE_W { IMAGE_H - y0 - rows } else { IMAGE_H - rows });
+    }
+    proto::Mask {
+        kind: Some(proto::mask::Kind::Rle(proto::CocoRle {
+            size: vec![IMAGE_H, IMAGE_W],
+            counts_compressed: String::new(),
+            counts,
+        })),
+    }
+}
+
 fn cases() -> Vec<Case> {
     let limits = wysiwyd_core::config::Limits::default();
     let case = |name, request, field, says| Case { name, request, field, json_field: None, says };
@@ -213,6 +230,29 @@ fn cases() -> Vec<Case> {
             "at least 3",
         ),
         case("non-finite score", with(|r| r.instances[0].score = f32::INFINITY), "instances[0].score", "finite"),
+        // Hostile sizes within every per-field limit: refused on their
+        // estimated work and response size, before anything is computed.
+        case(
+            "400,000 identical points under 64 masks",
+            with(|r| {
+                r.points = points_to_bytes(&vec![[10.0, 0.0, 0.0, 0.5]; limits.max_points]);
+                r.instances = (0..64).map(|id| proto::Instance { id, ..r.instances[0].clone() }).collect();
+            }),
+            "instances",
+            "limits.max_work",
+        ),
+        case(
+            "64 full-width masks at pixel_stride 1 with the merged cloud",
+            with(|r| {
+                r.instances = (0..64)
+                    .map(|id| proto::Instance { id, mask: Some(band(100, 160)), ..r.instances[0].clone() })
+                    .collect();
+                let o = r.options.get_or_insert_with(Default::default);
+                (o.pixel_stride, o.return_merged) = (1, true);
+            }),
+            "options.return_merged",
+            "limits.max_response_bytes",
+        ),
     ];
     for c in &mut out {
         c.json_field = match c.name {

@@ -11,6 +11,7 @@ use tokio::sync::mpsc;
 use tokio::time::Instant;
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::transport::Channel;
+use wysiwyd_core::core::DEGRADED_PREFIX;
 use wysiwyd_core::frame::StageTimings;
 use wysiwyd_proto::{
     self as proto, densifier_client::DensifierClient, densify_stream_response::Outcome as StreamOutcome,
@@ -21,7 +22,7 @@ use wysiwyd_server::proto_map::timings_to_proto;
 #[derive(Clone, Debug, PartialEq)]
 pub enum Outcome {
     /// Served: instances in the response and the server's stage timings.
-    Ok { instances: u32, timings: proto::StageTimings },
+    Ok { instances: u32, timings: proto::StageTimings, degraded: u32 },
     /// Refused or failed, with its status code name (gRPC spelling, e.g.
     /// `RESOURCE_EXHAUSTED`; `CONNECTION` when no answer came at all).
     Err(String),
@@ -132,7 +133,8 @@ impl Conn {
 }
 
 fn ok(r: &proto::DensifyResponse) -> Outcome {
-    Outcome::Ok { instances: r.instances.len() as u32, timings: r.timings.unwrap_or_default() }
+    let degraded = r.instances.iter().filter(|i| i.fallback_reason.starts_with(DEGRADED_PREFIX)).count() as u32;
+    Outcome::Ok { instances: r.instances.len() as u32, timings: r.timings.unwrap_or_default(), degraded }
 }
 
 /// The in-band result of one stream frame.
@@ -203,8 +205,12 @@ pub fn json_outcome(body: &[u8]) -> Outcome {
     // The JSON `timings` object is the core's `StageTimings`, field for field.
     let timings =
         serde_json::from_value::<StageTimings>(v["timings"].clone()).map(|t| timings_to_proto(&t)).unwrap_or_default();
-    let instances = v["instances"].as_array().map_or(0, |a| a.len() as u32);
-    Outcome::Ok { instances, timings }
+    let list = v["instances"].as_array();
+    let instances = list.map_or(0, |a| a.len() as u32);
+    let is_degraded =
+        |i: &serde_json::Value| i["fallback_reason"].as_str().is_some_and(|r| r.starts_with(DEGRADED_PREFIX));
+    let degraded = list.map_or(0, |a| a.iter().filter(|i| is_degraded(i)).count() as u32);
+    Outcome::Ok { instances, timings, degraded }
 }
 
 /// The HTTP client pool every HTTP worker shares.
@@ -231,7 +237,7 @@ mod tests {
     #[test]
     fn reads_a_json_response() {
         let body = br#"{"frame_id": "a", "instances": [{}, {}], "timings": {"total_us": 9, "ifst_compute_us": 4}}"#;
-        let Outcome::Ok { instances, timings } = json_outcome(body) else { panic!("not ok") };
+        let Outcome::Ok { instances, timings, .. } = json_outcome(body) else { panic!("not ok") };
         assert_eq!((instances, timings.total_us, timings.ifst_compute_us), (2, 9, 4));
         assert_eq!(json_outcome(b"<html>"), Outcome::Err("BAD_RESPONSE".into()));
     }

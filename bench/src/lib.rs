@@ -198,14 +198,14 @@ async fn run_endpoint(
         let levels = if args.concurrency.is_empty() { vec![1] } else { args.concurrency.clone() };
         for c in levels {
             let m = driver.closed_loop(c, plan).await;
-            let level = Level::new(name, target.clone(), Some(c.max(1)), None, &m);
+            let level = Level::new(name, target.clone(), Some(c.max(1)), None, &m, args.deadline_ms);
             println!("{}", report::table_row(&level));
             out.push(level);
         }
     } else {
         for &r in &args.rate {
             let m = driver.open_loop(r, args.arrivals, args.arrival_seed, args.max_in_flight, plan).await?;
-            let level = Level::new(name, target.clone(), None, Some(r), &m);
+            let level = Level::new(name, target.clone(), None, Some(r), &m, args.deadline_ms);
             println!("{}", report::table_row(&level));
             out.push(level);
         }

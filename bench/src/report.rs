@@ -63,6 +63,16 @@ pub struct Level {
     pub stages_p50_ms: Stages,
     pub windows: usize,
     pub stable: bool,
+    /// `options.deadline_ms` of every request (absent: none).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub deadline_ms: Option<u32>,
+    /// Served frames answered within the deadline (all served ones without one).
+    pub on_time: usize,
+    /// `on_time` over all answers (served + refused): the share of frames answered on time.
+    pub on_time_share: f64,
+    /// Served frames with at least one instance degraded under load, and those instances.
+    pub degraded_frames: usize,
+    pub degraded_instances: usize,
 }
 
 impl Level {
@@ -72,15 +82,22 @@ impl Level {
         concurrency: Option<usize>,
         rate: Option<f64>,
         m: &Measured,
+        deadline_ms: u32,
     ) -> Level {
+        let deadline = (deadline_ms > 0).then_some(f64::from(deadline_ms));
+        let (mut on_time, mut degraded_frames, mut degraded_instances) = (0, 0, 0);
         let mut ms = Vec::new();
         let mut instances = 0u64;
         let mut errors = BTreeMap::new();
         let mut timings = Vec::new();
         for s in &m.samples {
             match &s.outcome {
-                Outcome::Ok { instances: n, timings: t } => {
-                    ms.push(s.latency.as_secs_f64() * 1000.0);
+                Outcome::Ok { instances: n, timings: t, degraded } => {
+                    let latency_ms = s.latency.as_secs_f64() * 1000.0;
+                    on_time += usize::from(deadline.is_none_or(|d| latency_ms <= d));
+                    degraded_frames += usize::from(*degraded > 0);
+                    degraded_instances += *degraded as usize;
+                    ms.push(latency_ms);
                     instances += u64::from(*n);
                     timings.push(timings_from_proto(*t));
                 }
@@ -110,6 +127,11 @@ impl Level {
             stages_p50_ms: Stages(stages),
             windows: m.windows.len(),
             stable: m.stable,
+            deadline_ms: (deadline_ms > 0).then_some(deadline_ms),
+            on_time,
+            on_time_share: on_time as f64 / m.samples.len().max(1) as f64,
+            degraded_frames,
+            degraded_instances,
         }
     }
 
@@ -187,12 +209,12 @@ pub struct Report {
     pub batch_sizes: Vec<BatchTiming>,
 }
 
-pub const TABLE_HEADER: &str = "transport      load  req   ok     fps  inst/s   p50ms   p90ms   p95ms   p99ms   maxms  ifst q/c ms   mdc q/c ms  srv ms  stable errors";
+pub const TABLE_HEADER: &str = "transport      load  req   ok     fps  inst/s   p50ms   p90ms   p95ms   p99ms   maxms  ifst q/c ms   mdc q/c ms  srv ms  stable ontime% degr.f/i errors";
 
 pub fn table_row(l: &Level) -> String {
     let s = &l.stages_p50_ms;
     format!(
-        "{:<13} {:>5} {:>4} {:>4} {:>7.2} {:>7.1} {:>7.1} {:>7.1} {:>7.1} {:>7.1} {:>7.1} {:>5.1}/{:<6.1} {:>5.1}/{:<6.1} {:>6.1}  {:<6} {}",
+        "{:<13} {:>5} {:>4} {:>4} {:>7.2} {:>7.1} {:>7.1} {:>7.1} {:>7.1} {:>7.1} {:>7.1} {:>5.1}/{:<6.1} {:>5.1}/{:<6.1} {:>6.1}  {:<6} {:>7} {:>8} {}",
         l.transport,
         l.load_label(),
         l.requests,
@@ -210,6 +232,8 @@ pub fn table_row(l: &Level) -> String {
         s.get("mdcnet_compute"),
         s.get("total"),
         if l.stable { "yes" } else { "no" },
+        format!("{:>6.1}", 100.0 * l.on_time_share),
+        format!("{}/{}", l.degraded_frames, l.degraded_instances),
         l.errors_text()
     )
 }
@@ -338,7 +362,11 @@ mod tests {
         let ok = |ms: u64, total_us: u64| Sample {
             done: t,
             latency: Duration::from_millis(ms),
-            outcome: Outcome::Ok { instances: 3, timings: StageTimings { total_us, ..Default::default() } },
+            outcome: Outcome::Ok {
+                instances: 3,
+                timings: StageTimings { total_us, ..Default::default() },
+                degraded: 0,
+            },
         };
         let err = |c: &str| Sample { done: t, latency: Duration::ZERO, outcome: Outcome::Err(c.into()) };
         let m = Measured {
@@ -354,7 +382,7 @@ mod tests {
             windows: vec![],
             stable: true,
         };
-        let l = Level::new("grpc-unary", "grpc://h:1".into(), Some(2), None, &m);
+        let l = Level::new("grpc-unary", "grpc://h:1".into(), Some(2), None, &m, 0);
         assert_eq!((l.requests, l.ok), (6, 3));
         assert_eq!((l.throughput_fps, l.throughput_ips), (1.5, 4.5));
         assert_eq!((l.p50_ms, l.max_ms), (20.0, 30.0));
@@ -365,5 +393,9 @@ mod tests {
         assert!(csv_row(&l).contains("DEADLINE_EXCEEDED:1;RESOURCE_EXHAUSTED:2"));
         let json = serde_json::to_string(&l.stages_p50_ms).unwrap();
         assert!(json.starts_with(r#"{"decode":"#), "{json}");
+        // Without a deadline every served frame is on time; with one, those within it.
+        assert_eq!((l.on_time, l.deadline_ms), (3, None));
+        let l = Level::new("grpc-unary", "grpc://h:1".into(), Some(2), None, &m, 25);
+        assert_eq!((l.on_time, l.on_time_share, l.deadline_ms), (2, 2.0 / 6.0, Some(25)));
     }
 }

@@ -151,7 +151,8 @@ impl CoreArgs {
                 max_mask_box_pixels: self.max_mask_box_pixels,
                 max_work: self.max_work,
                 max_response_bytes: self.max_response_bytes,
-                default_deadline: (self.default_deadline_ms > 0).then(|| Duration::from_millis(self.default_deadline_ms)),
+                default_deadline: (self.default_deadline_ms > 0)
+                    .then(|| Duration::from_millis(self.default_deadline_ms)),
                 ..d.limits
             },
             ifst: BatchConfig {

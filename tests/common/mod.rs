@@ -386,8 +386,7 @@ pub fn request_to_json(r: &proto::DensifyRequest) -> Value {
         .collect();
     body["instances"] = Value::Array(instances);
     if let Some(o) = &r.options {
-        let mut opts =
-            json!({"deadline_ms": o.deadline_ms, "return_merged": o.return_merged, "return_kept": o.return_kept});
+        let mut opts = json!({"deadline_ms": o.deadline_ms, "return_merged": o.return_merged, "return_kept": o.return_kept, "pixel_stride": o.pixel_stride, "allow_degrade": o.allow_degrade});
         let m = method_name(o.method);
         if !m.is_null() {
             opts["method"] = m;

@@ -13,10 +13,10 @@
 
 use crate::config::{BatchConfig, CoreConfig, Limits, OverloadPolicy};
 use crate::contract::{self, ModelKind};
-use crate::error::Result;
+use crate::error::{ErrorKind, Result};
 use crate::frame::{Deadline, Frame, FrameResult, Method, StageTimings};
 use crate::infer::admission::{self, Candidate, Decision, Forecast};
-use crate::infer::estimate::ServiceRate;
+use crate::infer::estimate::{Calibration, ServiceRate};
 use crate::infer::{self, Batcher, Done, IfstModel, MdcnetModel, ModelMeta};
 use crate::metrics;
 use crate::pipeline::budget;
@@ -56,6 +56,10 @@ pub struct Core {
     models: Vec<LoadedModel>,
     /// CPU-stage time per instance of the frames served (units = instances).
     cpu: Mutex<ServiceRate>,
+    /// Actual over predicted duration of admitted frames: corrects the
+    /// forecasts for what they do not model (frames still in CPU stages,
+    /// the two models and other processes sharing the cores).
+    calibration: Mutex<Calibration>,
 }
 
 /// Saturating microseconds.
@@ -93,6 +97,7 @@ impl Core {
             mdcnet: mdc.batcher,
             models,
             cpu: Mutex::default(),
+            calibration: Mutex::default(),
         })
     }
 
@@ -147,7 +152,6 @@ impl Core {
     /// future (client gone) drops the frame's pending batcher entries, which
     /// the batchers then skip.
     pub async fn densify(&self, frame: Frame, timing: RequestTiming) -> Result<FrameResult> {
-        let mut t = StageTimings { decode_us: timing.decode_us, ..StageTimings::default() };
         let deadline = Deadline(frame.options.deadline);
         deadline.check("before the frame was processed").inspect_err(|_| metrics::record_refusal("DEADLINE_PASSED"))?;
         let (decision, forecast) = self.admit(&frame);
@@ -155,6 +159,24 @@ impl Core {
             metrics::record_refusal(err.reason());
             return Err(err);
         }
+        let admitted = Instant::now();
+        let learned = frame.options.method == Method::Wysiwyd;
+        let result = self.run_stages(frame, timing, decision).await;
+        // Served frames, and frames stopped by their deadline (their time so
+        // far is a lower bound of what they would have taken), correct the
+        // forecasts; refusals for other reasons say nothing about time.
+        let timed = result.as_ref().map_or_else(|e| e.kind == ErrorKind::DeadlineExceeded, |_| true);
+        if let (Some(predicted), true, true) = (forecast.raw_learned, learned, timed) {
+            let actual = admitted.elapsed();
+            metrics::record_prediction(predicted, actual);
+            self.calibration.lock().unwrap_or_else(|p| p.into_inner()).observe(predicted, actual);
+        }
+        result
+    }
+
+    async fn run_stages(&self, frame: Frame, timing: RequestTiming, decision: Decision) -> Result<FrameResult> {
+        let mut t = StageTimings { decode_us: timing.decode_us, ..StageTimings::default() };
+        let deadline = Deadline(frame.options.deadline);
         let mut clock = Instant::now();
         let mut work = FrameWork::gather(&frame);
         t.frustum_us = lap(&mut clock);
@@ -185,9 +207,6 @@ impl Core {
         t.unproject_us = lap(&mut clock);
         t.close(timing.received);
         self.observe_cpu(&t, instances.len());
-        if let Some(predicted) = forecast.learned.filter(|_| frame.options.method == Method::Wysiwyd) {
-            metrics::record_prediction(predicted, timing.received.elapsed());
-        }
         Ok(FrameResult { frame_id: frame.frame_id, instances, merged, timings: t })
     }
 
@@ -203,6 +222,10 @@ impl Core {
         self.cpu.lock().unwrap_or_else(|p| p.into_inner()).observe(1, instances.max(1), cpu);
     }
 
+    fn calibrated(&self, d: Duration) -> Duration {
+        self.calibration.lock().unwrap_or_else(|p| p.into_inner()).apply(d)
+    }
+
     /// The frame's forecast (before any compute) and what it gets.
     fn admit(&self, frame: &Frame) -> (Decision, Forecast) {
         let n = frame.instances.len();
@@ -212,11 +235,13 @@ impl Core {
         let ifst = frame_units(self.ifst.item_units()).and_then(|u| self.ifst.predict(u));
         let mdc = frame_units(self.mdcnet.item_units()).and_then(|u| self.mdcnet.predict(u));
         let backlog = self.ifst.predict(0).unwrap_or_default() + self.mdcnet.predict(0).unwrap_or_default();
+        let raw_learned = ifst.zip(mdc).map(|(i, m)| cheap + i + m);
         let forecast = Forecast {
             remaining: Deadline(frame.options.deadline).remaining(Instant::now()),
-            learned: ifst.zip(mdc).map(|(i, m)| cheap + i + m),
-            cheap,
-            backlog,
+            learned: raw_learned.map(|d| self.calibrated(d)),
+            raw_learned,
+            cheap: self.calibrated(cheap),
+            backlog: self.calibrated(backlog),
             idle: self.ifst.backlog_units() == 0 && self.mdcnet.backlog_units() == 0,
         };
         if frame.options.method != Method::Wysiwyd {
@@ -237,7 +262,7 @@ impl Core {
             .remaining(now)
             .unwrap_or_default()
             .saturating_sub(self.cpu_time(sizes.len()))
-            .saturating_sub(backlog);
+            .saturating_sub(self.calibrated(backlog));
         let units = |b: Result<usize>| b.unwrap_or(usize::MAX / 4);
         let candidates: Vec<Candidate> = sizes
             .iter()
@@ -246,7 +271,7 @@ impl Core {
                 let mdc = self.mdcnet.compute_time(units(self.mdcnet.bucket_for(s.mdc_vertices)));
                 Candidate {
                     gain: admission::expected_gain(s.depth_m, s.mdc_vertices),
-                    cost: ifst.unwrap_or_default() + mdc.unwrap_or_default(),
+                    cost: self.calibrated(ifst.unwrap_or_default() + mdc.unwrap_or_default()),
                 }
             })
             .collect();

@@ -29,8 +29,10 @@ pub struct Forecast {
     pub remaining: Option<Duration>,
     /// Predicted duration with every instance on the learned path (CPU
     /// stages + both models' backlogs and the frame's own model work);
-    /// `None` = no batch measured yet.
+    /// `None` = no batch measured yet. Calibrated (see `estimate::Calibration`).
     pub learned: Option<Duration>,
+    /// The same before calibration (what the calibration learns from).
+    pub raw_learned: Option<Duration>,
     /// Predicted duration with every instance degraded (CPU stages only).
     pub cheap: Duration,
     /// Time for the work already queued and computing to drain (the retry hint).
@@ -121,7 +123,14 @@ mod tests {
     }
 
     fn forecast(remaining: u64, learned: u64) -> Forecast {
-        Forecast { remaining: Some(ms(remaining)), learned: Some(ms(learned)), cheap: ms(10), backlog: ms(70), idle: false }
+        Forecast {
+            remaining: Some(ms(remaining)),
+            learned: Some(ms(learned)),
+            raw_learned: None,
+            cheap: ms(10),
+            backlog: ms(70),
+            idle: false,
+        }
     }
 
     #[test]

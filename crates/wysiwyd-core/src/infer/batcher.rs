@@ -47,9 +47,9 @@
 //! in its `JoinHandle`, and lets the tests run on tokio's paused clock (time
 //! does not jump ahead while a blocking task computes).
 
-use crate::config::BatchConfig;
 use super::estimate::ServiceRate;
 use super::warmup::WarmUpRun;
+use crate::config::BatchConfig;
 use crate::error::{Error, Result};
 use crate::metrics;
 use futures::stream::{FuturesUnordered, StreamExt};

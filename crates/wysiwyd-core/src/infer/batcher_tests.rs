@@ -157,33 +157,39 @@ async fn expired_deadlines_are_answered_without_compute() {
     assert_eq!(b.queue_depth(), 0);
 }
 
-#[tokio::test(start_paused = true)]
-async fn deadline_passing_behind_a_busy_worker_is_not_computed() {
-    /// Blocks in `run` until the test opens the gate.
-    struct Gated(Log, std::sync::mpsc::Receiver<()>);
-    impl BatchModel for Gated {
-        type Item = Item;
-        type Output = u32;
-        fn cost(item: &Item) -> usize {
-            item.cost
-        }
-        fn run(&mut self, items: &[Item], bucket: usize) -> Result<Vec<u32>> {
-            self.0.lock().unwrap().push((bucket, items.iter().map(|i| i.id).collect()));
-            let _ = self.1.recv();
-            Ok(items.iter().map(|i| i.id).collect())
-        }
+/// Blocks in `run` until the test opens the gate (once per batch).
+struct Gated(Log, std::sync::mpsc::Receiver<()>);
+
+impl BatchModel for Gated {
+    type Item = Item;
+    type Output = u32;
+    fn cost(item: &Item) -> usize {
+        item.cost
     }
+    fn run(&mut self, items: &[Item], bucket: usize) -> Result<Vec<u32>> {
+        self.0.lock().unwrap().push((bucket, items.iter().map(|i| i.id).collect()));
+        let _ = self.1.recv();
+        Ok(items.iter().map(|i| i.id).collect())
+    }
+}
+
+/// A one-worker batcher over [`Gated`], and the gate.
+fn gated(cfg: &BatchConfig, buckets: &[usize]) -> (Arc<Batcher<Gated>>, Log, std::sync::mpsc::Sender<()>) {
     let log: Log = Arc::default();
     let (gate, gate_rx) = std::sync::mpsc::channel();
     let slot = Mutex::new(Some(gate_rx));
     let l = log.clone();
-    let b = Arc::new(
-        Batcher::new("gated", &cfg(128, 2, 16), &[128], move |_| {
-            let rx = slot.lock().unwrap().take().ok_or_else(|| Error::internal("one worker only"))?;
-            Ok(Gated(l.clone(), rx))
-        })
-        .unwrap(),
-    );
+    let b = Batcher::new("gated", cfg, buckets, move |_| {
+        let rx = slot.lock().unwrap().take().ok_or_else(|| Error::internal("one worker only"))?;
+        Ok(Gated(l.clone(), rx))
+    })
+    .unwrap();
+    (Arc::new(b), log, gate)
+}
+
+#[tokio::test(start_paused = true)]
+async fn deadline_passing_behind_a_busy_worker_is_not_computed() {
+    let (b, log, gate) = gated(&cfg(128, 2, 16), &[128]);
     // cap 1: item 0 starts at once and holds the only worker.
     let first = tokio::spawn({
         let b = b.clone();
@@ -357,4 +363,117 @@ async fn an_unbounded_delay_does_not_overflow() {
     b.shutdown().await;
     assert!(waiting.await.unwrap().is_ok());
     assert_eq!(batches(&log), vec![(128, vec![1, 2]), (128, vec![3])]);
+}
+
+fn close(a: Duration, b: Duration) -> bool {
+    a.abs_diff(b) < Duration::from_micros(1)
+}
+
+#[tokio::test(start_paused = true)]
+async fn predictions_count_the_backlog_at_the_measured_rate() {
+    // cap 1: every item is its own batch; the first holds the only worker.
+    let (b, log, gate) = gated(&cfg(128, 2, 16), &[64, 128]);
+    assert_eq!(b.predict(128), None, "nothing measured yet");
+    // Warm-up: 8 items of bucket 128 in 10 ms = 102,400 units/s, 128 units an item.
+    b.seed(&[WarmUpRun { bucket: 128, batch_size: 8, elapsed: Duration::from_millis(10) }]);
+    assert_eq!(b.item_units(), Some(128.0));
+    let rate = 102_400.0;
+    let delay = Duration::from_millis(2);
+    assert!(close(b.predict(0).unwrap(), delay));
+    assert!(close(b.predict(1024).unwrap(), Duration::from_millis(10) + delay));
+
+    let tasks: Vec<_> = [(0, 100), (1, 100), (2, 50), (3, 120)]
+        .into_iter()
+        .map(|(id, cost)| {
+            let b = b.clone();
+            tokio::spawn(async move { b.submit(item(id, cost), None).await })
+        })
+        .collect();
+    while batches(&log).is_empty() || b.queue_depth() < 3 {
+        tokio::task::yield_now().await;
+    }
+    // Computing: 128 (item 0); waiting: 128 + 64 + 128, padded to their buckets.
+    assert_eq!(b.backlog_units(), 448);
+    let want = Duration::from_secs_f64((448.0 + 256.0) / rate) + delay;
+    assert!(close(b.predict(256).unwrap(), want), "{:?} vs {want:?}", b.predict(256));
+    // The clock moving does not change the work ahead: only batches finishing do.
+    tokio::time::advance(Duration::from_millis(50)).await;
+    assert_eq!(b.backlog_units(), 448);
+
+    for _ in 0..4 {
+        gate.send(()).unwrap();
+    }
+    for t in tasks {
+        t.await.unwrap().unwrap();
+    }
+    assert_eq!(b.backlog_units(), 0);
+    assert!(close(b.predict(0).unwrap(), delay));
+    // Four real batches moved the averages (one item each: 128, 128, 64, 128 units).
+    let per_item = b.item_units().unwrap();
+    assert!(per_item < 128.0 && per_item > 64.0, "{per_item}");
+}
+
+#[tokio::test(start_paused = true)]
+async fn withdrawn_and_expired_items_leave_the_backlog() {
+    let (b, log, gate) = gated(&cfg(128, 2, 16), &[128]);
+    b.seed(&[WarmUpRun { bucket: 128, batch_size: 1, elapsed: Duration::from_millis(1) }]);
+    let first = tokio::spawn({
+        let b = b.clone();
+        async move { b.submit(item(0, 100), None).await }
+    });
+    while batches(&log).is_empty() {
+        tokio::task::yield_now().await;
+    }
+    let expiring = tokio::spawn({
+        let b = b.clone();
+        let deadline = Instant::now().into_std() + Duration::from_millis(5);
+        async move { b.submit(item(1, 100), Some(deadline)).await }
+    });
+    let withdrawn = tokio::spawn({
+        let b = b.clone();
+        async move { b.submit(item(2, 100), None).await }
+    });
+    while b.queue_depth() < 2 {
+        tokio::task::yield_now().await;
+    }
+    assert_eq!(b.backlog_units(), 384);
+    withdrawn.abort();
+    tokio::time::advance(Duration::from_millis(10)).await;
+    assert_eq!(expiring.await.unwrap().unwrap_err().kind, ErrorKind::DeadlineExceeded);
+    while b.queue_depth() > 0 {
+        tokio::task::yield_now().await;
+    }
+    // Only the batch computing is left.
+    assert_eq!(b.backlog_units(), 128);
+    gate.send(()).unwrap();
+    first.await.unwrap().unwrap();
+    assert_eq!(b.backlog_units(), 0);
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_full_queue_says_why_and_when_to_retry() {
+    let (b, log, gate) = gated(&cfg(128, 2, 1), &[128]);
+    b.seed(&[WarmUpRun { bucket: 128, batch_size: 1, elapsed: Duration::from_millis(4) }]);
+    let running = tokio::spawn({
+        let b = b.clone();
+        async move { b.submit(item(0, 100), None).await }
+    });
+    while batches(&log).is_empty() {
+        tokio::task::yield_now().await;
+    }
+    let waiting = tokio::spawn({
+        let b = b.clone();
+        async move { b.submit(item(1, 100), None).await }
+    });
+    while b.queue_depth() < 1 {
+        tokio::task::yield_now().await;
+    }
+    let err = b.submit(item(2, 100), None).await.unwrap_err();
+    assert_eq!((err.kind, err.reason()), (ErrorKind::ResourceExhausted, "QUEUE_FULL"));
+    // Two items of 4 ms ahead, plus the batching delay.
+    assert!(close(err.retry_after.unwrap(), Duration::from_millis(10)), "{:?}", err.retry_after);
+    gate.send(()).unwrap();
+    gate.send(()).unwrap();
+    running.await.unwrap().unwrap();
+    waiting.await.unwrap().unwrap();
 }

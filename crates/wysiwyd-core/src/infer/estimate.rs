@@ -58,9 +58,53 @@ impl ServiceRate {
     }
 }
 
+/// Online correction of a forecast: the EWMA of actual over predicted
+/// duration, clamped to [`Calibration::MIN`, `Calibration::MAX`]; 1 until
+/// anything is observed.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Calibration {
+    ratio: f64,
+}
+
+impl Calibration {
+    pub const MIN: f64 = 0.5;
+    pub const MAX: f64 = 8.0;
+
+    pub fn observe(&mut self, predicted: Duration, actual: Duration) {
+        let p = predicted.as_secs_f64();
+        if p > 0.0 {
+            self.ratio = ewma(self.ratio, (actual.as_secs_f64() / p).clamp(Self::MIN, Self::MAX));
+        }
+    }
+
+    pub fn factor(&self) -> f64 {
+        if self.ratio > 0.0 {
+            self.ratio
+        } else {
+            1.0
+        }
+    }
+
+    pub fn apply(&self, d: Duration) -> Duration {
+        d.mul_f64(self.factor())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn calibration_learns_the_ratio_and_is_clamped() {
+        let mut c = Calibration::default();
+        assert_eq!(c.apply(Duration::from_millis(40)), Duration::from_millis(40));
+        c.observe(Duration::from_millis(50), Duration::from_millis(100));
+        assert_eq!(c.factor(), 2.0);
+        c.observe(Duration::from_millis(10), Duration::from_secs(10));
+        assert_eq!(c.factor(), 2.0 + 0.2 * (Calibration::MAX - 2.0));
+        c.observe(Duration::ZERO, Duration::from_secs(1));
+        assert_eq!(c.factor(), 2.0 + 0.2 * (Calibration::MAX - 2.0));
+    }
 
     #[test]
     fn nothing_measured_predicts_nothing() {

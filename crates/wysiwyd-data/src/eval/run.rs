@@ -89,7 +89,14 @@ fn pipeline_frame(f: &EvalFrame, points: Vec<Point>, masks: &[&Mask], method: Me
         image_width: f.image_width,
         image_height: f.image_height,
         instances,
-        options: Options { method, deadline: None, return_merged: false, return_kept: true, pixel_stride, allow_degrade: false },
+        options: Options {
+            method,
+            deadline: None,
+            return_merged: false,
+            return_kept: true,
+            pixel_stride,
+            allow_degrade: false,
+        },
     }
 }
 
