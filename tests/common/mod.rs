@@ -180,6 +180,7 @@ pub fn synthetic_frame(frame_id: &str) -> TestFrame {
             return_merged: true,
             return_kept: true,
             pixel_stride: 0,
+            allow_degrade: false,
         }),
     };
     TestFrame { request, calib, masks: vec![(1, car_mask), (2, person_mask)] }
@@ -385,8 +386,7 @@ pub fn request_to_json(r: &proto::DensifyRequest) -> Value {
         .collect();
     body["instances"] = Value::Array(instances);
     if let Some(o) = &r.options {
-        let mut opts =
-            json!({"deadline_ms": o.deadline_ms, "return_merged": o.return_merged, "return_kept": o.return_kept});
+        let mut opts = json!({"deadline_ms": o.deadline_ms, "return_merged": o.return_merged, "return_kept": o.return_kept, "pixel_stride": o.pixel_stride, "allow_degrade": o.allow_degrade});
         let m = method_name(o.method);
         if !m.is_null() {
             opts["method"] = m;
