@@ -4,7 +4,6 @@
 //! benches time a stage (or a model's batches) alone on exactly the inputs
 //! the service builds.
 
-use futures::future::join_all;
 use std::sync::Arc;
 use wysiwyd_core::contract::items::{IfstItem, MeshItem};
 use wysiwyd_core::error::Result;
@@ -29,13 +28,11 @@ pub struct StageInputs {
 pub async fn capture(core: &Core, frame: &Frame) -> Result<StageInputs> {
     let mut work = FrameWork::gather(frame);
     let items = work.ifst_inputs(Deadline::NONE)?;
-    let submits = items.iter().map(|(_, item)| core.ifst_batcher().submit(item.clone(), None));
-    let ifst_done = join_all(submits).await.into_iter().collect::<Result<Vec<_>>>()?;
+    let ifst_done = core.ifst_batcher().submit_group(items.iter().map(|(_, i)| i.clone()).collect(), None).await?;
     let logits: Vec<&[f32]> = ifst_done.iter().map(|d| d.output.as_slice()).collect();
     let mesh_args = work.keep(&items, &logits, core.config().min_kept_points);
     let meshes = work.meshes(&mesh_args, Deadline::NONE)?;
-    let submits = meshes.iter().map(|(_, item)| core.mdcnet_batcher().submit(item.clone(), None));
-    let mdc_done = join_all(submits).await.into_iter().collect::<Result<Vec<_>>>()?;
+    let mdc_done = core.mdcnet_batcher().submit_group(meshes.iter().map(|(_, m)| m.clone()).collect(), None).await?;
     let depth2: Vec<&[f32]> = mdc_done.iter().map(|d| d.output.depth2.as_slice()).collect();
     work.depths(&meshes, &depth2);
     work.fill(Deadline::NONE)?;

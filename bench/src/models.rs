@@ -6,7 +6,6 @@
 //! card's per-batch-size table).
 
 use crate::capture::StageInputs;
-use futures::future::join_all;
 use serde::Serialize;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -57,12 +56,10 @@ pub async fn model_only(core: &Core, inputs: &[StageInputs], passes: usize) -> a
     for _ in 0..passes.max(1) {
         for frame in inputs {
             let t = Instant::now();
-            let submits = frame.ifst.iter().map(|i| core.ifst_batcher().submit(i.clone(), None));
-            let ifst: Vec<_> = join_all(submits).await.into_iter().collect::<Result<_, _>>()?;
+            let ifst = core.ifst_batcher().submit_group(frame.ifst.clone(), None).await?;
             let (w1, c1, b1) = stage(t.elapsed(), &ifst);
             let t = Instant::now();
-            let submits = frame.mdcnet.iter().map(|i| core.mdcnet_batcher().submit(i.clone(), None));
-            let mdc: Vec<_> = join_all(submits).await.into_iter().collect::<Result<_, _>>()?;
+            let mdc = core.mdcnet_batcher().submit_group(frame.mdcnet.clone(), None).await?;
             let (w2, c2, b2) = stage(t.elapsed(), &mdc);
             (ifst_items, ifst_batches, mdc_items, mdc_batches) =
                 (ifst_items + ifst.len() as f64, ifst_batches + b1, mdc_items + mdc.len() as f64, mdc_batches + b2);

@@ -21,7 +21,6 @@ use crate::infer::{self, Batcher, Done, IfstModel, MdcnetModel, ModelMeta};
 use crate::metrics;
 use crate::pipeline::budget;
 use crate::pipeline::work::FrameWork;
-use futures::future::join_all;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
@@ -306,8 +305,7 @@ impl Core {
         let deadline = deadline.0;
 
         let started = Instant::now();
-        let submits = items.iter().map(|(_, item)| self.ifst.submit(item.clone(), deadline));
-        let ifst_done = join_all(submits).await.into_iter().collect::<Result<Vec<_>>>()?;
+        let ifst_done = self.ifst.submit_group(items.iter().map(|(_, item)| item.clone()).collect(), deadline).await?;
         (t.ifst_queue_us, t.ifst_compute_us) = stage_split(started.elapsed(), &ifst_done);
         *clock = Instant::now();
 
@@ -317,8 +315,8 @@ impl Core {
         t.mesh_us = lap(clock);
 
         let started = Instant::now();
-        let submits = meshes.iter().map(|(_, item)| self.mdcnet.submit(item.clone(), deadline));
-        let mdc_done = join_all(submits).await.into_iter().collect::<Result<Vec<_>>>()?;
+        let mdc_done =
+            self.mdcnet.submit_group(meshes.iter().map(|(_, item)| item.clone()).collect(), deadline).await?;
         (t.mdcnet_queue_us, t.mdcnet_compute_us) = stage_split(started.elapsed(), &mdc_done);
         *clock = Instant::now();
 

@@ -17,6 +17,12 @@
 //!   not be split), and never longer while a worker is free; while every worker
 //!   is busy, items accumulate into fuller batches instead of queueing as
 //!   singletons behind each other.
+//! - A frame's instances are submitted together ([`Batcher::submit_group`]).
+//!   When a group finds the batcher otherwise idle (no batch computing,
+//!   nothing queued but its own items), nothing can join it, so its buckets
+//!   are ready at once instead of after `max_queue_delay`: at one frame in
+//!   flight no stage waits for company that never comes. Under load the
+//!   rule above holds, and batches fill across frames.
 //! - `queue_capacity` bounds the items waiting (not those computing); a submit
 //!   beyond it is answered RESOURCE_EXHAUSTED at once.
 //! - Deadlines are checked before compute, never after: an item whose deadline
@@ -56,7 +62,7 @@ use futures::stream::{FuturesUnordered, StreamExt};
 use std::collections::VecDeque;
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::pin::Pin;
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use tokio::sync::{mpsc, oneshot};
@@ -87,6 +93,7 @@ pub struct Done<T> {
 }
 
 type Reply<T> = oneshot::Sender<Result<Done<T>>>;
+type Answer<T> = oneshot::Receiver<Result<Done<T>>>;
 type MakeWorker<M> = Arc<dyn Fn(usize) -> Result<M> + Send + Sync>;
 
 struct Pending<M: BatchModel> {
@@ -98,10 +105,12 @@ struct Pending<M: BatchModel> {
     enqueued: Instant,
     deadline: Option<Instant>,
     reply: Reply<M::Output>,
+    /// The `submit_group` call it came with (0: submitted alone).
+    group: u64,
 }
 
 enum Msg<M: BatchModel> {
-    Item(Pending<M>),
+    Items(Vec<Pending<M>>),
     Shutdown(oneshot::Sender<()>),
 }
 
@@ -116,6 +125,8 @@ struct Shared {
     rate: Mutex<ServiceRate>,
     closed: AtomicBool,
     alive_workers: AtomicUsize,
+    /// The last `submit_group` id handed out.
+    groups: AtomicU64,
 }
 
 impl Shared {
@@ -176,6 +187,7 @@ impl<M: BatchModel> Batcher<M> {
             rate: Mutex::new(ServiceRate::default()),
             closed: AtomicBool::new(false),
             alive_workers: AtomicUsize::new(cfg.workers),
+            groups: AtomicU64::new(0),
         });
         let (tx, rx) = mpsc::unbounded_channel();
         let scheduler = Scheduler {
@@ -277,38 +289,80 @@ impl<M: BatchModel> Batcher<M> {
     /// moment its batch may start. Dropping the returned future withdraws the
     /// item if its batch has not started.
     pub async fn submit(&self, item: M::Item, deadline: Option<std::time::Instant>) -> Result<Done<M::Output>> {
+        let answer = self.enqueue(vec![item], deadline, 0)?.pop();
+        match answer {
+            Some(answer) => Self::wait(self.name, answer).await,
+            None => Err(Error::internal(format!("{}: nothing was queued", self.name))),
+        }
+    }
+
+    /// Queues a frame's items together and waits for all their outputs, in
+    /// order. Either every item is queued or none is (a full queue or a
+    /// passed deadline refuses the group). On an otherwise idle batcher the
+    /// group does not wait for company (see the policy above).
+    pub async fn submit_group(
+        &self,
+        items: Vec<M::Item>,
+        deadline: Option<std::time::Instant>,
+    ) -> Result<Vec<Done<M::Output>>> {
+        if items.is_empty() {
+            return Ok(Vec::new());
+        }
+        let group = self.shared.groups.fetch_add(1, Ordering::SeqCst).wrapping_add(1).max(1);
+        let answers = self.enqueue(items, deadline, group)?;
+        futures::future::join_all(answers.into_iter().map(|a| Self::wait(self.name, a))).await.into_iter().collect()
+    }
+
+    async fn wait(name: &'static str, answer: Answer<M::Output>) -> Result<Done<M::Output>> {
+        answer.await.unwrap_or_else(|_| Err(Error::internal(format!("{name}: the model worker stopped"))))
+    }
+
+    /// Checks and queues `items`, all or none; returns their reply channels.
+    fn enqueue(
+        &self,
+        items: Vec<M::Item>,
+        deadline: Option<std::time::Instant>,
+        group: u64,
+    ) -> Result<Vec<Answer<M::Output>>> {
         if self.shared.closed.load(Ordering::SeqCst) {
             return Err(Error::unavailable(format!("{}: the batcher is shutting down", self.name)));
         }
         if self.alive_workers() == 0 {
             return Err(Error::unavailable(format!("{}: no model worker is left", self.name)));
         }
-        let bucket = self.bucket_index(M::cost(&item))?;
-        let units = self.buckets.get(bucket).copied().unwrap_or(0);
+        let buckets = items.iter().map(|item| self.bucket_index(M::cost(item))).collect::<Result<Vec<_>>>()?;
         let now = Instant::now();
         let deadline = deadline.map(Instant::from_std);
         if deadline.is_some_and(|d| d <= now) {
             return Err(Error::deadline(format!("{}: the deadline passed before the instance was queued", self.name)));
         }
-        let capacity = self.capacity;
+        let (capacity, n) = (self.capacity, items.len());
         if self
             .shared
             .depth
-            .fetch_update(Ordering::SeqCst, Ordering::SeqCst, |d| (d < capacity).then_some(d + 1))
+            .fetch_update(Ordering::SeqCst, Ordering::SeqCst, |d| (d + n <= capacity).then_some(d + n))
             .is_err()
         {
             return Err(Error::exhausted(format!("{}: queue full ({capacity} instances waiting)", self.name))
                 .with_reason("QUEUE_FULL")
                 .with_retry_after(self.predict(0).unwrap_or(self.max_delay)));
         }
-        self.shared.queued_units.fetch_add(units, Ordering::SeqCst);
-        let (reply, answer) = oneshot::channel();
-        let pending = Pending { item, bucket, units, enqueued: now, deadline, reply };
-        if self.tx.send(Msg::Item(pending)).is_err() {
-            self.shared.dequeue(1, units);
+        let mut pending = Vec::with_capacity(n);
+        let mut answers = Vec::with_capacity(n);
+        let mut total_units = 0;
+        for (item, bucket) in items.into_iter().zip(buckets) {
+            let units = self.buckets.get(bucket).copied().unwrap_or(0);
+            total_units += units;
+            let (reply, answer) = oneshot::channel();
+            pending.push(Pending { item, bucket, units, enqueued: now, deadline, reply, group });
+            answers.push(answer);
+        }
+        self.shared.queued_units.fetch_add(total_units, Ordering::SeqCst);
+        if self.tx.send(Msg::Items(pending)).is_err() {
+            self.shared.dequeue(n, total_units);
             return Err(Error::unavailable(format!("{}: the batcher has stopped", self.name)));
         }
-        answer.await.unwrap_or_else(|_| Err(Error::internal(format!("{}: the model worker stopped", self.name))))
+        Ok(answers)
     }
 
     /// Stops taking items, runs everything queued, and returns once every
@@ -325,7 +379,8 @@ impl<M: BatchModel> Batcher<M> {
 
 enum Slot<M> {
     Idle(M),
-    Busy,
+    /// Computing a batch of this `submit_group` (0: items of several, or alone).
+    Busy(u64),
     Dead,
 }
 
@@ -377,10 +432,14 @@ impl<M: BatchModel> Scheduler<M> {
             let wake = self.next_wake(now);
             tokio::select! {
                 msg = rx.recv(), if rx_open => match msg {
-                    Some(Msg::Item(p)) => match self.queues.get_mut(p.bucket) {
-                        Some(q) => q.push_back(p),
-                        None => self.answer(p, Error::internal("bucket vanished")),
-                    },
+                    Some(Msg::Items(items)) => {
+                        for p in items {
+                            match self.queues.get_mut(p.bucket) {
+                                Some(q) => q.push_back(p),
+                                None => self.answer(p, Error::internal("bucket vanished")),
+                            }
+                        }
+                    }
                     Some(Msg::Shutdown(waiter)) => {
                         self.draining = true;
                         self.shutdown_waiters.push(waiter);
@@ -450,7 +509,16 @@ impl<M: BatchModel> Scheduler<M> {
         let bucket = self.buckets.get(index).copied().unwrap_or(1);
         let full = q.len() >= self.cap(bucket);
         let waited = head.enqueued.checked_add(self.max_delay).is_some_and(|t| t <= now);
-        (self.draining || full || waited).then_some(head.enqueued)
+        (self.draining || full || waited || self.alone(head.group)).then_some(head.enqueued)
+    }
+
+    /// True when `group`'s items are all the batcher holds and every batch
+    /// computing is its own: nothing else can join them, so waiting only
+    /// adds latency (and a second worker may take its next bucket at once).
+    fn alone(&self, group: u64) -> bool {
+        group != 0
+            && self.slots.iter().all(|s| !matches!(s, Slot::Busy(g) if *g != group))
+            && self.queues.iter().flatten().all(|p| p.group == group)
     }
 
     fn dispatch_ready(&mut self, now: Instant) {
@@ -472,7 +540,9 @@ impl<M: BatchModel> Scheduler<M> {
 
     fn start_batch(&mut self, worker: usize, bucket: usize, batch: Vec<Pending<M>>, now: Instant) {
         let Some(slot) = self.slots.get_mut(worker) else { return };
-        let Slot::Idle(mut model) = std::mem::replace(slot, Slot::Busy) else { return };
+        let group = batch.first().map_or(0, |p| p.group);
+        let group = if batch.iter().all(|p| p.group == group) { group } else { 0 };
+        let Slot::Idle(mut model) = std::mem::replace(slot, Slot::Busy(group)) else { return };
         metrics::record_batch(self.name, batch.len());
         let name = self.name;
         let units = bucket.saturating_mul(batch.len());

@@ -477,3 +477,44 @@ async fn a_full_queue_says_why_and_when_to_retry() {
     running.await.unwrap().unwrap();
     waiting.await.unwrap().unwrap();
 }
+
+#[tokio::test(start_paused = true)]
+async fn a_group_on_an_idle_batcher_does_not_wait_for_company() {
+    let (b, log) = fake(&cfg(8192, 2, 16), &[64, 128]);
+    let t0 = Instant::now();
+    let dones = b.submit_group(vec![item(1, 50), item(2, 100), item(3, 60)], None).await.unwrap();
+    assert!(t0.elapsed() < Duration::from_millis(2), "waited {:?}", t0.elapsed());
+    assert_eq!(dones.iter().map(|d| d.output).collect::<Vec<_>>(), vec![10, 20, 30]);
+    // Still one batch per bucket, the group's items of a bucket together.
+    assert_eq!(batches(&log), vec![(64, vec![1, 3]), (128, vec![2])]);
+    assert_eq!(b.queue_depth(), 0);
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_group_that_meets_other_work_waits_and_shares_batches() {
+    let (b, log) = fake(&cfg(8192, 2, 16), &[128]);
+    let lone = tokio::spawn({
+        let b = b.clone();
+        async move { b.submit(item(9, 10), None).await }
+    });
+    while b.queue_depth() < 1 {
+        tokio::task::yield_now().await;
+    }
+    let t0 = Instant::now();
+    let dones = b.submit_group(vec![item(1, 10), item(2, 20)], None).await.unwrap();
+    assert_eq!(lone.await.unwrap().unwrap().batch_size, 3);
+    assert!(t0.elapsed() >= Duration::from_millis(1), "the group did not wait: {:?}", t0.elapsed());
+    assert_eq!(dones.iter().map(|d| d.batch_size).collect::<Vec<_>>(), vec![3, 3]);
+    assert_eq!(batches(&log), vec![(128, vec![9, 1, 2])]);
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_group_is_queued_whole_or_refused_whole() {
+    let (b, log) = fake(&cfg(8192, 2, 2), &[128]);
+    let err = b.submit_group(vec![item(1, 10), item(2, 10), item(3, 10)], None).await.unwrap_err();
+    assert_eq!((err.kind, err.reason()), (ErrorKind::ResourceExhausted, "QUEUE_FULL"));
+    assert_eq!(b.queue_depth(), 0);
+    assert!(batches(&log).is_empty());
+    assert!(b.submit_group(Vec::new(), None).await.unwrap().is_empty());
+    assert_eq!(b.submit_group(vec![item(4, 10), item(5, 10)], None).await.unwrap().len(), 2);
+}
