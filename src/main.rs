@@ -2,7 +2,7 @@
 
 fn main() -> std::process::ExitCode {
     match wysiwyd::cli::main() {
-        Ok(()) => std::process::ExitCode::SUCCESS,
+        Ok(code) => code,
         Err(e) => {
             eprintln!("error: {e:#}");
             std::process::ExitCode::FAILURE

@@ -9,6 +9,16 @@
 //! that loading and preprocessing of some overlap inference of others.
 //! A failing frame is reported with its id and reason and the run goes on;
 //! the command exits non-zero at the end when any failed.
+//!
+//! Sharding (`--shard i/n`, or `--shards n --shard-index-env
+//! JOB_COMPLETION_INDEX` for a Kubernetes Indexed Job): the frame ids are
+//! sorted and frame `k` of that list goes to shard `k mod n`. Round-robin
+//! rather than contiguous blocks because neighbouring KITTI ids come from
+//! the same drive and look alike (density, object count), so blocks would
+//! give shards of unequal cost; round-robin spreads every drive over every
+//! shard, and a frame's shard depends only on its position, so `n`
+//! processes over one folder write exactly the files one run writes, and a
+//! rerun of any shard skips what it finished.
 
 use super::core_args::CoreArgs;
 use super::output_args::OutputArgs;
@@ -51,9 +61,22 @@ pub struct DensifyDatasetArgs {
     #[arg(long = "frame", value_delimiter = ',')]
     pub frame_ids: Vec<String>,
 
-    /// Use only the first N frames.
+    /// Use only the first N frames (of the sorted ids, before sharding).
     #[arg(long)]
     pub frames: Option<usize>,
+
+    /// Process only shard i of n (0-based): the k-th of the sorted frame ids belongs to shard k mod n.
+    #[arg(long, env = "WYSIWYD_SHARD", value_name = "I/N", conflicts_with = "shard_index_env")]
+    pub shard: Option<Shard>,
+
+    /// Shard count, with --shard-index-env giving the index.
+    #[arg(long, env = "WYSIWYD_SHARDS", requires = "shard_index_env")]
+    pub shards: Option<usize>,
+
+    /// Environment variable that holds this process's shard index, e.g. JOB_COMPLETION_INDEX (a
+    /// Kubernetes Indexed Job sets it); needs --shards.
+    #[arg(long, env = "WYSIWYD_SHARD_INDEX_ENV", requires = "shards")]
+    pub shard_index_env: Option<String>,
 
     /// Frames processed at once: loading and preprocessing of some overlap inference of others
     /// (on 2 cores, 20 synthetic frames: 12.3 frames/s at 1, 16.6 at 2, 19.8 at 3, 20.4 at 4).
@@ -62,6 +85,55 @@ pub struct DensifyDatasetArgs {
 
     #[command(flatten)]
     pub core: CoreArgs,
+}
+
+/// Shard `index` of `count` (0-based).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Shard {
+    pub index: usize,
+    pub count: usize,
+}
+
+impl Shard {
+    pub fn new(index: usize, count: usize) -> anyhow::Result<Shard> {
+        if count == 0 || index >= count {
+            bail!(
+                "shard {index}/{count}: the index must be below the count, from 0/1 to {}/{}",
+                count.max(1) - 1,
+                count.max(1)
+            );
+        }
+        Ok(Shard { index, count })
+    }
+
+    /// This shard's frames of the sorted ids, in order: every `count`-th from `index`.
+    pub fn select<T>(self, sorted: Vec<T>) -> Vec<T> {
+        sorted.into_iter().enumerate().filter(|(k, _)| k % self.count == self.index).map(|(_, t)| t).collect()
+    }
+}
+
+impl std::str::FromStr for Shard {
+    type Err = anyhow::Error;
+
+    fn from_str(s: &str) -> anyhow::Result<Shard> {
+        let (i, n) = s.split_once('/').with_context(|| format!("shard {s:?}: expected I/N, e.g. 0/4"))?;
+        let parse = |v: &str, what: &str| {
+            v.trim().parse::<usize>().with_context(|| format!("shard {s:?}: the {what} {v:?} is not a whole number"))
+        };
+        Shard::new(parse(i, "index")?, parse(n, "count")?)
+    }
+}
+
+/// The shard this process runs, if any: `--shard`, or `--shards` with the
+/// index read from the environment variable `--shard-index-env` names.
+fn shard_of(args: &DensifyDatasetArgs) -> anyhow::Result<Option<Shard>> {
+    if let Some(s) = args.shard {
+        return Ok(Some(s));
+    }
+    let (Some(count), Some(var)) = (args.shards, &args.shard_index_env) else { return Ok(None) };
+    let raw = std::env::var(var).with_context(|| format!("--shard-index-env {var}: the variable is not set"))?;
+    let index = raw.trim().parse().with_context(|| format!("--shard-index-env {var}: {raw:?} is not an index"))?;
+    Shard::new(index, count).map(Some)
 }
 
 /// What happened to one frame.
@@ -145,12 +217,24 @@ async fn one_frame(core: &Core, args: &DensifyDatasetArgs, method: Method, dir: 
 pub async fn run(args: DensifyDatasetArgs) -> anyhow::Result<()> {
     let started = std::time::Instant::now();
     let method = args.output.method()?;
+    let shard = shard_of(&args)?;
     let mut ids = if args.frame_ids.is_empty() { frame_ids(&args.kitti)? } else { args.frame_ids.clone() };
+    ids.sort();
+    ids.dedup();
     if let Some(n) = args.frames {
         ids.truncate(n);
     }
     if ids.is_empty() {
         bail!("no frames in {}", args.kitti.join("velodyne").display());
+    }
+    let all = ids.len();
+    if let Some(s) = shard {
+        ids = s.select(ids);
+        eprintln!("densify-dataset: shard {}/{}: {} of {all} frames", s.index, s.count, ids.len());
+        if ids.is_empty() {
+            println!("densify-dataset: 0 done, 0 skipped, 0 failed (shard {}/{} has no frames)", s.index, s.count);
+            return Ok(());
+        }
     }
     let dir = args.out.join("velodyne");
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
@@ -217,4 +301,21 @@ pub async fn run(args: DensifyDatasetArgs) -> anyhow::Result<()> {
         bail!("{} of {} frames failed", failed.len(), ids.len());
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shards_split_the_sorted_ids_round_robin() {
+        let ids: Vec<u32> = (0..7).collect();
+        let shards: Vec<Vec<u32>> = (0..3).map(|i| Shard::new(i, 3).unwrap().select(ids.clone())).collect();
+        assert_eq!(shards, vec![vec![0, 3, 6], vec![1, 4], vec![2, 5]]);
+        assert_eq!(Shard::new(0, 1).unwrap().select(ids.clone()), ids);
+        assert_eq!("2/4".parse::<Shard>().unwrap(), Shard { index: 2, count: 4 });
+        for bad in ["4/4", "1/0", "x/2", "3", "-1/2", ""] {
+            assert!(bad.parse::<Shard>().is_err(), "{bad:?}");
+        }
+    }
 }

@@ -6,6 +6,8 @@ pub mod densify_dataset;
 pub mod eval;
 pub mod export_samples;
 pub mod gtgen;
+pub mod health;
+pub mod logging;
 pub mod output_args;
 pub mod report;
 pub mod send;
@@ -13,11 +15,17 @@ pub mod serve;
 pub mod synth;
 
 use clap::{Parser, Subcommand};
+pub use logging::{init_tracing, init_tracing_with, LogFormat};
+use std::process::ExitCode;
+use std::time::Duration;
 
 /// Densify lidar point clouds on foreground objects (WYSIWYD: IFST + MDCNet).
 #[derive(Parser, Debug)]
 #[command(name = "wysiwyd", version, about, long_about = None)]
 pub struct Cli {
+    #[command(flatten)]
+    pub log: logging::LogArgs,
+
     #[command(subcommand)]
     pub command: Command,
 }
@@ -26,6 +34,8 @@ pub struct Cli {
 pub enum Command {
     /// Run the gRPC + HTTP service.
     Serve(serve::ServeArgs),
+    /// Check a running service's gRPC health (exit 0 when SERVING; for probes and HEALTHCHECK).
+    Health(health::HealthArgs),
     /// Densify one KITTI frame offline and write a KITTI-style .bin.
     Densify(densify::DensifyArgs),
     /// Densify a whole KITTI folder for detector training (resumable, one .bin per frame).
@@ -42,30 +52,34 @@ pub enum Command {
     Gtgen(gtgen::GtgenArgs),
 }
 
-pub fn init_tracing() {
-    init_tracing_with("info");
-}
+/// Blocking work still running when a command returns (a model load cut
+/// short by SIGTERM) gets this long before the process exits anyway.
+const RUNTIME_SHUTDOWN: Duration = Duration::from_secs(1);
 
-/// Logs to stderr at `default` unless RUST_LOG says otherwise (the bench
-/// keeps the in-process service quiet with "warn").
-pub fn init_tracing_with(default: &str) {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default));
-    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).try_init();
-}
-
-pub fn main() -> anyhow::Result<()> {
+pub fn main() -> anyhow::Result<ExitCode> {
     let cli = Cli::parse();
-    init_tracing();
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
-    match cli.command {
-        Command::Serve(a) => runtime.block_on(serve::run(a)),
-        Command::Densify(a) => runtime.block_on(densify::run(a)),
-        Command::DensifyDataset(a) => runtime.block_on(densify_dataset::run(a)),
-        Command::Send(a) => runtime.block_on(send::run(a)),
-        Command::Synth(a) => synth::run(a),
-        Command::Eval(a) => runtime.block_on(eval::run(a)),
-        Command::ExportSamples(a) => export_samples::run(a),
-        Command::Gtgen(a) => gtgen::run(a),
+    // Inside the runtime: the OTLP exporter's gRPC channel needs one.
+    let tracing_guard = {
+        let _enter = runtime.enter();
+        logging::init(&cli.log, "info")?
+    };
+    let ok = |r: anyhow::Result<()>| r.map(|()| ExitCode::SUCCESS);
+    let result = match cli.command {
+        Command::Serve(a) => ok(runtime.block_on(serve::run(a))),
+        Command::Health(a) => runtime.block_on(health::run(a)),
+        Command::Densify(a) => ok(runtime.block_on(densify::run(a))),
+        Command::DensifyDataset(a) => ok(runtime.block_on(densify_dataset::run(a))),
+        Command::Send(a) => ok(runtime.block_on(send::run(a))),
+        Command::Synth(a) => ok(synth::run(a)),
+        Command::Eval(a) => ok(runtime.block_on(eval::run(a))),
+        Command::ExportSamples(a) => ok(export_samples::run(a)),
+        Command::Gtgen(a) => ok(gtgen::run(a)),
+    };
+    {
+        let _enter = runtime.enter();
+        drop(tracing_guard);
     }
+    runtime.shutdown_timeout(RUNTIME_SHUTDOWN);
+    result
 }

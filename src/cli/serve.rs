@@ -1,11 +1,16 @@
 //! `wysiwyd serve`: the gRPC + HTTP service on the given (default: bundled) models.
+//!
+//! The listeners are bound first, so from the first moment `/health/live`
+//! answers 200 and readiness answers "loading" (HTTP 503, gRPC
+//! NOT_SERVING); the models are then loaded, checked and warmed, and the
+//! service turns ready. A model that fails its checks stops the process.
 
 use super::core_args::CoreArgs;
 use clap::Args;
 use std::net::SocketAddr;
-use std::sync::Arc;
 use std::time::Duration;
 use wysiwyd_core::Core;
+use wysiwyd_server::ServeConfig;
 
 #[derive(Args, Debug)]
 pub struct ServeArgs {
@@ -16,6 +21,10 @@ pub struct ServeArgs {
     /// Address of the HTTP server (/v1/densify, /health/live, /health/ready, /metrics, /v1/info).
     #[arg(long, env = "WYSIWYD_HTTP_ADDR", default_value = "127.0.0.1:8080")]
     pub http_addr: SocketAddr,
+
+    /// Serve /metrics on this address instead of the HTTP port (e.g. 0.0.0.0:9090, kept off the API port).
+    #[arg(long, env = "WYSIWYD_METRICS_ADDR")]
+    pub metrics_addr: Option<SocketAddr>,
 
     /// Seconds in-flight frames may take to finish after SIGTERM or ctrl-c.
     #[arg(long, env = "WYSIWYD_DRAIN_TIMEOUT_S", default_value_t = 10.0)]
@@ -28,11 +37,13 @@ pub struct ServeArgs {
 pub async fn run(args: ServeArgs) -> anyhow::Result<()> {
     let mut config = args.core.to_config();
     config.drain_timeout = Duration::from_secs_f64(args.drain_timeout_s.max(0.0));
-    let _ = wysiwyd_server::exporter::install();
-    tracing::info!(models = %config.models_dir.display(), "loading models");
-    let core = Arc::new(Core::start(config).await.map_err(|e| anyhow::anyhow!("{e}"))?);
-    tracing::info!(grpc = %args.grpc_addr, http = %args.http_addr, "serving");
-    wysiwyd_server::serve(core, args.grpc_addr, args.http_addr, shutdown_signal()).await
+    let serve = ServeConfig {
+        metrics_addr: args.metrics_addr,
+        ..ServeConfig::for_core(&config, args.grpc_addr, args.http_addr)
+    };
+    let servers = wysiwyd_server::bind(serve).await?;
+    tracing::info!(models = %config.models_dir.display(), "listening (not ready); loading models");
+    servers.run_loading(Core::start(config), shutdown_signal()).await
 }
 
 /// Resolves on SIGTERM (Kubernetes) or ctrl-c.

@@ -87,9 +87,10 @@ impl Core {
         &self.models
     }
 
-    /// Ready = models loaded and warmed, not draining.
+    /// Ready = models loaded and warmed, not draining, and each model still
+    /// has a worker (a worker whose rebuild failed is gone for good).
     pub fn is_ready(&self) -> bool {
-        self.ready.load(Ordering::SeqCst)
+        self.ready.load(Ordering::SeqCst) && self.ifst.alive_workers() > 0 && self.mdcnet.alive_workers() > 0
     }
 
     /// Readiness goes false at the start of a graceful shutdown.

@@ -12,6 +12,11 @@ pub const BATCH_SIZE: &str = "wysiwyd_batch_size";
 pub const QUEUE_DEPTH: &str = "wysiwyd_queue_depth";
 pub const REQUESTS_TOTAL: &str = "wysiwyd_requests_total";
 pub const INSTANCES_TOTAL: &str = "wysiwyd_instances_total";
+/// Frames accepted and not yet answered, every transport together (the
+/// autoscaler's signal: unlike a rate it counts work the service holds).
+pub const IN_FLIGHT_FRAMES: &str = "wysiwyd_in_flight_frames";
+/// Always 1; its labels say what is running (version, contract, git sha).
+pub const BUILD_INFO: &str = "wysiwyd_build_info";
 
 /// Records a served frame: every stage and the whole, per transport.
 pub fn record_frame(transport: &'static str, t: &StageTimings) {
@@ -36,4 +41,13 @@ pub fn record_batch(model: &'static str, size: usize) {
 
 pub fn set_queue_depth(model: &'static str, depth: usize) {
     metrics::gauge!(QUEUE_DEPTH, "model" => model).set(depth as f64);
+}
+
+/// One more (`+1`) or one fewer (`-1`) frame in flight.
+pub fn add_in_flight(delta: f64) {
+    metrics::gauge!(IN_FLIGHT_FRAMES).increment(delta);
+}
+
+pub fn set_build_info(version: &'static str, contract: &'static str, git_sha: &'static str) {
+    metrics::gauge!(BUILD_INFO, "version" => version, "contract" => contract, "git_sha" => git_sha).set(1.0);
 }

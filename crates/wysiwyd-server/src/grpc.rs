@@ -9,7 +9,8 @@
 //! the client goes away the response stream is dropped, which aborts the
 //! frames still in flight (their model work is withdrawn with them).
 
-use super::process::Shared;
+use super::process::{Shared, GRPC_STREAM, GRPC_UNARY};
+use super::request_context::RequestContext;
 use super::status;
 use crate::proto::densifier_server::Densifier;
 use crate::proto::densify_stream_response::Outcome;
@@ -47,9 +48,21 @@ impl Densifier for DensifierService {
     async fn densify(&self, request: Request<DensifyRequest>) -> Result<Response<DensifyResponse>, Status> {
         let received = Instant::now();
         let timeout = grpc_timeout(request.metadata());
+        let ctx = RequestContext::from_metadata(request.metadata());
         let mut req = request.into_inner();
         fold_timeout(&mut req, timeout);
-        self.shared.densify("grpc", received, || Ok(req)).await.map(Response::new).map_err(|e| status::to_status(&e))
+        match self.shared.densify(GRPC_UNARY, &ctx, received, || Ok(req)).await {
+            Ok(resp) => {
+                let mut resp = Response::new(resp);
+                ctx.echo(resp.metadata_mut());
+                Ok(resp)
+            }
+            Err(e) => {
+                let mut status = status::to_status(&e);
+                ctx.echo(status.metadata_mut());
+                Err(status)
+            }
+        }
     }
 
     type DensifyStreamStream = ResponseStream;
@@ -58,8 +71,13 @@ impl Densifier for DensifierService {
         &self,
         request: Request<Streaming<DensifyRequest>>,
     ) -> Result<Response<Self::DensifyStreamStream>, Status> {
+        let ctx = Arc::new(RequestContext::from_metadata(request.metadata()));
         let inbound = request.into_inner();
-        Ok(Response::new(Box::pin(frame_stream(self.shared.clone(), inbound, self.draining.clone()))))
+        let mut resp =
+            Response::new(Box::pin(frame_stream(self.shared.clone(), ctx.clone(), inbound, self.draining.clone()))
+                as Self::DensifyStreamStream);
+        ctx.echo(resp.metadata_mut());
+        Ok(resp)
     }
 }
 
@@ -129,12 +147,12 @@ impl Drop for FrameTask {
     }
 }
 
-fn spawn_frame(shared: Arc<Shared>, req: DensifyRequest) -> FrameTask {
+fn spawn_frame(shared: Arc<Shared>, ctx: Arc<RequestContext>, req: DensifyRequest) -> FrameTask {
     let received = Instant::now();
     let frame_id = req.frame_id.clone();
     let id = frame_id.clone();
     let handle = tokio::spawn(async move {
-        let outcome = match shared.densify("grpc", received, || Ok(req)).await {
+        let outcome = match shared.densify(GRPC_STREAM, &ctx, received, || Ok(req)).await {
             Ok(resp) => Outcome::Result(resp),
             Err(e) => Outcome::Error(status::frame_error(&e)),
         };
@@ -145,6 +163,8 @@ fn spawn_frame(shared: Arc<Shared>, req: DensifyRequest) -> FrameTask {
 
 struct StreamState<S> {
     shared: Arc<Shared>,
+    /// The call's request id and trace context, shared by its frames.
+    ctx: Arc<RequestContext>,
     inbound: S,
     pending: FuturesOrdered<FrameTask>,
     inbound_done: bool,
@@ -158,14 +178,22 @@ struct StreamState<S> {
 /// requests (tonic's `Streaming` in service, a plain stream in tests).
 pub fn frame_stream<S>(
     shared: Arc<Shared>,
+    ctx: Arc<RequestContext>,
     inbound: S,
     draining: CancellationToken,
 ) -> impl Stream<Item = Result<DensifyStreamResponse, Status>> + Send + 'static
 where
     S: Stream<Item = Result<DensifyRequest, Status>> + Unpin + Send + 'static,
 {
-    let state =
-        StreamState { shared, inbound, pending: FuturesOrdered::new(), inbound_done: false, trailer: None, draining };
+    let state = StreamState {
+        shared,
+        ctx,
+        inbound,
+        pending: FuturesOrdered::new(),
+        inbound_done: false,
+        trailer: None,
+        draining,
+    };
     futures::stream::unfold(Some(state), |state| async move {
         let mut st = state?;
         loop {
@@ -184,7 +212,7 @@ where
                     ));
                 }
                 msg = st.inbound.next(), if can_read => match msg {
-                    Some(Ok(req)) => st.pending.push_back(spawn_frame(st.shared.clone(), req)),
+                    Some(Ok(req)) => st.pending.push_back(spawn_frame(st.shared.clone(), st.ctx.clone(), req)),
                     Some(Err(status)) => {
                         st.inbound_done = true;
                         st.trailer = Some(status);

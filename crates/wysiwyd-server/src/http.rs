@@ -4,18 +4,28 @@
 //!   `application/x-protobuf` (`DensifyRequest` bytes); the response has the
 //!   request's content type. Errors are always the JSON error body of
 //!   [`super::status`], whatever the request's type, so they stay readable.
-//! - `GET /health/live`: 200 while the process serves HTTP at all.
-//! - `GET /health/ready`: 200 when the core is ready, 503 while it starts or drains.
-//! - `GET /metrics`: Prometheus text exposition.
-//! - `GET /v1/info`: the core's contract, models and methods as JSON.
+//! - `GET /health/live`: 200 while the process serves HTTP at all (from
+//!   the moment it listens, before the models load).
+//! - `GET /health/ready`: 200 when the core is ready; 503 while the models
+//!   load, while draining and when a model has no worker left. The body
+//!   says which: `{"ready": false, "state": "loading", "reason": "..."}`.
+//! - `GET /metrics`: Prometheus text exposition (here unless the server was
+//!   given a metrics address of its own, see [`metrics_router`]).
+//! - `GET /v1/info`: the core's contract, models and methods as JSON (503
+//!   while the models load).
+//!
+//! Every response carries `x-request-id`: the caller's, or one generated
+//! for it (see [`super::request_context`]).
 
-use super::process::Shared;
+use super::process::{Shared, HTTP};
+use super::request_context::{RequestContext, REQUEST_ID};
 use super::{json, status};
 use crate::proto;
 use axum::body::Bytes;
 use axum::extract::rejection::BytesRejection;
 use axum::extract::{DefaultBodyLimit, FromRequest, Request, State};
 use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
+use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use axum::{Json, Router};
@@ -30,21 +40,42 @@ pub const PROTOBUF: &str = "application/x-protobuf";
 
 struct HttpState {
     shared: Arc<Shared>,
-    metrics: Option<PrometheusHandle>,
     body_limit: usize,
 }
 
 /// The router over the shared core. `body_limit` bounds `POST` bodies.
-pub fn router(shared: Arc<Shared>, metrics: Option<PrometheusHandle>, body_limit: usize) -> Router {
-    let state = Arc::new(HttpState { shared, metrics, body_limit });
-    Router::new()
+/// `/metrics` is served here when `metrics_here` (false when it has a port
+/// of its own, see [`metrics_router`]); `metrics` is None when no Prometheus
+/// recorder could be installed.
+pub fn router(shared: Arc<Shared>, metrics: Option<PrometheusHandle>, metrics_here: bool, body_limit: usize) -> Router {
+    let state = Arc::new(HttpState { shared, body_limit });
+    let app = Router::new()
         .route("/v1/densify", post(densify))
         .route("/v1/info", get(info))
         .route("/health/live", get(live))
         .route("/health/ready", get(ready))
-        .route("/metrics", get(scrape))
         .layer(DefaultBodyLimit::max(body_limit))
-        .with_state(state)
+        .with_state(state);
+    let app = if metrics_here { app.merge(metrics_router(metrics)) } else { app };
+    app.layer(axum::middleware::from_fn(with_request_id))
+}
+
+/// `GET /metrics` alone (for `--metrics-addr`, or merged into [`router`]).
+pub fn metrics_router(handle: Option<PrometheusHandle>) -> Router {
+    Router::new().route("/metrics", get(scrape)).with_state(Arc::new(handle))
+}
+
+/// Takes or makes the request id (and the trace context), hands it to the
+/// handler as an extension, and echoes the id on the response.
+async fn with_request_id(mut req: Request, next: Next) -> Response {
+    let ctx = RequestContext::from_headers(req.headers());
+    let id = HeaderValue::from_str(&ctx.request_id).ok();
+    req.extensions_mut().insert(ctx);
+    let mut resp = next.run(req).await;
+    if let Some(id) = id {
+        resp.headers_mut().insert(REQUEST_ID, id);
+    }
+    resp
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -81,17 +112,19 @@ fn rejection_response(rej: BytesRejection, limit: usize) -> Response {
 
 async fn densify(State(st): State<Arc<HttpState>>, req: Request) -> Response {
     let received = Instant::now();
+    let ctx =
+        req.extensions().get::<RequestContext>().cloned().unwrap_or_else(|| RequestContext::from_lookup(|_| None));
     let format = match body_format(req.headers()) {
         Ok(f) => f,
         Err(e) => {
-            wysiwyd_core::metrics::record_request("http", e.kind.code_name());
+            wysiwyd_core::metrics::record_request(HTTP, e.kind.code_name());
             return status::http_error_with(StatusCode::UNSUPPORTED_MEDIA_TYPE, &e);
         }
     };
     let body = match Bytes::from_request(req, &()).await {
         Ok(b) => b,
         Err(rej) => {
-            wysiwyd_core::metrics::record_request("http", "INVALID_ARGUMENT");
+            wysiwyd_core::metrics::record_request(HTTP, "INVALID_ARGUMENT");
             return rejection_response(rej, st.body_limit);
         }
     };
@@ -100,7 +133,7 @@ async fn densify(State(st): State<Arc<HttpState>>, req: Request) -> Response {
         BodyFormat::Protobuf => proto::DensifyRequest::decode(body.as_ref())
             .map_err(|e| Error::invalid("", format!("the body is not a valid wysiwyd.v1.DensifyRequest: {e}"))),
     };
-    let resp = match st.shared.densify("http", received, parse).await {
+    let resp = match st.shared.densify(HTTP, &ctx, received, parse).await {
         Ok(r) => r,
         Err(e) if format == BodyFormat::Json => return status::http_error(&json::error_in_json_terms(e)),
         Err(e) => return status::http_error(&e),
@@ -120,7 +153,10 @@ fn with_content_type(mut resp: Response, content_type: &'static str) -> Response
 }
 
 async fn info(State(st): State<Arc<HttpState>>) -> Response {
-    Json(crate::info::Info::of(&st.shared.core)).into_response()
+    match st.shared.core_or_unavailable() {
+        Ok(core) => Json(crate::info::Info::of(core)).into_response(),
+        Err(e) => status::http_error(&e),
+    }
 }
 
 async fn live() -> Response {
@@ -128,13 +164,17 @@ async fn live() -> Response {
 }
 
 async fn ready(State(st): State<Arc<HttpState>>) -> Response {
-    let ready = st.shared.core.is_ready();
-    let code = if ready { StatusCode::OK } else { StatusCode::SERVICE_UNAVAILABLE };
-    (code, Json(serde_json::json!({"ready": ready}))).into_response()
+    let r = st.shared.readiness();
+    let code = if r.is_ready() { StatusCode::OK } else { StatusCode::SERVICE_UNAVAILABLE };
+    let mut body = serde_json::json!({"ready": r.is_ready(), "state": r.state()});
+    if !r.is_ready() {
+        body["reason"] = r.reason().into();
+    }
+    (code, Json(body)).into_response()
 }
 
-async fn scrape(State(st): State<Arc<HttpState>>) -> Response {
-    match &st.metrics {
+async fn scrape(State(handle): State<Arc<Option<PrometheusHandle>>>) -> Response {
+    match handle.as_ref() {
         Some(handle) => {
             let mut resp = handle.render().into_response();
             resp.headers_mut()

@@ -16,10 +16,12 @@ pub mod grpc;
 pub mod http;
 pub mod info;
 pub mod json;
-mod process;
+pub mod otlp;
+pub mod process;
 pub mod proto_map;
+pub mod request_context;
 pub mod server;
 pub mod status;
 
-pub use server::{serve, start, Servers};
+pub use server::{bind, serve, start, ServeConfig, Servers};
 pub use wysiwyd_proto as proto;

@@ -1,28 +1,157 @@
 //! One frame through the service, the same for every transport: parse,
 //! decode + validate, `Core::densify`, encode; with the frame's span,
-//! its metrics and its outcome.
+//! its metrics, the in-flight count and its outcome.
+//!
+//! The servers bind before the models load (so liveness and a truthful
+//! "not ready" answer from the first moment); [`Shared`] holds the core
+//! once it is attached, and a frame that arrives before is UNAVAILABLE.
 
+use super::request_context::RequestContext;
 use super::{decode, encode};
 use crate::proto;
-use std::sync::Arc;
-use std::time::Instant;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{Arc, OnceLock};
+use std::time::{Duration, Instant};
 use tracing::field::Empty;
 use tracing::Instrument as _;
-use wysiwyd_core::error::Result;
+use wysiwyd_core::config::Limits;
+use wysiwyd_core::error::{Error, Result};
 use wysiwyd_core::frame::StageTimings;
 use wysiwyd_core::{Core, RequestTiming};
 
-/// What the transports share: the core and the contract string they stamp
-/// on every response (computed once: the models do not change while serving).
+/// The `transport` label of the metrics and spans: unary and streaming
+/// gRPC apart, since they load the service differently.
+pub const GRPC_UNARY: &str = "grpc_unary";
+pub const GRPC_STREAM: &str = "grpc_stream";
+pub const HTTP: &str = "http";
+
+/// How long a client is told to wait before retrying while the models load.
+const LOADING_RETRY: Duration = Duration::from_secs(1);
+
+/// The core and the contract string stamped on every response (computed
+/// once: the models do not change while serving).
+struct Attached {
+    core: Arc<Core>,
+    contract: String,
+}
+
+/// Whether the service takes frames, and if not, why (`/health/ready`'s body).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Readiness {
+    /// Listening; the models are loading and warming up.
+    Loading,
+    Ready,
+    /// Shutting down: finishing what is in flight.
+    Draining,
+    /// A model has no worker left (a worker panicked and could not be rebuilt).
+    NoWorker(&'static str),
+}
+
+impl Readiness {
+    pub fn is_ready(self) -> bool {
+        self == Readiness::Ready
+    }
+
+    pub fn state(self) -> &'static str {
+        match self {
+            Readiness::Loading => "loading",
+            Readiness::Ready => "ready",
+            Readiness::Draining => "draining",
+            Readiness::NoWorker(_) => "no_model_worker",
+        }
+    }
+
+    pub fn reason(self) -> String {
+        match self {
+            Readiness::Loading => "the models are loading and warming up".into(),
+            Readiness::Ready => String::new(),
+            Readiness::Draining => "the server is draining".into(),
+            Readiness::NoWorker(model) => format!("{model}: no model worker is left (it could not be rebuilt)"),
+        }
+    }
+}
+
+/// What the transports share.
 pub struct Shared {
-    pub core: Arc<Core>,
-    pub contract: String,
+    attached: OnceLock<Attached>,
+    limits: Limits,
+    draining: AtomicBool,
+    in_flight: AtomicUsize,
+}
+
+/// Counts one frame in flight for as long as it lives (a dropped frame,
+/// client gone, counts out too).
+struct InFlight<'a>(&'a AtomicUsize);
+
+impl<'a> InFlight<'a> {
+    fn enter(n: &'a AtomicUsize) -> Self {
+        n.fetch_add(1, Ordering::SeqCst);
+        wysiwyd_core::metrics::add_in_flight(1.0);
+        InFlight(n)
+    }
+}
+
+impl Drop for InFlight<'_> {
+    fn drop(&mut self) {
+        self.0.fetch_sub(1, Ordering::SeqCst);
+        wysiwyd_core::metrics::add_in_flight(-1.0);
+    }
 }
 
 impl Shared {
-    pub fn new(core: Arc<Core>) -> Shared {
+    /// Before the core: every frame is UNAVAILABLE until [`Shared::attach`].
+    /// `limits` are the ones the core will have (the request size caps are
+    /// set when the servers bind).
+    pub fn new(limits: Limits) -> Shared {
+        Shared { attached: OnceLock::new(), limits, draining: AtomicBool::new(false), in_flight: AtomicUsize::new(0) }
+    }
+
+    /// Starts serving frames on `core`; false if a core was attached already.
+    pub fn attach(&self, core: Arc<Core>) -> bool {
         let contract = core.served_by();
-        Shared { core, contract }
+        self.attached.set(Attached { core, contract }).is_ok()
+    }
+
+    pub fn core(&self) -> Option<&Arc<Core>> {
+        self.attached.get().map(|a| &a.core)
+    }
+
+    /// The core, or UNAVAILABLE while the models load.
+    pub fn core_or_unavailable(&self) -> Result<&Arc<Core>> {
+        self.core().ok_or_else(loading_error)
+    }
+
+    pub fn limits(&self) -> &Limits {
+        &self.limits
+    }
+
+    /// Frames accepted and not yet answered, over every transport.
+    pub fn in_flight(&self) -> usize {
+        self.in_flight.load(Ordering::SeqCst)
+    }
+
+    pub fn set_draining(&self) {
+        self.draining.store(true, Ordering::SeqCst);
+        if let Some(core) = self.core() {
+            core.set_draining();
+        }
+    }
+
+    pub fn readiness(&self) -> Readiness {
+        if self.draining.load(Ordering::SeqCst) {
+            return Readiness::Draining;
+        }
+        let Some(core) = self.core() else { return Readiness::Loading };
+        if core.is_ready() {
+            return Readiness::Ready;
+        }
+        if core.ifst_batcher().alive_workers() == 0 {
+            Readiness::NoWorker(core.ifst_batcher().name())
+        } else if core.mdcnet_batcher().alive_workers() == 0 {
+            Readiness::NoWorker(core.mdcnet_batcher().name())
+        } else {
+            Readiness::Draining
+        }
     }
 
     /// Runs one request. `parse` turns the wire form into the proto message
@@ -32,10 +161,13 @@ impl Shared {
     pub async fn densify(
         &self,
         transport: &'static str,
+        ctx: &RequestContext,
         received: Instant,
         parse: impl FnOnce() -> Result<proto::DensifyRequest>,
     ) -> Result<proto::DensifyResponse> {
-        let span = frame_span(transport);
+        let _in_flight = InFlight::enter(&self.in_flight);
+        let span = frame_span(transport, ctx);
+        crate::otlp::link(&span, ctx);
         let outcome = self.run(received, parse, &span).instrument(span.clone()).await;
         match &outcome {
             Ok((_, timings, methods)) => {
@@ -46,6 +178,7 @@ impl Shared {
                 }
                 span.record("outcome", "ok");
                 record_timings(&span, timings);
+                crate::otlp::stage_spans(&span, received, timings);
                 span.in_scope(|| tracing::debug!(total_us = timings.total_us, "frame served"));
             }
             Err(e) => {
@@ -63,29 +196,42 @@ impl Shared {
         parse: impl FnOnce() -> Result<proto::DensifyRequest>,
         span: &tracing::Span,
     ) -> Result<(proto::DensifyResponse, StageTimings, Vec<&'static str>)> {
+        let Attached { core, contract } = self.attached.get().ok_or_else(loading_error)?;
         let decode_start = Instant::now();
         let req = parse()?;
         span.record("frame_id", req.frame_id.as_str());
-        let frame = decode::decode_request(req, self.core.limits(), received)?;
+        let frame = decode::decode_request(req, core.limits(), received)?;
         let decode_us = u64::try_from(decode_start.elapsed().as_micros()).unwrap_or(u64::MAX);
         span.record("method", frame.options.method.name());
         span.record("instances", frame.instances.len());
         span.record("points", frame.points.len());
-        let result = self.core.densify(frame, RequestTiming { received, decode_us }).await?;
+        let result = core.densify(frame, RequestTiming { received, decode_us }).await?;
         let methods: Vec<&'static str> = result.instances.iter().map(|i| i.method.name()).collect();
-        let (resp, timings) = encode::encode_response(result, &self.contract, received);
+        let (resp, timings) = encode::encode_response(result, contract, received);
         Ok((resp, timings, methods))
     }
+}
+
+fn loading_error() -> Error {
+    Error::unavailable(
+        "the models are still loading and warming up: the service is not ready yet \
+         (GET /health/ready or gRPC health turn ready when it is); retry shortly",
+    )
+    .with_reason("MODELS_LOADING")
+    .with_retry_after(LOADING_RETRY)
 }
 
 /// The frame's span, with a field per stage of the stage table
 /// (`wysiwyd_core::with_stages!`) and its recorder.
 macro_rules! frame_span {
     ($($variant:ident $field:ident $name:literal,)*) => {
-        fn frame_span(transport: &'static str) -> tracing::Span {
+        fn frame_span(transport: &'static str, ctx: &RequestContext) -> tracing::Span {
             tracing::info_span!(
                 "frame",
                 transport,
+                request_id = ctx.request_id.as_str(),
+                trace_id = ctx.trace_id_hex(),
+                parent_span_id = ctx.parent_span_hex(),
                 frame_id = Empty,
                 method = Empty,
                 instances = Empty,

@@ -1,17 +1,25 @@
 //! Both servers over one core: binding, health, reflection, and the
 //! graceful drain.
 //!
+//! Startup order, so orchestrators see the truth from the first moment:
+//! 1. [`bind`] binds every listener and serves at once: `/health/live`
+//!    200, `/health/ready` 503 and gRPC health NOT_SERVING, frames
+//!    UNAVAILABLE ("the models are still loading");
+//! 2. the caller loads the core (`Core::start`: load, check, warm up) and
+//!    [`Servers::attach`]es it; readiness then follows the core, which is
+//!    false again if a model loses its last worker.
+//!
 //! Drain order, so load balancers stop sending before anything is refused:
 //! 1. readiness false (`/health/ready` 503, gRPC health NOT_SERVING);
 //! 2. stop accepting connections; open gRPC streams stop reading new
 //!    frames, finish the ones in flight and end with UNAVAILABLE;
-//! 3. in-flight requests get `config.drain_timeout` to finish; whatever
+//! 3. in-flight requests get the drain timeout to finish; whatever
 //!    is still running then is abandoned;
 //! 4. the core's batchers stop (`Core::shutdown`).
 
 use super::grpc::DensifierService;
 use super::http;
-use super::process::Shared;
+use super::process::{Readiness, Shared};
 use crate::proto;
 use crate::proto::densifier_server::DensifierServer;
 use anyhow::Context as _;
@@ -25,7 +33,7 @@ use tokio_util::sync::CancellationToken;
 use tonic::transport::server::TcpIncoming;
 use tonic_health::server::HealthReporter;
 use tonic_health::ServingStatus;
-use wysiwyd_core::config::Limits;
+use wysiwyd_core::config::{CoreConfig, Limits};
 use wysiwyd_core::Core;
 
 /// How often readiness is copied from the core to the gRPC health service.
@@ -38,17 +46,49 @@ pub fn max_request_bytes(limits: &Limits) -> usize {
     limits.max_points.saturating_mul(16).saturating_mul(4) / 3 + (24 << 20)
 }
 
+/// Where and how to serve. The transport settings (connection limits,
+/// timeouts, keep-alive) belong here, applied in [`grpc_builder`] and
+/// [`spawn_http`], the one place each server is built.
+#[derive(Clone, Debug)]
+pub struct ServeConfig {
+    pub grpc_addr: SocketAddr,
+    pub http_addr: SocketAddr,
+    /// `/metrics` on a port of its own; None = on the HTTP port.
+    pub metrics_addr: Option<SocketAddr>,
+    /// The limits the core will have (they size the request caps at bind).
+    pub limits: Limits,
+    /// How long in-flight frames may take to finish once draining starts.
+    pub drain_timeout: Duration,
+}
+
+impl ServeConfig {
+    /// Serves `core`'s limits and drain timeout on these addresses.
+    pub fn for_core(config: &CoreConfig, grpc_addr: SocketAddr, http_addr: SocketAddr) -> ServeConfig {
+        ServeConfig {
+            grpc_addr,
+            http_addr,
+            metrics_addr: None,
+            limits: config.limits.clone(),
+            drain_timeout: config.drain_timeout,
+        }
+    }
+}
+
 /// The running servers and what is needed to drain them.
 pub struct Servers {
     /// Bound gRPC address (learn the port after binding port 0).
     pub grpc: SocketAddr,
     /// Bound HTTP address.
     pub http: SocketAddr,
-    core: Arc<Core>,
+    /// Bound metrics address, when `/metrics` has a port of its own.
+    pub metrics: Option<SocketAddr>,
+    shared: Arc<Shared>,
+    drain_timeout: Duration,
     health: HealthReporter,
     stop: CancellationToken,
     grpc_task: JoinHandle<Result<(), tonic::transport::Error>>,
     http_task: JoinHandle<std::io::Result<()>>,
+    metrics_task: Option<JoinHandle<std::io::Result<()>>>,
 }
 
 /// Serves until `shutdown` resolves, then drains (see the module docs).
@@ -67,14 +107,23 @@ async fn set_health(reporter: &HealthReporter, serving: bool) {
     reporter.set_service_status(proto::densifier_server::SERVICE_NAME, status).await;
 }
 
-/// Mirrors the core's readiness into gRPC health until the drain starts.
-async fn watch_readiness(core: Arc<Core>, health: HealthReporter, stop: CancellationToken) {
+/// Mirrors readiness into gRPC health until the drain starts, and logs
+/// each change (loading -> ready, ready -> no model worker, ...).
+async fn watch_readiness(shared: Arc<Shared>, health: HealthReporter, stop: CancellationToken) {
+    let mut last = Readiness::Loading;
     let mut serving = false;
     loop {
-        let ready = core.is_ready() && !stop.is_cancelled();
-        if ready != serving {
-            set_health(&health, ready).await;
-            serving = ready;
+        let now = if stop.is_cancelled() { Readiness::Draining } else { shared.readiness() };
+        if now != last {
+            match now {
+                Readiness::Ready => tracing::info!("ready"),
+                other => tracing::warn!(state = other.state(), reason = %other.reason(), "not ready"),
+            }
+            last = now;
+        }
+        if now.is_ready() != serving {
+            serving = now.is_ready();
+            set_health(&health, serving).await;
         }
         tokio::select! {
             _ = stop.cancelled() => break,
@@ -85,31 +134,63 @@ async fn watch_readiness(core: Arc<Core>, health: HealthReporter, stop: Cancella
 }
 
 /// Binds both addresses (port 0 picks a free port; see [`Servers`] for the
-/// result) and starts serving. Health reports NOT_SERVING until the core is
-/// ready.
+/// result), starts serving and attaches `core`. Health reports NOT_SERVING
+/// until the core is ready.
 pub async fn start(core: Arc<Core>, grpc_addr: SocketAddr, http_addr: SocketAddr) -> anyhow::Result<Servers> {
+    let servers = bind(ServeConfig::for_core(core.config(), grpc_addr, http_addr)).await?;
+    servers.attach(core);
+    Ok(servers)
+}
+
+/// The gRPC server builder: transport-level settings go here.
+fn grpc_builder(_cfg: &ServeConfig) -> tonic::transport::Server {
+    tonic::transport::Server::builder()
+}
+
+/// Serves `app` on `listener` until `stop`: the one place an HTTP server is
+/// built (the API port and the metrics port).
+fn spawn_http(
+    _cfg: &ServeConfig,
+    listener: TcpListener,
+    app: axum::Router,
+    stop: &CancellationToken,
+) -> JoinHandle<std::io::Result<()>> {
+    tokio::spawn(axum::serve(listener, app).with_graceful_shutdown(stop.clone().cancelled_owned()).into_future())
+}
+
+async fn listen(addr: SocketAddr, what: &str) -> anyhow::Result<TcpListener> {
+    TcpListener::bind(addr).await.with_context(|| format!("binding {what} on {addr}"))
+}
+
+/// Binds every listener and serves with no core yet: live, not ready,
+/// frames UNAVAILABLE until [`Servers::attach`] (see the module docs).
+pub async fn bind(cfg: ServeConfig) -> anyhow::Result<Servers> {
     let metrics = crate::exporter::install();
-    let shared = Arc::new(Shared::new(core.clone()));
+    let shared = Arc::new(Shared::new(cfg.limits.clone()));
     let stop = CancellationToken::new();
-    let grpc_listener = TcpListener::bind(grpc_addr).await.with_context(|| format!("binding gRPC on {grpc_addr}"))?;
-    let http_listener = TcpListener::bind(http_addr).await.with_context(|| format!("binding HTTP on {http_addr}"))?;
+    let grpc_listener = listen(cfg.grpc_addr, "gRPC").await?;
+    let http_listener = listen(cfg.http_addr, "HTTP").await?;
+    let metrics_listener = match cfg.metrics_addr {
+        Some(addr) => Some(listen(addr, "metrics").await?),
+        None => None,
+    };
     let grpc = grpc_listener.local_addr()?;
     let http = http_listener.local_addr()?;
 
     let (health, health_service) = tonic_health::server::health_reporter();
     set_health(&health, false).await;
-    tokio::spawn(watch_readiness(core.clone(), health.clone(), stop.clone()));
+    tokio::spawn(watch_readiness(shared.clone(), health.clone(), stop.clone()));
 
     let reflection = tonic_reflection::server::Builder::configure()
         .register_encoded_file_descriptor_set(proto::FILE_DESCRIPTOR_SET)
         .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
         .build_v1()
         .context("building the gRPC reflection service")?;
-    let request_limit = max_request_bytes(core.limits());
+    let request_limit = max_request_bytes(&cfg.limits);
     let densifier = DensifierServer::new(DensifierService::new(shared.clone(), stop.clone()))
         .max_decoding_message_size(request_limit)
         .max_encoding_message_size(proto::MAX_MESSAGE_BYTES);
-    let grpc_future = tonic::transport::Server::builder()
+    let grpc_future = grpc_builder(&cfg)
         .add_service(health_service)
         .add_service(reflection)
         .add_service(densifier)
@@ -119,31 +200,83 @@ pub async fn start(core: Arc<Core>, grpc_addr: SocketAddr, http_addr: SocketAddr
         );
     let grpc_task = tokio::spawn(grpc_future);
 
-    let app = http::router(shared, metrics, request_limit);
-    let http_future =
-        axum::serve(http_listener, app).with_graceful_shutdown(stop.clone().cancelled_owned()).into_future();
-    let http_task = tokio::spawn(http_future);
+    let app = http::router(shared.clone(), metrics.clone(), metrics_listener.is_none(), request_limit);
+    let http_task = spawn_http(&cfg, http_listener, app, &stop);
+    let (metrics_addr, metrics_task) = match metrics_listener {
+        Some(l) => (Some(l.local_addr()?), Some(spawn_http(&cfg, l, http::metrics_router(metrics), &stop))),
+        None => (None, None),
+    };
 
-    tracing::info!(%grpc, %http, "listening");
-    Ok(Servers { grpc, http, core, health, stop, grpc_task, http_task })
+    tracing::info!(%grpc, %http, metrics = ?metrics_addr, "listening");
+    Ok(Servers {
+        grpc,
+        http,
+        metrics: metrics_addr,
+        shared,
+        drain_timeout: cfg.drain_timeout,
+        health,
+        stop,
+        grpc_task,
+        http_task,
+        metrics_task,
+    })
 }
 
 impl Servers {
+    /// Starts serving frames on `core` (readiness follows it from now on).
+    /// A second core is ignored: the first stays.
+    pub fn attach(&self, core: Arc<Core>) {
+        if !self.shared.attach(core) {
+            tracing::warn!("a core was already attached; keeping the first");
+        }
+    }
+
+    /// Frames accepted and not yet answered, over every transport.
+    pub fn in_flight(&self) -> usize {
+        self.shared.in_flight()
+    }
+
+    /// Serves while `load` loads the core, attaches it, then serves until
+    /// `signal`. A signal during loading drains at once; a load that fails
+    /// stops the servers and returns its error.
+    pub async fn run_loading<E: std::fmt::Display>(
+        self,
+        load: impl Future<Output = Result<Core, E>>,
+        signal: impl Future<Output = ()>,
+    ) -> anyhow::Result<()> {
+        tokio::pin!(signal);
+        tokio::select! {
+            core = load => match core {
+                Ok(core) => self.attach(Arc::new(core)),
+                Err(e) => {
+                    self.stop_now();
+                    anyhow::bail!("{e}");
+                }
+            },
+            _ = &mut signal => return self.shutdown().await,
+        }
+        self.run_until(signal).await
+    }
+
     /// Serves until `signal` resolves, then drains. A server that fails on
     /// its own ends this early with its error (after stopping the other).
     pub async fn run_until(mut self, signal: impl Future<Output = ()>) -> anyhow::Result<()> {
+        let metrics_task = async {
+            match &mut self.metrics_task {
+                Some(t) => t.await,
+                None => std::future::pending().await,
+            }
+        };
         let failed = tokio::select! {
             _ = signal => None,
             r = &mut self.grpc_task => Some(("gRPC", flatten(r.map(|r| r.map_err(anyhow::Error::from))))),
             r = &mut self.http_task => Some(("HTTP", flatten(r.map(|r| r.map_err(anyhow::Error::from))))),
+            r = metrics_task => Some(("metrics", flatten(r.map(|r| r.map_err(anyhow::Error::from))))),
         };
         match failed {
             None => self.shutdown().await,
             Some((which, result)) => {
-                self.core.set_draining();
-                self.stop.cancel();
-                self.grpc_task.abort();
-                self.http_task.abort();
+                self.stop_now();
                 match result {
                     Ok(()) => anyhow::bail!("the {which} server stopped on its own"),
                     Err(e) => Err(e.context(format!("the {which} server failed"))),
@@ -152,19 +285,41 @@ impl Servers {
         }
     }
 
-    /// Drains and stops both servers (see the module docs for the order).
+    /// Stops everything at once, without a drain.
+    fn stop_now(&self) {
+        self.shared.set_draining();
+        self.stop.cancel();
+        self.grpc_task.abort();
+        self.http_task.abort();
+        if let Some(t) = &self.metrics_task {
+            t.abort();
+        }
+    }
+
+    /// Drains and stops the servers (see the module docs for the order).
     pub async fn shutdown(mut self) -> anyhow::Result<()> {
-        let drain_timeout = self.core.config().drain_timeout;
-        self.core.set_draining();
+        let drain_timeout = self.drain_timeout;
+        self.shared.set_draining();
         set_health(&self.health, false).await;
         tracing::info!(?drain_timeout, "draining: not ready, no new connections");
         self.stop.cancel();
         let both = async { tokio::join!(&mut self.grpc_task, &mut self.http_task) };
-        match tokio::time::timeout(drain_timeout, both).await {
+        let drained = tokio::time::timeout(drain_timeout, both).await;
+        if let Some(t) = self.metrics_task.take() {
+            // Scraping may go on while the API drains; it ends with the rest.
+            t.abort();
+        }
+        let core = self.shared.core().cloned();
+        let shutdown_core = || async {
+            if let Some(core) = core {
+                core.shutdown().await;
+            }
+        };
+        match drained {
             Ok((g, h)) => {
                 let g = flatten(g.map(|r| r.map_err(anyhow::Error::from)));
                 let h = flatten(h.map(|r| r.map_err(anyhow::Error::from)));
-                self.core.shutdown().await;
+                shutdown_core().await;
                 g.context("the gRPC server failed while draining")?;
                 h.context("the HTTP server failed while draining")?;
                 tracing::info!("drained");
@@ -174,7 +329,7 @@ impl Servers {
                 tracing::warn!(?drain_timeout, "drain timeout passed; abandoning the requests still in flight");
                 self.grpc_task.abort();
                 self.http_task.abort();
-                self.core.shutdown().await;
+                shutdown_core().await;
                 Ok(())
             }
         }
