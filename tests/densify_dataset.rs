@@ -111,3 +111,67 @@ fn synthetic_folder_with_coco_masks_and_a_failing_frame() {
     assert!(check_outputs(&data, &out, &["000000"], 4, 0.0) > 0);
     assert!(!out.join("velodyne/000001.bin").exists());
 }
+
+/// Two shards run as two processes at once write the same files, byte for
+/// byte, as one run over the whole folder; each shard does its own frames
+/// (round-robin over the sorted ids) and a rerun of a shard skips them.
+/// `nearest` keeps the bytes independent of how instances were batched.
+#[test]
+fn two_shards_write_what_one_run_writes() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("synth");
+    write_dataset(&data, &SynthConfig { frames: 4, seed: 5, split: Split::Val, images: false, jobs: 0 }).unwrap();
+    let (whole, sharded) = (tmp.path().join("whole"), tmp.path().join("sharded"));
+    let args = |out: &Path| -> Vec<String> {
+        let s = |p: &Path| p.to_str().unwrap().to_string();
+        ["densify-dataset", "--kitti", &s(&data), "--masks", &s(&data.join("masks")), "--method", "nearest"]
+            .iter()
+            .map(|a| a.to_string())
+            .chain(["--out".to_string(), s(out)])
+            .collect()
+    };
+    let spawn = |extra: &[&str], env: Option<(&str, &str)>| {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_wysiwyd"));
+        c.args(args(&sharded)).args(extra).env("RUST_LOG", "warn");
+        if let Some((k, v)) = env {
+            c.env(k, v);
+        }
+        c.stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped()).spawn().unwrap()
+    };
+    // Shard 0 by flag; shard 1 as a Kubernetes Indexed Job would run it, its index in the environment.
+    let a = spawn(&["--shard", "0/2", "--log-format", "json"], None);
+    let b = spawn(&["--shards", "2", "--shard-index-env", "JOB_COMPLETION_INDEX"], Some(("JOB_COMPLETION_INDEX", "1")));
+    let (ok, text) = wysiwyd(&args(&whole).iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(ok && text.contains("4 done, 0 skipped"), "{text}");
+    for (shard, child) in [(0, a), (1, b)] {
+        let out = child.wait_with_output().unwrap();
+        let text = format!("{}\n{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+        assert!(out.status.success(), "shard {shard}: {text}");
+        assert!(
+            text.contains(&format!("shard {shard}/2: 2 of 4 frames")) && text.contains("2 done, 0 skipped"),
+            "{text}"
+        );
+    }
+    for id in ["000000", "000001", "000002", "000003"] {
+        let (w, s) = (whole.join(format!("velodyne/{id}.bin")), sharded.join(format!("velodyne/{id}.bin")));
+        assert!(
+            std::fs::read(&w).unwrap() == std::fs::read(&s).unwrap(),
+            "{id} differs between one run and two shards"
+        );
+    }
+    assert!(check_outputs(&data, &sharded, &["000000", "000001", "000002", "000003"], 4, 0.0) > 0);
+    // A rerun of shard 1 finds its frames (000001, 000003) done.
+    let mut rerun = args(&sharded);
+    rerun.extend(["--shard".into(), "1/2".into()]);
+    let (ok, text) = wysiwyd(&rerun.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(ok && text.contains("0 done, 2 skipped"), "{text}");
+    // A shard index out of range is refused before any work.
+    let (ok, text) = wysiwyd(
+        &[&args(&sharded)[..], &["--shard".into(), "2/2".into()]]
+            .concat()
+            .iter()
+            .map(String::as_str)
+            .collect::<Vec<_>>(),
+    );
+    assert!(!ok && text.contains("below the count"), "{text}");
+}
