@@ -170,3 +170,75 @@ fn serve_drains_and_exits_cleanly_on_sigterm() {
     assert!(code.success(), "serve exited with {code:?} after SIGTERM");
     assert!(get("/health/live").is_none(), "still answering after exit");
 }
+
+/// `wysiwyd serve --log-format json`, seen as an operator sees it: the
+/// probe goes from "loading" (or not yet listening) to SERVING, and a
+/// refused frame's log line is one JSON object carrying the caller's
+/// `x-request-id` and `traceparent` ids in its span fields.
+#[cfg(unix)]
+#[test]
+fn serve_logs_json_lines_with_the_request_id() {
+    use std::io::{Read, Write};
+    use std::time::{Duration, Instant};
+    let (grpc, http) = (format!("127.0.0.1:{}", free_port()), format!("127.0.0.1:{}", free_port()));
+    let mut child = Command::new(env!("CARGO_BIN_EXE_wysiwyd"))
+        .args(["--log-format", "json", "serve", "--grpc-addr", &grpc, "--http-addr", &http])
+        .env("RUST_LOG", "info")
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap_or_else(|e| panic!("{e}"));
+    let probe = || {
+        let out = Command::new(env!("CARGO_BIN_EXE_wysiwyd"))
+            .args(["health", "--grpc", &format!("http://{grpc}"), "--timeout-ms", "2000"])
+            .output()
+            .unwrap_or_else(|e| panic!("{e}"));
+        (out.status.code(), String::from_utf8_lossy(&out.stdout).trim().to_string())
+    };
+    let until = Instant::now() + Duration::from_secs(120);
+    let mut seen = Vec::new();
+    while probe().0 != Some(0) {
+        let p = probe();
+        assert!(matches!(p.0, Some(0 | 1 | 4)), "unexpected probe answer {p:?}");
+        seen.push(p);
+        if Instant::now() > until {
+            let _ = child.kill();
+            panic!("never SERVING; probes said {seen:?}");
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    // A frame the server refuses (not JSON), with a request id and a trace context.
+    let body = "not json";
+    let mut s = std::net::TcpStream::connect(&http).unwrap_or_else(|e| panic!("{e}"));
+    s.set_read_timeout(Some(Duration::from_secs(10))).unwrap_or_else(|e| panic!("{e}"));
+    write!(
+        s,
+        "POST /v1/densify HTTP/1.1\r\nHost: x\r\nConnection: close\r\ncontent-type: application/json\r\n\
+         x-request-id: cli-log-7\r\ntraceparent: 00-0af7651916cd43dd8448eb211c80319c-b7ad6b7169203331-01\r\n\
+         content-length: {}\r\n\r\n{body}",
+        body.len()
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    let mut resp = String::new();
+    let _ = s.read_to_string(&mut resp);
+    assert!(
+        resp.starts_with("HTTP/1.1 400") && resp.to_ascii_lowercase().contains("x-request-id: cli-log-7"),
+        "{resp}"
+    );
+    let status = Command::new("kill").args(["-TERM", &child.id().to_string()]).status();
+    assert!(status.map(|s| s.success()).unwrap_or(false), "could not send SIGTERM");
+    let out = child.wait_with_output().unwrap_or_else(|e| panic!("{e}"));
+    assert!(out.status.success(), "serve exited with {:?}", out.status);
+    let logs = String::from_utf8_lossy(&out.stderr);
+    let lines: Vec<serde_json::Value> = logs
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("not a JSON line ({e}): {l}")))
+        .collect();
+    let refused = lines
+        .iter()
+        .find(|v| v["span"]["request_id"] == "cli-log-7")
+        .unwrap_or_else(|| panic!("no log line with the request id in:\n{logs}"));
+    assert_eq!(refused["span"]["trace_id"], "0af7651916cd43dd8448eb211c80319c", "{refused}");
+    assert_eq!(refused["span"]["parent_span_id"], "b7ad6b7169203331", "{refused}");
+    assert_eq!(refused["span"]["transport"], "http", "{refused}");
+    assert!(lines.iter().any(|v| v["fields"]["message"] == "ready"), "the ready transition is logged:\n{logs}");
+}
