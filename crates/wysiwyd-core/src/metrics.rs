@@ -22,6 +22,11 @@ pub const QUEUE_WAIT: &str = "wysiwyd_queue_wait_seconds";
 pub const PREDICTED_DURATION: &str = "wysiwyd_predicted_frame_duration_seconds";
 /// Admitted frames: actual over predicted duration (1 = exact; unitless).
 pub const PREDICTION_RATIO: &str = "wysiwyd_prediction_ratio";
+/// Frames accepted and not yet answered, every transport together (the
+/// autoscaler's signal: unlike a rate it counts work the service holds).
+pub const IN_FLIGHT_FRAMES: &str = "wysiwyd_in_flight_frames";
+/// Always 1; its labels say what is running (version, contract, git sha).
+pub const BUILD_INFO: &str = "wysiwyd_build_info";
 
 /// Records a served frame: every stage and the whole, per transport.
 pub fn record_frame(transport: &'static str, t: &StageTimings) {
@@ -66,4 +71,13 @@ pub fn record_prediction(predicted: std::time::Duration, actual: std::time::Dura
     if !predicted.is_zero() {
         metrics::histogram!(PREDICTION_RATIO).record(actual.as_secs_f64() / predicted.as_secs_f64());
     }
+}
+
+/// One more (`+1`) or one fewer (`-1`) frame in flight.
+pub fn add_in_flight(delta: f64) {
+    metrics::gauge!(IN_FLIGHT_FRAMES).increment(delta);
+}
+
+pub fn set_build_info(version: &'static str, contract: &'static str, git_sha: &'static str) {
+    metrics::gauge!(BUILD_INFO, "version" => version, "contract" => contract, "git_sha" => git_sha).set(1.0);
 }
