@@ -1,11 +1,16 @@
 //! The `wysiwyd.v1` API, generated from `proto/wysiwyd/v1/densify.proto`:
-//! messages (prost) and the `Densifier` client and server stubs (tonic).
+//! messages (prost), the `Densifier` client and server stubs (tonic), and
+//! the canonical proto3 JSON mapping of every message (pbjson: `serde`
+//! `Serialize` writes lowerCamelCase, uint64 as strings, enums by name,
+//! bytes as base64, defaults omitted; `Deserialize` also takes the proto
+//! field names, numbers for enums and 64-bit integers as numbers or strings).
 //! Nothing here knows about the pipeline; `wysiwyd-server` converts these
 //! messages to and from the core's types.
 #![forbid(unsafe_code)]
 #![allow(clippy::all, clippy::pedantic)]
 
 tonic::include_proto!("wysiwyd.v1");
+include!(concat!(env!("OUT_DIR"), "/wysiwyd.v1.serde.rs"));
 
 /// Encoded descriptor set, for gRPC server reflection.
 pub const FILE_DESCRIPTOR_SET: &[u8] = tonic::include_file_descriptor_set!("wysiwyd_descriptor");

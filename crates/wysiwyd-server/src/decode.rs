@@ -161,7 +161,8 @@ fn decode_instances(
         if !inst.score.is_finite() {
             return Err(Error::invalid(format!("{path}.score"), format!("{} is not a finite number", inst.score)));
         }
-        let mask = decode_mask(inst.mask, image_w, image_h, limits).map_err(|e| e.at(format!("{path}.mask")))?;
+        let mask = decode_mask(inst.mask, image_w, image_h, limits)
+            .map_err(|e| e.at(format!("{path}.mask")).with_reason("INVALID_MASK"))?;
         out.push(Instance { id: inst.id, class_name: inst.class_name, score: inst.score, mask });
     }
     Ok(out)

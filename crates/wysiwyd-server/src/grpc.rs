@@ -178,9 +178,12 @@ where
                 Some(resp) = st.pending.next(), if !st.pending.is_empty() => return Some((Ok(resp), Some(st))),
                 _ = st.draining.cancelled(), if can_read => {
                     st.inbound_done = true;
-                    st.trailer = Some(Status::unavailable(
-                        "the server is draining: frames sent after the ones answered were not read; \
-                         reconnect and send them again",
+                    st.trailer = Some(status::to_status(
+                        &wysiwyd_core::error::Error::unavailable(
+                            "the server is draining: frames sent after the ones answered were not read; \
+                             reconnect and send them again",
+                        )
+                        .with_reason("DRAINING"),
                     ));
                 }
                 msg = st.inbound.next(), if can_read => match msg {

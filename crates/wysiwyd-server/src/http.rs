@@ -1,9 +1,10 @@
 //! The HTTP API (axum):
 //!
-//! - `POST /v1/densify`: body `application/json` (see [`super::json`]) or
-//!   `application/x-protobuf` (`DensifyRequest` bytes); the response has the
-//!   request's content type. Errors are always the JSON error body of
-//!   [`super::status`], whatever the request's type, so they stay readable.
+//! - `POST /v1/densify`: body `application/json` (canonical proto3 JSON, see
+//!   [`super::json`]) or `application/x-protobuf` (`DensifyRequest` bytes);
+//!   the response has the request's content type. Errors are always Google's
+//!   JSON error body of [`super::status`] (with `Retry-After` on overload),
+//!   whatever the request's type, so they stay readable.
 //! - `GET /health/live`: 200 while the process serves HTTP at all.
 //! - `GET /health/ready`: 200 when the core is ready, 503 while it starts or drains.
 //! - `GET /metrics`: Prometheus text exposition.
@@ -67,16 +68,20 @@ fn body_format(headers: &HeaderMap) -> Result<BodyFormat, Error> {
                 "unsupported content type {}; send {JSON} or {PROTOBUF}",
                 raw.map_or_else(|| "(none)".to_string(), |s| format!("{s:?}"))
             ),
-        )),
+        )
+        .with_reason("UNSUPPORTED_MEDIA_TYPE")),
     }
 }
 
 fn rejection_response(rej: BytesRejection, limit: usize) -> Response {
     if rej.status() == StatusCode::PAYLOAD_TOO_LARGE {
-        let err = Error::invalid("body", format!("the body is above the limit of {limit} bytes"));
+        let err = Error::invalid("body", format!("the body is above the limit of {limit} bytes"))
+            .with_reason("BODY_TOO_LARGE");
         return status::http_error_with(StatusCode::PAYLOAD_TOO_LARGE, &err);
     }
-    status::http_error(&Error::invalid("body", format!("could not read the body: {}", rej.body_text())))
+    status::http_error(
+        &Error::invalid("body", format!("could not read the body: {}", rej.body_text())).with_reason(json::MALFORMED_BODY),
+    )
 }
 
 async fn densify(State(st): State<Arc<HttpState>>, req: Request) -> Response {
@@ -98,11 +103,14 @@ async fn densify(State(st): State<Arc<HttpState>>, req: Request) -> Response {
     let parse = || match format {
         BodyFormat::Json => json::request_from_json(&body),
         BodyFormat::Protobuf => proto::DensifyRequest::decode(body.as_ref())
-            .map_err(|e| Error::invalid("", format!("the body is not a valid wysiwyd.v1.DensifyRequest: {e}"))),
+            .map_err(|e| {
+                Error::invalid("", format!("the body is not a valid wysiwyd.v1.DensifyRequest: {e}"))
+                    .with_reason(json::MALFORMED_BODY)
+            }),
     };
     let resp = match st.shared.densify("http", received, parse).await {
         Ok(r) => r,
-        Err(e) if format == BodyFormat::Json => return status::http_error(&json::error_in_json_terms(e)),
+        Err(e) if format == BodyFormat::Json => return status::http_error(&json::error_in_json_terms(e, &body)),
         Err(e) => return status::http_error(&e),
     };
     match format {

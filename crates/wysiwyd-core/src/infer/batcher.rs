@@ -202,7 +202,7 @@ impl<M: BatchModel> Batcher<M> {
     /// item if its batch has not started.
     pub async fn submit(&self, item: M::Item, deadline: Option<std::time::Instant>) -> Result<Done<M::Output>> {
         if self.shared.closed.load(Ordering::SeqCst) {
-            return Err(Error::unavailable(format!("{}: the batcher is shutting down", self.name)));
+            return Err(Error::unavailable(format!("{}: the batcher is shutting down", self.name)).with_reason("DRAINING"));
         }
         if self.alive_workers() == 0 {
             return Err(Error::unavailable(format!("{}: no model worker is left", self.name)));
@@ -220,7 +220,8 @@ impl<M: BatchModel> Batcher<M> {
             .fetch_update(Ordering::SeqCst, Ordering::SeqCst, |d| (d < capacity).then_some(d + 1))
             .is_err()
         {
-            return Err(Error::exhausted(format!("{}: queue full ({capacity} instances waiting)", self.name)));
+            return Err(Error::exhausted(format!("{}: queue full ({capacity} instances waiting)", self.name))
+                .with_reason("QUEUE_FULL"));
         }
         let (reply, answer) = oneshot::channel();
         let pending = Pending { item, bucket, enqueued: now, deadline, reply };
