@@ -1,14 +1,17 @@
 //! Every validation rule over every transport: gRPC unary (code, field in
 //! the `wysiwyd-field` metadata and at the head of the message), gRPC
-//! streaming (in-band `FrameError`), HTTP protobuf and HTTP JSON (400 and
-//! the JSON error body's field). These need no model: decoding refuses the
-//! frame before the core sees it.
+//! streaming (in-band `FrameError`), HTTP protobuf and HTTP JSON in both
+//! spellings (400 and the error body's google.rpc.BadRequest field). Every
+//! transport also carries the google.rpc details (BadRequest with the field,
+//! ErrorInfo with a reason). These need no model: decoding refuses the frame
+//! before the core sees it.
 
 mod common;
 
 use common::*;
 use futures::StreamExt;
 use prost::Message as _;
+use tonic_types::StatusExt as _;
 use wysiwyd_core::geometry::kitti::points_to_bytes;
 use wysiwyd_proto as proto;
 use wysiwyd_proto::densify_stream_response::Outcome;
@@ -18,8 +21,10 @@ struct Case {
     request: proto::DensifyRequest,
     /// The field the proto transports name.
     field: &'static str,
-    /// The JSON transport's spelling, where it differs.
-    json_field: Option<&'static str>,
+    /// The JSON transport's spelling with lowerCamelCase keys, where it differs.
+    camel_field: Option<&'static str>,
+    /// ... and with proto field names, where it differs.
+    proto_field: Option<&'static str>,
     /// Words the message must contain, so it tells the client what to fix.
     says: &'static str,
 }
@@ -50,7 +55,7 @@ fn rle_mut(r: &mut proto::DensifyRequest, i: usize) -> &mut proto::CocoRle {
 
 fn cases() -> Vec<Case> {
     let limits = wysiwyd_core::config::Limits::default();
-    let case = |name, request, field, says| Case { name, request, field, json_field: None, says };
+    let case = |name, request, field, says| Case { name, request, field, camel_field: None, proto_field: None, says };
     let mut out = vec![
         case(
             "points not a multiple of 16",
@@ -215,12 +220,16 @@ fn cases() -> Vec<Case> {
         case("non-finite score", with(|r| r.instances[0].score = f32::INFINITY), "instances[0].score", "finite"),
     ];
     for c in &mut out {
-        c.json_field = match c.name {
-            "malformed compressed RLE" => Some("instances[0].mask.rle.counts"),
-            "bitmap of the wrong length" => Some("instances[0].mask.bitmap.data_b64"),
-            "polygon with two points" => Some("instances[0].mask.polygons[0]"),
+        c.camel_field = match c.name {
+            "image width zero" | "image side above the limit" => Some("imageWidth"),
+            "image height zero" => Some("imageHeight"),
+            "calibration of the wrong length" => Some("calibration.kitti.r0Rect"),
+            "malformed compressed RLE" => Some("instances[0].mask.rle.countsCompressed"),
+            "polygon with two points" => Some("instances[0].mask.polygons.polygons[0].xy"),
             _ => None,
         };
+        // JSON spells out the Polygons wrapper that decode's path leaves implicit.
+        c.proto_field = (c.name == "polygon with two points").then_some("instances[0].mask.polygons.polygons[0].xy");
     }
     out
 }
@@ -248,6 +257,12 @@ async fn every_bad_input_is_refused_the_same_way_everywhere() {
                         s.message()
                     ));
                 }
+                let details = s.get_error_details();
+                let violation = details.bad_request().and_then(|b| b.field_violations.first());
+                let reason = details.error_info().map_or("", |i| i.reason.as_str());
+                if violation.map(|v| v.field.as_str()) != Some(c.field) || reason.is_empty() {
+                    failures.push(format!("{}: gRPC details {details:?}, want BadRequest {:?} and a reason", c.name, c.field));
+                }
                 if !s.message().starts_with(&format!("{}: ", c.field)) || !s.message().contains(c.says) {
                     failures.push(format!(
                         "{}: gRPC message {:?} should start with the field and say {:?}",
@@ -268,22 +283,25 @@ async fn every_bad_input_is_refused_the_same_way_everywhere() {
             .unwrap();
         let status = resp.status();
         let v: serde_json::Value = resp.json().await.unwrap();
-        if status != 400 || v["error"]["field"] != c.field || v["error"]["code"] != "INVALID_ARGUMENT" {
+        if !is_http_invalid(status.as_u16(), &v, c.field) {
             failures.push(format!("{}: HTTP protobuf {status} {v}, want 400 field {:?}", c.name, c.field));
         }
-        // HTTP JSON.
-        let want = c.json_field.unwrap_or(c.field);
-        let resp = http
-            .post(&url)
-            .header("content-type", "application/json")
-            .body(serde_json::to_vec(&request_to_json(&c.request)).unwrap())
-            .send()
-            .await
-            .unwrap();
-        let status = resp.status();
-        let v: serde_json::Value = resp.json().await.unwrap();
-        if status != 400 || v["error"]["field"] != want || v["error"]["code"] != "INVALID_ARGUMENT" {
-            failures.push(format!("{}: HTTP JSON {status} {v}, want 400 field {want:?}", c.name));
+        // HTTP JSON, in both spellings.
+        for (names, want) in
+            [(JsonNames::LowerCamel, c.camel_field.unwrap_or(c.field)), (JsonNames::Proto, c.proto_field.unwrap_or(c.field))]
+        {
+            let resp = http
+                .post(&url)
+                .header("content-type", "application/json")
+                .body(serde_json::to_vec(&request_to_json_as(&c.request, names)).unwrap())
+                .send()
+                .await
+                .unwrap();
+            let status = resp.status();
+            let v: serde_json::Value = resp.json().await.unwrap();
+            if !is_http_invalid(status.as_u16(), &v, want) {
+                failures.push(format!("{}: HTTP JSON ({names:?}) {status} {v}, want 400 field {want:?}", c.name));
+            }
         }
     }
     assert!(failures.is_empty(), "{} of {} cases failed:\n{}", failures.len(), cases.len(), failures.join("\n"));
@@ -314,10 +332,28 @@ async fn every_bad_input_is_an_in_band_error_in_a_stream() {
                     c.name,
                     e.message
                 );
+                // The same google.rpc.Status a unary call carries.
+                let st = tonic_types::pb::Status::decode(e.status_details.as_slice()).unwrap();
+                assert_eq!(st.code, tonic::Code::InvalidArgument as i32, "{}", c.name);
+                assert_eq!(st.message, format!("{}: {}", e.field, e.message));
+                let any = |t: &str| st.details.iter().find(|a| a.type_url.ends_with(t)).map(|a| a.value.clone());
+                let br = tonic_types::pb::BadRequest::decode(any("google.rpc.BadRequest").unwrap().as_slice()).unwrap();
+                assert_eq!(br.field_violations[0].field, c.field, "{}", c.name);
+                let info = tonic_types::pb::ErrorInfo::decode(any("google.rpc.ErrorInfo").unwrap().as_slice()).unwrap();
+                assert!(!info.reason.is_empty() && info.domain == "wysiwyd", "{}", c.name);
             }
             other => panic!("{}: {other:?}", c.name),
         }
         n += 1;
     }
     assert_eq!(n, cases.len(), "the stream carried on past every bad frame");
+}
+
+/// 400, status INVALID_ARGUMENT, the field in BadRequest and a reason in ErrorInfo.
+fn is_http_invalid(status: u16, v: &serde_json::Value, field: &str) -> bool {
+    status == 400
+        && v["error"]["code"] == 400
+        && v["error"]["status"] == "INVALID_ARGUMENT"
+        && json_error_field(v) == field
+        && !json_error_reason(v).is_empty()
 }

@@ -158,9 +158,15 @@ async fn densify_json() {
     assert!(resp.headers()["content-type"].to_str().unwrap().starts_with("application/json"));
     let v: Value = resp.json().await.unwrap();
     for i in v["instances"].as_array().unwrap() {
-        assert!(i["virtual_count"].is_u64(), "virtual_count in {i}");
+        assert!(i["virtualCount"].is_u64(), "virtualCount (uint32) a number in {i}");
+        assert!(i["id"].is_string(), "id (uint64) a string in {i}");
+        assert!(i["method"].as_str().unwrap().starts_with("METHOD_"), "method by name in {i}");
     }
     check_response(&frame, &response_from_json(&v));
+    // The proto field names are read too.
+    let resp = post_json(&servers, &request_to_json_as(&frame.request, JsonNames::Proto)).await;
+    assert_eq!(resp.status(), StatusCode::OK, "{:?}", resp.text().await);
+    check_response(&frame, &response_from_json(&resp.json().await.unwrap()));
 }
 
 /// Waits on the core.
@@ -195,7 +201,9 @@ async fn unsupported_content_type_is_415() {
     let resp = client().post(http_url(&servers, "/v1/densify")).body("hello").send().await.unwrap();
     let (status, v) = error_of(resp).await;
     assert_eq!(status, StatusCode::UNSUPPORTED_MEDIA_TYPE);
-    assert_eq!(v["error"]["field"], "content-type");
+    assert_eq!(v["error"]["code"], 415);
+    assert_eq!(json_error_field(&v), "content-type");
+    assert_eq!(json_error_reason(&v), "UNSUPPORTED_MEDIA_TYPE");
     let resp = client()
         .post(http_url(&servers, "/v1/densify"))
         .header("content-type", "text/csv")
@@ -222,7 +230,8 @@ async fn body_above_the_limit_is_413() {
         Ok(r) => {
             let (status, v) = error_of(r).await;
             assert_eq!(status, StatusCode::PAYLOAD_TOO_LARGE);
-            assert_eq!(v["error"]["field"], "body");
+            assert_eq!(json_error_field(&v), "body");
+            assert_eq!(json_error_reason(&v), "BODY_TOO_LARGE");
         }
         Err(e) => println!("upload cut short by the server: {e}"),
     }
@@ -239,7 +248,7 @@ async fn a_body_of_400k_points_fits_the_limit() {
     let resp = post_json(&servers, &request_to_json(&r)).await;
     let (status, v) = error_of(resp).await;
     assert_eq!(status, StatusCode::BAD_REQUEST);
-    assert_eq!(v["error"]["field"], "calibration", "{v}");
+    assert_eq!(json_error_field(&v), "calibration", "{v}");
 }
 
 #[tokio::test]
@@ -249,17 +258,28 @@ async fn unknown_json_fields_are_refused_with_their_path() {
     body["instances"][1]["mask"]["rle"]["countz"] = Value::from("x");
     let (status, v) = error_of(post_json(&servers, &body).await).await;
     assert_eq!(status, StatusCode::BAD_REQUEST);
-    assert_eq!(v["error"]["code"], "INVALID_ARGUMENT");
-    assert_eq!(v["error"]["field"], "instances[1].mask.rle.countz");
+    assert_eq!((&v["error"]["code"], &v["error"]["status"]), (&Value::from(400), &Value::from("INVALID_ARGUMENT")));
+    assert_eq!(json_error_field(&v), "instances[1].mask.rle.countz");
+    assert_eq!(json_error_reason(&v), "MALFORMED_BODY");
     assert!(v["error"]["message"].as_str().unwrap().contains("unknown field"), "{v}");
 
     let mut body = request_to_json(&synthetic_frame("typo").request);
     body["option"] = Value::Null;
     let (_, v) = error_of(post_json(&servers, &body).await).await;
-    assert_eq!(v["error"]["field"], "option");
+    assert_eq!(json_error_field(&v), "option");
+
+    // A type error names the key as the client sent it.
+    let mut body = request_to_json_as(&synthetic_frame("typo").request, JsonNames::Proto);
+    body["image_width"] = Value::from("wide");
+    let (_, v) = error_of(post_json(&servers, &body).await).await;
+    assert_eq!(json_error_field(&v), "image_width");
+    let mut body = request_to_json(&synthetic_frame("typo").request);
+    body["frameId"] = Value::from(5);
+    let (_, v) = error_of(post_json(&servers, &body).await).await;
+    assert_eq!(json_error_field(&v), "frameId");
 
     let (_, v) = error_of(post_json(&servers, &Value::from("not an object")).await).await;
-    assert_eq!(v["error"]["code"], "INVALID_ARGUMENT");
+    assert_eq!(v["error"]["status"], "INVALID_ARGUMENT");
 }
 
 #[tokio::test]

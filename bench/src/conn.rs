@@ -11,11 +11,9 @@ use tokio::sync::mpsc;
 use tokio::time::Instant;
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::transport::Channel;
-use wysiwyd_core::frame::StageTimings;
 use wysiwyd_proto::{
     self as proto, densifier_client::DensifierClient, densify_stream_response::Outcome as StreamOutcome,
 };
-use wysiwyd_server::proto_map::timings_to_proto;
 
 /// What one request came to.
 #[derive(Clone, Debug, PartialEq)]
@@ -178,11 +176,11 @@ async fn http_send(client: &reqwest::Client, url: &str, body: bytes::Bytes, kind
     let status = resp.status();
     let Ok(bytes) = resp.bytes().await else { return Outcome::Err("CONNECTION".into()) };
     if !status.is_success() {
-        // The service's error body names the code; anything else (a proxy's
-        // page) is counted by its HTTP status.
+        // The service's error body (Google's shape) names the gRPC code in
+        // `error.status`; anything else (a proxy's page) is counted by its HTTP status.
         let code = serde_json::from_slice::<serde_json::Value>(&bytes)
             .ok()
-            .and_then(|v| v["error"]["code"].as_str().map(str::to_string));
+            .and_then(|v| v["error"]["status"].as_str().map(str::to_string));
         return Outcome::Err(code.unwrap_or_else(|| format!("HTTP_{}", status.as_u16())));
     }
     if json {
@@ -200,9 +198,8 @@ pub fn json_outcome(body: &[u8]) -> Outcome {
     let Ok(v) = serde_json::from_slice::<serde_json::Value>(body) else {
         return Outcome::Err("BAD_RESPONSE".into());
     };
-    // The JSON `timings` object is the core's `StageTimings`, field for field.
-    let timings =
-        serde_json::from_value::<StageTimings>(v["timings"].clone()).map(|t| timings_to_proto(&t)).unwrap_or_default();
+    // Canonical proto3 JSON: `timings` is a `StageTimings` message (uint64 as strings).
+    let timings = serde_json::from_value::<proto::StageTimings>(v["timings"].clone()).unwrap_or_default();
     let instances = v["instances"].as_array().map_or(0, |a| a.len() as u32);
     Outcome::Ok { instances, timings }
 }
@@ -230,7 +227,7 @@ mod tests {
 
     #[test]
     fn reads_a_json_response() {
-        let body = br#"{"frame_id": "a", "instances": [{}, {}], "timings": {"total_us": 9, "ifst_compute_us": 4}}"#;
+        let body = br#"{"frameId": "a", "instances": [{}, {}], "timings": {"totalUs": "9", "ifstComputeUs": "4"}}"#;
         let Outcome::Ok { instances, timings } = json_outcome(body) else { panic!("not ok") };
         assert_eq!((instances, timings.total_us, timings.ifst_compute_us), (2, 9, 4));
         assert_eq!(json_outcome(b"<html>"), Outcome::Err("BAD_RESPONSE".into()));

@@ -322,122 +322,169 @@ pub fn check_response(frame: &TestFrame, resp: &proto::DensifyResponse) {
     }
 }
 
+/// How a JSON client spells the keys of its body.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum JsonNames {
+    /// protobuf's canonical JSON names (`imageWidth`), as `json_format` writes by default.
+    LowerCamel,
+    /// the proto field names (`image_width`), `preserving_proto_field_name=True`.
+    Proto,
+}
+
 fn method_name(m: i32) -> Value {
     match m {
         0 => Value::Null,
-        1 => json!("wysiwyd"),
-        2 => json!("nearest"),
-        3 => json!("ipbasic"),
-        other => json!(format!("method{other}")),
+        1 => json!("METHOD_WYSIWYD"),
+        2 => json!("METHOD_NEAREST"),
+        3 => json!("METHOD_IPBASIC"),
+        // An undefined number goes as a number, as protobuf's JSON writers send it.
+        other => json!(other),
+    }
+}
+
+/// proto3 JSON spells non-finite numbers as strings.
+fn number(x: f64) -> Value {
+    match x {
+        x if x.is_nan() => json!("NaN"),
+        x if x == f64::INFINITY => json!("Infinity"),
+        x if x == f64::NEG_INFINITY => json!("-Infinity"),
+        x => json!(x),
     }
 }
 
 fn numbers(v: &[f64]) -> Value {
-    // serde_json writes non-finite numbers as null, which the server refuses
-    // at the same path as the proto value.
-    Value::Array(v.iter().map(|x| json!(x)).collect())
+    Value::Array(v.iter().map(|&x| number(x)).collect())
 }
 
-/// The HTTP-JSON form of a request, written independently of the server's
-/// own converter (field names as the proto's, bytes as base64).
-pub fn request_to_json(r: &proto::DensifyRequest) -> Value {
-    let mut body = json!({
-        "frame_id": r.frame_id,
-        "points": B64.encode(&r.points),
-        "image_width": r.image_width,
-        "image_height": r.image_height,
-    });
+/// Sets `key` (spelled per `names`) unless `value` is the proto3 default,
+/// which canonical JSON writers omit.
+fn put(obj: &mut Value, names: JsonNames, proto: &str, camel: &str, value: Value) {
+    let default = match &value {
+        Value::Null => true,
+        Value::Bool(b) => !b,
+        Value::Number(n) => n.as_f64() == Some(0.0),
+        Value::String(s) => s.is_empty(),
+        Value::Array(a) => a.is_empty(),
+        Value::Object(_) => false,
+    };
+    if !default {
+        obj[if names == JsonNames::Proto { proto } else { camel }] = value;
+    }
+}
+
+/// The canonical proto3 JSON of a request, written independently of the
+/// server's (generated) mapping: names per `names`, uint64 as strings,
+/// bytes as base64, enums by name, defaults omitted.
+pub fn request_to_json_as(r: &proto::DensifyRequest, names: JsonNames) -> Value {
+    let mut body = json!({});
+    put(&mut body, names, "frame_id", "frameId", json!(r.frame_id));
+    put(&mut body, names, "points", "points", json!(B64.encode(&r.points)));
+    put(&mut body, names, "image_width", "imageWidth", json!(r.image_width));
+    put(&mut body, names, "image_height", "imageHeight", json!(r.image_height));
     if let Some(c) = &r.calibration {
-        body["calibration"] = match &c.kind {
-            Some(proto::calibration::Kind::Kitti(k)) => json!({"kitti": {
-                "p2": numbers(&k.p2), "r0_rect": numbers(&k.r0_rect), "tr_velo_to_cam": numbers(&k.tr_velo_to_cam)}}),
-            Some(proto::calibration::Kind::Generic(g)) => {
-                json!({"generic": {"k": numbers(&g.k), "lidar_to_camera": numbers(&g.lidar_to_camera)}})
+        let mut cal = json!({});
+        match &c.kind {
+            Some(proto::calibration::Kind::Kitti(k)) => {
+                let mut kitti = json!({});
+                put(&mut kitti, names, "p2", "p2", numbers(&k.p2));
+                put(&mut kitti, names, "r0_rect", "r0Rect", numbers(&k.r0_rect));
+                put(&mut kitti, names, "tr_velo_to_cam", "trVeloToCam", numbers(&k.tr_velo_to_cam));
+                cal["kitti"] = kitti;
             }
-            None => json!({}),
-        };
+            Some(proto::calibration::Kind::Generic(g)) => {
+                let mut generic = json!({});
+                put(&mut generic, names, "k", "k", numbers(&g.k));
+                put(&mut generic, names, "lidar_to_camera", "lidarToCamera", numbers(&g.lidar_to_camera));
+                cal["generic"] = generic;
+            }
+            None => {}
+        }
+        body["calibration"] = cal;
     }
     let instances: Vec<Value> = r
         .instances
         .iter()
         .map(|i| {
-            let mut v = json!({"id": i.id, "class_name": i.class_name, "score": i.score});
+            let mut v = json!({});
+            // uint64 as a string; 0, the default, omitted.
+            put(&mut v, names, "id", "id", if i.id == 0 { Value::Null } else { json!(i.id.to_string()) });
+            put(&mut v, names, "class_name", "className", json!(i.class_name));
+            put(&mut v, names, "score", "score", number(f64::from(i.score)));
             if let Some(m) = &i.mask {
                 v["mask"] = match &m.kind {
                     Some(proto::mask::Kind::Rle(rle)) => {
-                        let counts = if rle.counts_compressed.is_empty() {
-                            json!(rle.counts)
-                        } else {
-                            json!(rle.counts_compressed)
-                        };
-                        json!({"rle": {"size": rle.size, "counts": counts}})
+                        let mut o = json!({});
+                        put(&mut o, names, "size", "size", json!(rle.size));
+                        put(&mut o, names, "counts_compressed", "countsCompressed", json!(rle.counts_compressed));
+                        put(&mut o, names, "counts", "counts", json!(rle.counts));
+                        json!({"rle": o})
                     }
                     Some(proto::mask::Kind::Polygons(p)) => {
-                        json!({"polygons": p.polygons.iter().map(|p| p.xy.clone()).collect::<Vec<_>>()})
+                        let polys: Vec<Value> = p.polygons.iter().map(|p| json!({"xy": p.xy})).collect();
+                        json!({"polygons": {"polygons": polys}})
                     }
-                    Some(proto::mask::Kind::Bitmap(b)) => json!({"bitmap": {
-                        "x": b.x, "y": b.y, "width": b.width, "height": b.height, "data_b64": B64.encode(&b.data)}}),
+                    Some(proto::mask::Kind::Bitmap(b)) => {
+                        let mut o = json!({});
+                        put(&mut o, names, "x", "x", json!(b.x));
+                        put(&mut o, names, "y", "y", json!(b.y));
+                        put(&mut o, names, "width", "width", json!(b.width));
+                        put(&mut o, names, "height", "height", json!(b.height));
+                        put(&mut o, names, "data", "data", json!(B64.encode(&b.data)));
+                        json!({"bitmap": o})
+                    }
                     None => json!({}),
                 };
             }
             v
         })
         .collect();
-    body["instances"] = Value::Array(instances);
+    put(&mut body, names, "instances", "instances", Value::Array(instances));
     if let Some(o) = &r.options {
-        let mut opts =
-            json!({"deadline_ms": o.deadline_ms, "return_merged": o.return_merged, "return_kept": o.return_kept});
-        let m = method_name(o.method);
-        if !m.is_null() {
-            opts["method"] = m;
-        }
+        let mut opts = json!({});
+        put(&mut opts, names, "method", "method", method_name(o.method));
+        put(&mut opts, names, "deadline_ms", "deadlineMs", json!(o.deadline_ms));
+        put(&mut opts, names, "return_merged", "returnMerged", json!(o.return_merged));
+        put(&mut opts, names, "return_kept", "returnKept", json!(o.return_kept));
+        put(&mut opts, names, "pixel_stride", "pixelStride", json!(o.pixel_stride));
         body["options"] = opts;
     }
     body
 }
 
-/// The proto response a JSON response mirrors (for `check_response`).
+/// The canonical JSON of a request in lowerCamelCase.
+pub fn request_to_json(r: &proto::DensifyRequest) -> Value {
+    request_to_json_as(r, JsonNames::LowerCamel)
+}
+
+/// The proto response of a canonical JSON response (for `check_response`),
+/// read with the generated mapping after checking the canonical spelling.
 pub fn response_from_json(v: &Value) -> proto::DensifyResponse {
-    let b64 = |v: &Value| B64.decode(v.as_str().unwrap_or_default()).unwrap();
-    let u = |v: &Value| v.as_u64().unwrap();
-    let t = &v["timings"];
-    proto::DensifyResponse {
-        frame_id: v["frame_id"].as_str().unwrap().into(),
-        instances: v["instances"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|i| proto::InstanceResult {
-                id: u(&i["id"]),
-                class_name: i["class_name"].as_str().unwrap().into(),
-                method: match i["method"].as_str().unwrap() {
-                    "wysiwyd" => 1,
-                    "nearest" => 2,
-                    "ipbasic" => 3,
-                    other => panic!("method {other:?}"),
-                },
-                fallback_reason: i["fallback_reason"].as_str().unwrap().into(),
-                virtual_points: b64(&i["virtual_points"]),
-                virtual_count: u(&i["virtual_count"]) as u32,
-                kept_points: b64(&i["kept_points"]),
-                kept_count: u(&i["kept_count"]) as u32,
-                frustum_count: u(&i["frustum_count"]) as u32,
-            })
-            .collect(),
-        merged_points: b64(&v["merged_points"]),
-        timings: Some(proto::StageTimings {
-            decode_us: u(&t["decode_us"]),
-            frustum_us: u(&t["frustum_us"]),
-            split_us: u(&t["split_us"]),
-            ifst_queue_us: u(&t["ifst_queue_us"]),
-            ifst_compute_us: u(&t["ifst_compute_us"]),
-            mesh_us: u(&t["mesh_us"]),
-            mdcnet_queue_us: u(&t["mdcnet_queue_us"]),
-            mdcnet_compute_us: u(&t["mdcnet_compute_us"]),
-            unproject_us: u(&t["unproject_us"]),
-            encode_us: u(&t["encode_us"]),
-            total_us: u(&t["total_us"]),
-        }),
-        contract: v["contract"].as_str().unwrap().into(),
+    assert!(v.get("frameId").is_some(), "lowerCamelCase keys: {}", &v.to_string()[..200.min(v.to_string().len())]);
+    if let Some(t) = v["timings"]["totalUs"].as_str() {
+        assert!(t.parse::<u64>().is_ok(), "uint64 as a string");
+    } else {
+        panic!("timings.totalUs missing or not a string");
     }
+    serde_json::from_value(v.clone()).unwrap()
+}
+
+/// The JSON error body's field: the first `google.rpc.BadRequest` field
+/// violation's (`""` without one).
+pub fn json_error_field(v: &Value) -> String {
+    v["error"]["details"]
+        .as_array()
+        .and_then(|d| d.iter().find(|x| x["@type"] == "type.googleapis.com/google.rpc.BadRequest"))
+        .and_then(|b| b["fieldViolations"][0]["field"].as_str())
+        .unwrap_or("")
+        .to_string()
+}
+
+/// The JSON error body's `google.rpc.ErrorInfo` reason (`""` without one).
+pub fn json_error_reason(v: &Value) -> String {
+    v["error"]["details"]
+        .as_array()
+        .and_then(|d| d.iter().find(|x| x["@type"] == "type.googleapis.com/google.rpc.ErrorInfo"))
+        .and_then(|b| b["reason"].as_str())
+        .unwrap_or("")
+        .to_string()
 }
