@@ -18,12 +18,19 @@ fn floats(p: &Path) -> Vec<f32> {
 }
 
 /// Checks every output cloud against its input: originals first, bit for bit; virtual points after.
+/// N x 4 clouds are in `velodyne/`, N x 5 ones only in `velodyne_5ch/`: OpenPCDet's
+/// KITTI loader reads `velodyne/<id>.bin` as `np.fromfile(f, np.float32).reshape(-1, 4)`,
+/// which takes N x 5 rows without a word.
 fn check_outputs(input: &Path, out: &Path, ids: &[&str], channels: usize, intensity: f32) -> usize {
+    let folder = if channels == 5 { "velodyne_5ch" } else { "velodyne" };
+    if channels == 5 {
+        assert!(!out.join("velodyne").exists(), "5-channel clouds under velodyne/ would be misread as N x 4");
+    }
     let mut added = 0;
     for id in ids {
-        let bytes = std::fs::read(out.join(format!("velodyne/{id}.bin"))).unwrap();
+        let bytes = std::fs::read(out.join(format!("{folder}/{id}.bin"))).unwrap();
         assert_eq!(bytes.len() % (4 * channels), 0, "{id}");
-        let got = floats(&out.join(format!("velodyne/{id}.bin")));
+        let got = floats(&out.join(format!("{folder}/{id}.bin")));
         let orig = floats(&input.join(format!("velodyne/{id}.bin")));
         let n = orig.len() / 4;
         let rows: Vec<&[f32]> = got.chunks_exact(channels).collect();
@@ -76,7 +83,7 @@ fn kitti_folder_is_densified_and_resumable() {
     let (ok, text) = wysiwyd(&args);
     assert!(ok && text.contains("0 done, 3 skipped"), "{text}");
     // An interrupted frame (output missing, temp file left) is redone; --overwrite redoes all.
-    let v = out.join("velodyne");
+    let v = out.join("velodyne_5ch");
     std::fs::remove_file(v.join("000001.bin")).unwrap();
     std::fs::write(v.join(".000001.bin.tmp"), [1u8; 7]).unwrap();
     let (ok, text) = wysiwyd(&args);

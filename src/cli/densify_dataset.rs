@@ -1,8 +1,11 @@
 //! `wysiwyd densify-dataset`: a whole KITTI folder through the in-process
 //! core, as `wysiwyd densify` does one frame, writing `<out>/velodyne/<id>.bin`
-//! that OpenPCDet and mmdetection3d read unchanged.
+//! (N x 4) that OpenPCDet and mmdetection3d read unchanged. With
+//! `--flag-channel` the N x 5 clouds go to `<out>/velodyne_5ch/` instead, so
+//! a loader that reads N x 4 from `velodyne/` cannot misread them silently
+//! (OpenPCDet needs the config change the README gives).
 //!
-//! Resumable: each frame is written to `<out>/velodyne/.<id>.bin.tmp` and
+//! Resumable: each frame is written to `<out>/<folder>/.<id>.bin.tmp` and
 //! renamed into place, so a `<id>.bin` is always complete and is skipped by
 //! the next run (unless `--overwrite`); a leftover temp file from an
 //! interrupted run is simply redone. Frames run `--in-flight` (3) at a time so
@@ -28,15 +31,21 @@ pub struct DensifyDatasetArgs {
     #[arg(long, env = "WYSIWYD_KITTI")]
     pub kitti: PathBuf,
 
-    /// COCO instances JSON: a folder of <id>.json (as `wysiwyd synth` writes) or one file for all frames.
+    /// COCO json: a folder of <id>.json (as `wysiwyd synth` writes) or one file for all frames, a
+    /// dataset or a detector's results list (image_id = the frame number).
     #[arg(long, conflicts_with = "masks_from_boxes", required_unless_present = "masks_from_boxes")]
     pub masks: Option<PathBuf>,
+
+    /// Class names of a results list's category ids: `1=Car,2=Pedestrian` or a COCO dataset file
+    /// whose `categories` name them (default: `category_<id>`).
+    #[arg(long, requires = "masks")]
+    pub categories: Option<String>,
 
     /// Derive masks from the labelled 3D boxes (projected in-box lidar points, convex hull, dilated 2 px).
     #[arg(long)]
     pub masks_from_boxes: bool,
 
-    /// Output folder; the clouds go to <out>/velodyne/<id>.bin.
+    /// Output folder; the clouds go to <out>/velodyne/<id>.bin (<out>/velodyne_5ch/ with --flag-channel).
     #[arg(long)]
     pub out: PathBuf,
 
@@ -90,6 +99,7 @@ fn source_for(args: &DensifyDatasetArgs, id: &str) -> SourceArgs {
         kitti: Some(args.kitti.clone()),
         frame: Some(id.to_string()),
         masks,
+        categories: args.categories.clone(),
         masks_from_boxes: args.masks_from_boxes,
         reference: false,
     }
@@ -152,7 +162,7 @@ pub async fn run(args: DensifyDatasetArgs) -> anyhow::Result<()> {
     if ids.is_empty() {
         bail!("no frames in {}", args.kitti.join("velodyne").display());
     }
-    let dir = args.out.join("velodyne");
+    let dir = args.out.join(args.output.cloud_folder());
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     let core = Core::start(args.core.to_config()).await.map_err(|e| anyhow::anyhow!("{e}"))?;
     eprintln!(

@@ -16,7 +16,9 @@ pub struct OutputArgs {
     #[arg(long, env = "WYSIWYD_METHOD", default_value = Method::default().name())]
     pub method: String,
 
-    /// Write a fifth channel, 0 for real and 1 for virtual points (as MVP does).
+    /// Write a fifth channel, 0 for real and 1 for virtual points (as MVP does). `densify-dataset`
+    /// then writes to <out>/velodyne_5ch/, never velodyne/: a KITTI reader that takes N x 4
+    /// (OpenPCDet's reshape(-1, 4)) would misread N x 5 silently. See the README for OpenPCDet.
     #[arg(long, env = "WYSIWYD_FLAG_CHANNEL")]
     pub flag_channel: bool,
 
@@ -46,6 +48,18 @@ impl OutputArgs {
             return_merged: true,
             return_kept: false,
             pixel_stride: self.stride.pixel_stride,
+        }
+    }
+
+    /// The folder `densify-dataset` writes the clouds to under `--out`:
+    /// `velodyne` (N x 4, what every KITTI loader reads) or, with a flag
+    /// channel, `velodyne_5ch` (N x 5), a name no loader picks up by itself
+    /// and that says what the files hold.
+    pub fn cloud_folder(&self) -> &'static str {
+        if self.flag_channel {
+            "velodyne_5ch"
+        } else {
+            "velodyne"
         }
     }
 

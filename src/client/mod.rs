@@ -59,9 +59,15 @@ pub struct SourceArgs {
     #[arg(long, env = "WYSIWYD_FRAME", requires = "kitti")]
     pub frame: Option<String>,
 
-    /// COCO instances JSON with the frame's masks (the image whose file_name stem is the frame id).
+    /// COCO json with the frame's masks: a dataset (the image whose file_name stem is the frame id) or
+    /// a detector's results list (detectron2 / mmdetection `*.segm.json`: image_id = the frame number).
     #[arg(long, env = "WYSIWYD_MASKS", conflicts_with = "masks_from_boxes")]
     pub masks: Option<PathBuf>,
+
+    /// Class names of a results list's category ids: `1=Car,2=Pedestrian` or a COCO dataset file
+    /// whose `categories` name them. Without it a results list's classes are `category_<id>`.
+    #[arg(long, env = "WYSIWYD_CATEGORIES", requires = "masks")]
+    pub categories: Option<String>,
 
     /// Derive masks from the labelled 3D boxes (projected in-box lidar points, convex hull, dilated 2 px).
     /// These are derived masks, not segmenter output.
@@ -86,8 +92,12 @@ impl SourceArgs {
         let id = self.frame.as_deref().context("--kitti needs --frame <id>")?;
         let kf = KittiFrame::load(root, id)?;
         let instances = if let Some(path) = &self.masks {
-            let file = coco::read_coco(path)?;
-            coco::instances_for_image(&file, id).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?
+            let mut file = coco::read_coco(path)?;
+            if let Some(names) = &self.categories {
+                file.name_categories(&coco::parse_categories(names)?);
+            }
+            coco::instances_for_frame(&file, id, kf.image_width, kf.image_height)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?
         } else if self.masks_from_boxes {
             from_boxes::masks_from_boxes(&kf, from_boxes::DEFAULT_DILATE_PX).map_err(|e| anyhow::anyhow!("{e}"))?
         } else {

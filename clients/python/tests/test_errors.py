@@ -1,4 +1,4 @@
-"""Errors: the field path of a bad request, today's metadata and the google.rpc details to come."""
+"""Errors: the field path of a bad request, in the wysiwyd-field metadata and the google.rpc details."""
 
 from __future__ import annotations
 
@@ -49,11 +49,6 @@ def test_bad_calibration_and_points(client):
     assert info.value.field == "points"
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="server sends the field only as 'wysiwyd-field' metadata today; google.rpc details "
-    "(BadRequest.FieldViolation, ErrorInfo) in grpc-status-details-bin are the lead's next step",
-)
 def test_google_rpc_details_from_the_server(server):
     """Reads the details with grpc_status directly, as any other gRPC client would."""
     from google.rpc import error_details_pb2
@@ -76,7 +71,8 @@ def test_google_rpc_details_from_the_server(server):
         elif d.Is(error_info.DESCRIPTOR):
             d.Unpack(error_info)
     assert [v.field for v in bad_request.field_violations] == ["instances[0].mask.rle.counts"]
-    assert error_info.reason  # a stable UPPER_SNAKE reason, e.g. RLE_COUNTS_SUM
+    assert error_info.reason == "INVALID_MASK" and error_info.domain == "wysiwyd"
+    assert status.code == grpc.StatusCode.INVALID_ARGUMENT.value[0] and status.message == info.value.details()
     # And the client surfaces them.
     with Client(server.target) as c, pytest.raises(WysiwydError) as err:
         c.densify_request(req)

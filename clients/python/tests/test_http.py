@@ -1,4 +1,4 @@
-"""HTTP /v1/densify from Python: protobuf bodies today, canonical proto3 JSON (json_format) to come."""
+"""HTTP /v1/densify from Python: protobuf bodies and canonical proto3 JSON (json_format), Google's error body."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ import urllib.request
 import numpy as np
 import pytest
 from google.protobuf import json_format
+from google.rpc import status_pb2
 
 from wysiwyd_client import Instance, build_request, pb
 
@@ -46,12 +47,6 @@ def test_protobuf_body(server):
     _check(pb.DensifyResponse.FromString(body))
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="the HTTP JSON is a hand-written mirror today (snake_case only, lowercase method names, "
-    "masks as COCO objects, bitmap data_b64, numeric uint64); the lead is switching /v1/densify to "
-    "canonical proto3 JSON (pbjson), which accepts json_format output in both spellings",
-)
 @pytest.mark.parametrize("preserving", [False, True], ids=["lowerCamelCase", "proto_field_names"])
 def test_canonical_proto3_json(server, preserving):
     request = _request()
@@ -66,5 +61,22 @@ def test_canonical_proto3_json(server, preserving):
     _check(resp)
     raw = json.loads(answer)
     first = raw["instances"][0]
-    key = "virtualPoints" if "virtualPoints" in first else "virtual_points"
-    assert len(base64.b64decode(first[key])) == 16 * resp.instances[0].virtual_count
+    assert "virtualPoints" in first and first["method"] == "METHOD_WYSIWYD" and isinstance(first["id"], str)
+    assert len(base64.b64decode(first["virtualPoints"])) == 16 * resp.instances[0].virtual_count
+
+
+@pytest.mark.parametrize("preserving", [False, True], ids=["lowerCamelCase", "proto_field_names"])
+def test_json_error_names_the_field_as_sent(server, preserving):
+    request = _request()
+    request.image_height = 0  # omitted from the JSON: a default value
+    body = json_format.MessageToJson(request, preserving_proto_field_name=preserving)
+    status, ctype, answer = _post(f"{server.http}/v1/densify", body.encode(), "application/json")
+    assert status == 400 and ctype.startswith("application/json")
+    err = json.loads(answer)["error"]
+    assert err["code"] == 400 and err["status"] == "INVALID_ARGUMENT"
+    # Google's error body: the proto3 JSON of google.rpc.Status.
+    st = json_format.ParseDict(err, status_pb2.Status(), ignore_unknown_fields=True)
+    kinds = {d.type_url.rsplit("/", 1)[-1] for d in st.details}
+    assert {"google.rpc.BadRequest", "google.rpc.ErrorInfo"} <= kinds
+    field = err["details"][0]["fieldViolations"][0]["field"]
+    assert field == ("image_height" if preserving else "imageHeight")

@@ -37,6 +37,9 @@ def test_stream_in_order_with_bad_frame(client):
     assert isinstance(bad, WysiwydError)
     assert bad.code == grpc.StatusCode.INVALID_ARGUMENT and bad.frame_id == "f003"
     assert bad.field == "instances[0].mask.rle.counts_compressed"
+    # FrameError.status_details: the google.rpc details a unary call would carry.
+    assert bad.reason == "INVALID_MASK" and bad.domain == "wysiwyd"
+    assert bad.violations and bad.violations[0][0] == "instances[0].mask.rle.counts_compressed"
     for i, item in enumerate(items):
         if i == 3:
             continue

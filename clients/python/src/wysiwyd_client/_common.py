@@ -63,7 +63,7 @@ def from_stream_item(
 ) -> Union[DensifyResult, WysiwydError]:
     if item.WhichOneof("outcome") == "error":
         e = item.error
-        return WysiwydError.from_frame_error(item.frame_id, e.code, e.field, e.message)
+        return WysiwydError.from_frame_error(item.frame_id, e.code, e.field, e.message, e.status_details)
     return from_response(request, item.result, 1)
 
 

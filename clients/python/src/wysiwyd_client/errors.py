@@ -5,7 +5,8 @@ from __future__ import annotations
 from typing import Any, List, Optional, Tuple
 
 import grpc
-from google.rpc import error_details_pb2
+from google.protobuf.message import DecodeError
+from google.rpc import error_details_pb2, status_pb2
 from grpc_status import rpc_status
 
 #: The metadata entry the server puts the offending field's dotted path in
@@ -82,22 +83,7 @@ class WysiwydError(Exception):
             # grpc-status-details-bin disagreeing with the status line: ignore the details.
             status = None
         if status is not None:
-            for any_detail in status.details:
-                if any_detail.Is(error_details_pb2.BadRequest.DESCRIPTOR):
-                    br = error_details_pb2.BadRequest()
-                    any_detail.Unpack(br)
-                    out.violations = [(v.field, v.description) for v in br.field_violations]
-                    if br.field_violations and out.field is None:
-                        out.field = br.field_violations[0].field
-                elif any_detail.Is(error_details_pb2.ErrorInfo.DESCRIPTOR):
-                    info = error_details_pb2.ErrorInfo()
-                    any_detail.Unpack(info)
-                    out.reason = info.reason or None
-                    out.domain = info.domain or None
-                elif any_detail.Is(error_details_pb2.RetryInfo.DESCRIPTOR):
-                    ri = error_details_pb2.RetryInfo()
-                    any_detail.Unpack(ri)
-                    out.retry_delay = ri.retry_delay.seconds + ri.retry_delay.nanos / 1e9
+            out._read_details(status)
         if out.field is None:
             for key, value in call.trailing_metadata() or ():
                 if key == FIELD_METADATA:
@@ -105,8 +91,39 @@ class WysiwydError(Exception):
                     break
         return out
 
+    def _read_details(self, status: Any) -> None:
+        """Fills field, violations, reason, domain and retry_delay from a ``google.rpc.Status``."""
+        for any_detail in status.details:
+            if any_detail.Is(error_details_pb2.BadRequest.DESCRIPTOR):
+                br = error_details_pb2.BadRequest()
+                any_detail.Unpack(br)
+                self.violations = [(v.field, v.description) for v in br.field_violations]
+                if br.field_violations and self.field is None:
+                    self.field = br.field_violations[0].field
+            elif any_detail.Is(error_details_pb2.ErrorInfo.DESCRIPTOR):
+                info = error_details_pb2.ErrorInfo()
+                any_detail.Unpack(info)
+                self.reason = info.reason or None
+                self.domain = info.domain or None
+            elif any_detail.Is(error_details_pb2.RetryInfo.DESCRIPTOR):
+                ri = error_details_pb2.RetryInfo()
+                any_detail.Unpack(ri)
+                self.retry_delay = ri.retry_delay.seconds + ri.retry_delay.nanos / 1e9
+
     @classmethod
-    def from_frame_error(cls, frame_id: str, code: str, field: str, message: str) -> "WysiwydError":
-        """From a stream's in-band ``FrameError`` (its code is a status code name)."""
+    def from_frame_error(
+        cls, frame_id: str, code: str, field: str, message: str, status_details: bytes = b""
+    ) -> "WysiwydError":
+        """From a stream's in-band ``FrameError`` (its code is a status code name).
+
+        ``status_details`` is the encoded ``google.rpc.Status`` the server puts
+        in ``FrameError.status_details``: the same details as a unary call's.
+        """
         status = getattr(grpc.StatusCode, code, grpc.StatusCode.UNKNOWN)
-        return cls(status, message, field=field or None, frame_id=frame_id)
+        out = cls(status, message, field=field or None, frame_id=frame_id)
+        if status_details:
+            try:
+                out._read_details(status_pb2.Status.FromString(status_details))
+            except DecodeError:
+                pass  # undecodable details: the code, field and message still stand
+        return out

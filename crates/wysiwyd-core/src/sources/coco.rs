@@ -1,5 +1,18 @@
 //! COCO instances JSON, as detectors and segmenters write it, and the bridge
 //! from one image's annotations to the pipeline's [`Instance`]s.
+//!
+//! Two shapes are read (by [`read_coco`] / [`parse_coco`]):
+//! - a COCO **dataset** `{"images", "annotations", "categories"}`: an image
+//!   is matched to a frame by its `file_name` stem (`000001.png` -> `000001`);
+//! - a COCO **results** list, the bare `[{"image_id", "category_id",
+//!   "segmentation", "score"}, ...]` detectron2 and mmdetection write
+//!   (`*.segm.json`): `image_id` is matched to the frame id read as a number
+//!   (`000001` -> 1; a string image id of digits works too). It has no image
+//!   sizes (the frame's are used) and no category names: each category is
+//!   named `category_<id>` until [`CocoFile::name_categories`] gives the
+//!   real ones (the CLI's `--categories 1=Car,2=Pedestrian` or a COCO
+//!   dataset file's `categories`, see [`parse_categories`]). Instance ids
+//!   are the entries' `id` when present, else their position in the list.
 
 use crate::error::{Error, Result};
 use crate::frame::Instance;
@@ -113,10 +126,123 @@ impl Segmentation {
     }
 }
 
+/// One entry of a COCO results list.
+#[derive(Deserialize)]
+struct CocoResult {
+    #[serde(default)]
+    id: Option<u64>,
+    image_id: ImageId,
+    category_id: u64,
+    segmentation: Segmentation,
+    #[serde(default)]
+    score: Option<f64>,
+    #[serde(default)]
+    bbox: Option<[f64; 4]>,
+}
+
+/// A results list's `image_id`: COCO's integer, or a string of digits.
+#[derive(Deserialize)]
+#[serde(untagged)]
+enum ImageId {
+    Number(u64),
+    Text(String),
+}
+
+/// Either shape of COCO json.
+#[derive(Deserialize)]
+#[serde(untagged)]
+enum AnyCoco {
+    Results(Vec<CocoResult>),
+    Dataset(CocoFile),
+}
+
+/// A results list as a dataset: one image per `image_id` with no file name
+/// and no size (0 x 0: the frame's), categories named `category_<id>`.
+fn from_results(results: Vec<CocoResult>) -> anyhow::Result<CocoFile> {
+    let mut coco = CocoFile::default();
+    let mut images = HashSet::new();
+    let mut categories = HashSet::new();
+    for (i, r) in results.into_iter().enumerate() {
+        let image_id = match r.image_id {
+            ImageId::Number(n) => n,
+            ImageId::Text(t) => t.parse().with_context(|| format!("[{i}].image_id {t:?} is not a frame number"))?,
+        };
+        if images.insert(image_id) {
+            coco.images.push(CocoImage { id: image_id, file_name: String::new(), width: 0, height: 0 });
+        }
+        if categories.insert(r.category_id) {
+            coco.categories.push(CocoCategory { id: r.category_id, name: format!("category_{}", r.category_id) });
+        }
+        coco.annotations.push(CocoAnnotation {
+            id: r.id.unwrap_or(i as u64),
+            image_id,
+            category_id: r.category_id,
+            segmentation: r.segmentation,
+            score: r.score,
+            bbox: r.bbox,
+            area: None,
+            iscrowd: None,
+            clean_segmentation: None,
+        });
+    }
+    Ok(coco)
+}
+
+/// Parses either shape (see the module docs).
+pub fn parse_coco(text: &str) -> anyhow::Result<CocoFile> {
+    let trimmed = text.trim_start();
+    if trimmed.starts_with('[') {
+        // Parsed strictly as a list, so an error names the entry at fault.
+        let results: Vec<CocoResult> = serde_json::from_str(text).context("a COCO results list")?;
+        return from_results(results);
+    }
+    match serde_json::from_str::<AnyCoco>(text) {
+        Ok(AnyCoco::Dataset(d)) => Ok(d),
+        Ok(AnyCoco::Results(r)) => from_results(r),
+        Err(_) => Ok(serde_json::from_str::<CocoFile>(text).context("a COCO dataset")?),
+    }
+}
+
 pub fn read_coco(path: impl AsRef<Path>) -> anyhow::Result<CocoFile> {
     let path = path.as_ref();
     let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    serde_json::from_str(&text).with_context(|| format!("parsing COCO JSON {}", path.display()))
+    parse_coco(&text).with_context(|| format!("parsing COCO JSON {}", path.display()))
+}
+
+/// Category names from the CLI: `1=Car,2=Pedestrian`, or the path of a COCO
+/// dataset file whose `categories` are used.
+pub fn parse_categories(arg: &str) -> anyhow::Result<HashMap<u64, String>> {
+    let path = Path::new(arg);
+    if path.is_file() {
+        let coco = read_coco(path)?;
+        anyhow::ensure!(!coco.categories.is_empty(), "{} has no categories", path.display());
+        return Ok(coco.categories.into_iter().map(|c| (c.id, c.name)).collect());
+    }
+    arg.split(',')
+        .map(|pair| {
+            let (id, name) = pair.split_once('=').with_context(|| format!("{pair:?}: expected <id>=<name>"))?;
+            let id = id.trim().parse().with_context(|| format!("{pair:?}: the category id is not a number"))?;
+            anyhow::ensure!(!name.trim().is_empty(), "{pair:?}: empty name");
+            Ok((id, name.trim().to_string()))
+        })
+        .collect()
+}
+
+impl CocoFile {
+    /// Gives categories their names (a results list has none): renames the
+    /// ids present and adds the others.
+    pub fn name_categories(&mut self, names: &HashMap<u64, String>) {
+        for c in &mut self.categories {
+            if let Some(n) = names.get(&c.id) {
+                c.name.clone_from(n);
+            }
+        }
+        for (&id, name) in names {
+            if !self.categories.iter().any(|c| c.id == id) {
+                self.categories.push(CocoCategory { id, name: name.clone() });
+            }
+        }
+    }
 }
 
 pub fn write_coco(path: impl AsRef<Path>, coco: &CocoFile) -> anyhow::Result<()> {
@@ -138,7 +264,30 @@ fn stem(file_name: &str) -> &str {
 /// matching images (field `frame_id`), an unknown category, a repeated
 /// annotation id, a mask that does not decode (`annotations[i].segmentation...`).
 pub fn instances_for_image(coco: &CocoFile, frame_id: &str) -> Result<Vec<Instance>> {
-    let mut matching = coco.images.iter().filter(|im| stem(&im.file_name) == frame_id);
+    instances_for_frame(coco, frame_id, 0, 0)
+}
+
+/// [`instances_for_image`] for a frame of `image_w` x `image_h`: the size of
+/// images that have none (a results list's, matched by `image_id` = the
+/// frame number). A results list without an entry for the frame gives no
+/// instances (the detector found nothing there).
+pub fn instances_for_frame(coco: &CocoFile, frame_id: &str, image_w: u32, image_h: u32) -> Result<Vec<Instance>> {
+    let number = frame_id.parse::<u64>().ok();
+    let results = !coco.images.is_empty() && coco.images.iter().all(|im| im.file_name.is_empty());
+    if results && !coco.images.iter().any(|im| Some(im.id) == number) {
+        return match number {
+            Some(_) => Ok(Vec::new()),
+            None => Err(Error::invalid("frame_id", format!("{frame_id:?} is not a number: a COCO results list has image ids"))),
+        };
+    }
+    let matches = |im: &CocoImage| {
+        if im.file_name.is_empty() {
+            Some(im.id) == number
+        } else {
+            stem(&im.file_name) == frame_id
+        }
+    };
+    let mut matching = coco.images.iter().filter(|im| matches(im));
     let image = matching.next().ok_or_else(|| {
         Error::invalid("frame_id", format!("no image with file name stem {frame_id:?} in the COCO file"))
     })?;
@@ -159,7 +308,8 @@ pub fn instances_for_image(coco: &CocoFile, frame_id: &str) -> Result<Vec<Instan
         if !seen.insert(a.id) {
             return Err(Error::invalid(format!("{at}.id"), format!("annotation id {} repeats in the image", a.id)));
         }
-        let mask = a.segmentation.decode(image.width, image.height).map_err(|e| e.at("segmentation").at(&at))?;
+        let (w, h) = if image.width == 0 || image.height == 0 { (image_w, image_h) } else { (image.width, image.height) };
+        let mask = a.segmentation.decode(w, h).map_err(|e| e.at("segmentation").at(&at))?;
         out.push(Instance { id: a.id, class_name: class_name.to_string(), score: a.score.unwrap_or(1.0) as f32, mask });
     }
     Ok(out)
@@ -249,6 +399,46 @@ mod tests {
         let mut c = parsed();
         c.images[1].file_name = "testing/000001.png".into();
         assert!(instances_for_image(&c, "000001").unwrap_err().message.contains("several"));
+    }
+
+    /// A results list as detectron2's COCOEvaluator writes it (`coco_instances_results.json`):
+    /// RLE with string counts, a polygon entry, image ids as numbers, no annotation ids.
+    const RESULTS: &str = r#"[
+      {"image_id": 1, "category_id": 3, "bbox": [0, 0, 1, 3], "score": 0.75,
+       "segmentation": {"size": [3, 4], "counts": "11133M"}},
+      {"image_id": 1, "category_id": 1, "score": 0.5, "segmentation": [[0, 0, 2, 0, 2, 2, 0, 2]]},
+      {"image_id": "2", "category_id": 1, "score": 0.9, "segmentation": {"size": [3, 4], "counts": [0, 3, 9]}}
+    ]"#;
+
+    #[test]
+    fn reads_a_results_list_from_a_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("coco_instances_results.json");
+        std::fs::write(&p, RESULTS).unwrap();
+        let mut c = read_coco(&p).unwrap();
+        let inst = instances_for_frame(&c, "000001", 4, 3).unwrap();
+        assert_eq!(inst.iter().map(|i| i.id).collect::<Vec<_>>(), [0, 1], "ids = positions in the list");
+        assert_eq!((inst[0].class_name.as_str(), inst[0].score), ("category_3", 0.75));
+        assert_eq!(inst[0].mask.pixel_count(), 6);
+        assert_eq!(inst[1].mask.pixel_count(), 4, "polygons decode against the frame's size");
+        assert_eq!(instances_for_frame(&c, "000002", 4, 3).unwrap()[0].id, 2);
+        assert!(instances_for_frame(&c, "000009", 4, 3).unwrap().is_empty(), "no detections in that frame");
+        assert_eq!(instances_for_frame(&c, "abc", 4, 3).unwrap_err().field, "frame_id");
+        // RLE of another size than the frame's is refused with its path.
+        assert_eq!(instances_for_frame(&c, "000001", 5, 3).unwrap_err().field, "annotations[0].segmentation.size");
+
+        // Names from --categories, or from a dataset file's categories.
+        c.name_categories(&parse_categories("3=Cyclist, 1=Car").unwrap());
+        let inst = instances_for_frame(&c, "000001", 4, 3).unwrap();
+        assert_eq!((inst[0].class_name.as_str(), inst[1].class_name.as_str()), ("Cyclist", "Car"));
+        let dataset = dir.path().join("instances_val.json");
+        std::fs::write(&dataset, JSON).unwrap();
+        let names = parse_categories(dataset.to_str().unwrap()).unwrap();
+        assert_eq!(names[&2], "Cyclist");
+        assert!(parse_categories("1:Car").is_err() && parse_categories("x=Car").is_err());
+
+        std::fs::write(&p, r#"[{"image_id": 1, "category_id": 1, "segmentation": {"size": [3, 4]}}]"#).unwrap();
+        assert!(format!("{:#}", read_coco(&p).unwrap_err()).contains("results list"));
     }
 
     #[test]

@@ -6,7 +6,7 @@ use anyhow::{bail, Context};
 use std::path::{Path, PathBuf};
 use wysiwyd_core::geometry::kitti::{KittiFrame, Label};
 use wysiwyd_core::masks::Mask;
-use wysiwyd_core::sources::coco::{instances_for_image, read_coco, CocoFile};
+use wysiwyd_core::sources::coco::{instances_for_frame, read_coco, CocoFile};
 use wysiwyd_core::sources::from_boxes;
 
 /// Where the masks come from.
@@ -99,7 +99,7 @@ impl MaskSource {
             MaskSource::Coco { path, clean } => {
                 let file_path = Self::coco_path(path, &frame.id);
                 let coco = read_coco(&file_path)?;
-                let given = instances_for_image(&coco, &frame.id)
+                let given = instances_for_frame(&coco, &frame.id, frame.image_width, frame.image_height)
                     .map_err(|e| anyhow::anyhow!("{}: {e}", file_path.display()))?;
                 let mut taken = vec![false; frame.labels.len()];
                 for inst in given {
