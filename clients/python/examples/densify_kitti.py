@@ -12,8 +12,10 @@ categories, or the bare results list detectron2 and mmdetection write:
   bit-identical and in their order, then the virtual points (their
   intensity is the server's ``--virtual-intensity``, 0 by default);
 * ``--flag-channel``: N x 5 float32, a fifth value 0 for real and 1 for
-  virtual points (MVP's layout; set OpenPCDet's point feature encoder to
-  5 used features).
+  virtual points (MVP's layout), written to ``<out>/velodyne_5ch/<id>.bin``
+  instead, as ``wysiwyd densify-dataset`` does: OpenPCDet reads
+  ``velodyne/<id>.bin`` with ``reshape(-1, 4)`` and would misread N x 5
+  silently (the repository README says what to change in OpenPCDet).
 
 Frames go over one DensifyStream with ``--in-flight`` frames outstanding.
 Each file is written to a temp name and renamed, so a rerun skips finished
@@ -43,7 +45,7 @@ def parse_args(argv: Optional[List[str]] = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--kitti", required=True, type=Path, help="folder with velodyne/, calib/, image_2/")
     p.add_argument("--masks", required=True, type=Path, help="COCO dataset json or COCO results list")
-    p.add_argument("--out", required=True, type=Path, help="writes <out>/velodyne/<id>.bin")
+    p.add_argument("--out", required=True, type=Path, help="writes <out>/velodyne/<id>.bin (velodyne_5ch/ with --flag-channel)")
     p.add_argument("--target", default=os.environ.get("WYSIWYD_TARGET", "127.0.0.1:50051"), help="gRPC host:port")
     p.add_argument("--frames", help="comma-separated frame ids (default: every velodyne/*.bin)")
     p.add_argument("--category", action="append", default=[], metavar="ID=NAME", help="class name of a category id")
@@ -86,7 +88,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     kitti = KittiFolder(args.kitti)
     coco = CocoMasks(args.masks, categories=categories(args.category), min_score=args.min_score)
     ids = args.frames.split(",") if args.frames else kitti.frame_ids()
-    out_dir = args.out / "velodyne"
+    out_dir = args.out / ("velodyne_5ch" if args.flag_channel else "velodyne")
     out_dir.mkdir(parents=True, exist_ok=True)
     fixed_size: Optional[Tuple[int, int]] = None
     if args.image_size:

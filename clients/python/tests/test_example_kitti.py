@@ -60,9 +60,13 @@ def test_densify_shared_kitti_frames(server, kitti_dir, tmp_path, flag):
     run = run_example(server, kitti_dir, out, masks, *(["--flag-channel"] if flag else []))
     assert run.returncode == 0, run.stdout + run.stderr
     columns = 5 if flag else 4
+    # OpenPCDet's KITTI loader: np.fromfile(velodyne/<id>.bin, np.float32).reshape(-1, 4). N x 5 files
+    # must not be where it looks: they go to velodyne_5ch/, read with reshape(-1, 5) once configured.
+    folder = out / ("velodyne_5ch" if flag else "velodyne")
+    assert (out / "velodyne").exists() == (not flag)
     for fid in kitti.frame_ids():
         original = kitti.points(fid)
-        cloud = np.fromfile(out / "velodyne" / f"{fid}.bin", dtype="<f4")
+        cloud = np.fromfile(str(folder / f"{fid}.bin"), dtype=np.float32)
         assert cloud.size % columns == 0
         cloud = cloud.reshape(-1, columns)
         # OpenPCDet reads the same file back: originals first, bit-identical.

@@ -10,7 +10,7 @@ from google.rpc import error_details_pb2, status_pb2
 from grpc_status import rpc_status
 
 #: The metadata entry the server puts the offending field's dotted path in
-#: (today's server; it will also send google.rpc.BadRequest).
+#: (kept for older clients; google.rpc.BadRequest carries it too).
 FIELD_METADATA = "wysiwyd-field"
 
 # What grpc-core itself says when a message exceeds this side's limit (e.g.
@@ -24,7 +24,7 @@ class WysiwydError(Exception):
 
     Attributes:
         code: the ``grpc.StatusCode`` (in-band errors map their code name to it).
-        message: the server's message as sent (today it starts with the field path).
+        message: the server's message as sent (it starts with the field path).
         field: dotted path of the offending request field
             (``instances[2].mask.rle.counts``), or ``None``. From
             ``google.rpc.BadRequest`` when the server sends it, else from the
