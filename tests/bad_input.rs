@@ -261,7 +261,10 @@ async fn every_bad_input_is_refused_the_same_way_everywhere() {
                 let violation = details.bad_request().and_then(|b| b.field_violations.first());
                 let reason = details.error_info().map_or("", |i| i.reason.as_str());
                 if violation.map(|v| v.field.as_str()) != Some(c.field) || reason.is_empty() {
-                    failures.push(format!("{}: gRPC details {details:?}, want BadRequest {:?} and a reason", c.name, c.field));
+                    failures.push(format!(
+                        "{}: gRPC details {details:?}, want BadRequest {:?} and a reason",
+                        c.name, c.field
+                    ));
                 }
                 if !s.message().starts_with(&format!("{}: ", c.field)) || !s.message().contains(c.says) {
                     failures.push(format!(
@@ -287,9 +290,10 @@ async fn every_bad_input_is_refused_the_same_way_everywhere() {
             failures.push(format!("{}: HTTP protobuf {status} {v}, want 400 field {:?}", c.name, c.field));
         }
         // HTTP JSON, in both spellings.
-        for (names, want) in
-            [(JsonNames::LowerCamel, c.camel_field.unwrap_or(c.field)), (JsonNames::Proto, c.proto_field.unwrap_or(c.field))]
-        {
+        for (names, want) in [
+            (JsonNames::LowerCamel, c.camel_field.unwrap_or(c.field)),
+            (JsonNames::Proto, c.proto_field.unwrap_or(c.field)),
+        ] {
             let resp = http
                 .post(&url)
                 .header("content-type", "application/json")

@@ -15,9 +15,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     // Canonical JSON: lowerCamelCase names written, both spellings read,
     // unknown fields refused (a typo is never silently ignored), defaults
     // omitted, enums by full name (METHOD_NEAREST) written and read.
-    pbjson_build::Builder::new()
-        .register_descriptors(&std::fs::read(&descriptors)?)?
-        .build(&[".wysiwyd.v1"])?;
+    pbjson_build::Builder::new().register_descriptors(&std::fs::read(&descriptors)?)?.build(&[".wysiwyd.v1"])?;
     println!("cargo:rerun-if-changed={}", root.display());
     Ok(())
 }

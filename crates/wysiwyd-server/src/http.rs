@@ -80,7 +80,8 @@ fn rejection_response(rej: BytesRejection, limit: usize) -> Response {
         return status::http_error_with(StatusCode::PAYLOAD_TOO_LARGE, &err);
     }
     status::http_error(
-        &Error::invalid("body", format!("could not read the body: {}", rej.body_text())).with_reason(json::MALFORMED_BODY),
+        &Error::invalid("body", format!("could not read the body: {}", rej.body_text()))
+            .with_reason(json::MALFORMED_BODY),
     )
 }
 
@@ -102,11 +103,10 @@ async fn densify(State(st): State<Arc<HttpState>>, req: Request) -> Response {
     };
     let parse = || match format {
         BodyFormat::Json => json::request_from_json(&body),
-        BodyFormat::Protobuf => proto::DensifyRequest::decode(body.as_ref())
-            .map_err(|e| {
-                Error::invalid("", format!("the body is not a valid wysiwyd.v1.DensifyRequest: {e}"))
-                    .with_reason(json::MALFORMED_BODY)
-            }),
+        BodyFormat::Protobuf => proto::DensifyRequest::decode(body.as_ref()).map_err(|e| {
+            Error::invalid("", format!("the body is not a valid wysiwyd.v1.DensifyRequest: {e}"))
+                .with_reason(json::MALFORMED_BODY)
+        }),
     };
     let resp = match st.shared.densify("http", received, parse).await {
         Ok(r) => r,

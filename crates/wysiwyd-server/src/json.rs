@@ -241,7 +241,10 @@ mod tests {
             (r#"{"points": "not base64!"}"#, "points"),
             (r#"{"options": {"method": "nearest"}}"#, "options.method"),
             (r#"{"options": {"method": 9}}"#, "options.method"),
-            (r#"{"instances": [{"mask": {"rle": {"size": [1, 1], "counts": [1, -2]}}}]}"#, "instances[0].mask.rle.counts[1]"),
+            (
+                r#"{"instances": [{"mask": {"rle": {"size": [1, 1], "counts": [1, -2]}}}]}"#,
+                "instances[0].mask.rle.counts[1]",
+            ),
             (r#"{"instances": [{"mask": {"bitmap": {"data": "%%"}}}]}"#, "instances[0].mask.bitmap.data"),
         ] {
             assert_eq!(parse(body).unwrap_err().field, field, "{body}");

@@ -179,7 +179,8 @@ pub fn error_json(err: &Error, code: StatusCode) -> Value {
             "fieldViolations": [{"field": err.field, "description": err.message}],
         }));
     }
-    details.push(json!({"@type": "type.googleapis.com/google.rpc.ErrorInfo", "reason": err.reason(), "domain": DOMAIN}));
+    details
+        .push(json!({"@type": "type.googleapis.com/google.rpc.ErrorInfo", "reason": err.reason(), "domain": DOMAIN}));
     if let Some(delay) = retry_delay(err) {
         details.push(json!({"@type": "type.googleapis.com/google.rpc.RetryInfo", "retryDelay": duration_json(delay)}));
     }
@@ -291,7 +292,10 @@ mod tests {
     fn in_band_errors_carry_the_same_status() {
         let e = Error::exhausted("mdcnet: queue full").with_reason("QUEUE_FULL");
         let fe = frame_error(&e);
-        assert_eq!((fe.code.as_str(), fe.field.as_str(), fe.message.as_str()), ("RESOURCE_EXHAUSTED", "", "mdcnet: queue full"));
+        assert_eq!(
+            (fe.code.as_str(), fe.field.as_str(), fe.message.as_str()),
+            ("RESOURCE_EXHAUSTED", "", "mdcnet: queue full")
+        );
         let st = tonic_types::pb::Status::decode(fe.status_details.as_slice()).unwrap();
         assert_eq!(st.code, tonic::Code::ResourceExhausted as i32);
         assert_eq!(st.message, "mdcnet: queue full");

@@ -202,7 +202,9 @@ impl<M: BatchModel> Batcher<M> {
     /// item if its batch has not started.
     pub async fn submit(&self, item: M::Item, deadline: Option<std::time::Instant>) -> Result<Done<M::Output>> {
         if self.shared.closed.load(Ordering::SeqCst) {
-            return Err(Error::unavailable(format!("{}: the batcher is shutting down", self.name)).with_reason("DRAINING"));
+            return Err(
+                Error::unavailable(format!("{}: the batcher is shutting down", self.name)).with_reason("DRAINING")
+            );
         }
         if self.alive_workers() == 0 {
             return Err(Error::unavailable(format!("{}: no model worker is left", self.name)));

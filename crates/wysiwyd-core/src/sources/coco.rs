@@ -277,7 +277,10 @@ pub fn instances_for_frame(coco: &CocoFile, frame_id: &str, image_w: u32, image_
     if results && !coco.images.iter().any(|im| Some(im.id) == number) {
         return match number {
             Some(_) => Ok(Vec::new()),
-            None => Err(Error::invalid("frame_id", format!("{frame_id:?} is not a number: a COCO results list has image ids"))),
+            None => Err(Error::invalid(
+                "frame_id",
+                format!("{frame_id:?} is not a number: a COCO results list has image ids"),
+            )),
         };
     }
     let matches = |im: &CocoImage| {
@@ -308,7 +311,8 @@ pub fn instances_for_frame(coco: &CocoFile, frame_id: &str, image_w: u32, image_
         if !seen.insert(a.id) {
             return Err(Error::invalid(format!("{at}.id"), format!("annotation id {} repeats in the image", a.id)));
         }
-        let (w, h) = if image.width == 0 || image.height == 0 { (image_w, image_h) } else { (image.width, image.height) };
+        let (w, h) =
+            if image.width == 0 || image.height == 0 { (image_w, image_h) } else { (image.width, image.height) };
         let mask = a.segmentation.decode(w, h).map_err(|e| e.at("segmentation").at(&at))?;
         out.push(Instance { id: a.id, class_name: class_name.to_string(), score: a.score.unwrap_or(1.0) as f32, mask });
     }
