@@ -12,11 +12,9 @@ use tokio::time::Instant;
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::transport::Channel;
 use wysiwyd_core::core::DEGRADED_PREFIX;
-use wysiwyd_core::frame::StageTimings;
 use wysiwyd_proto::{
     self as proto, densifier_client::DensifierClient, densify_stream_response::Outcome as StreamOutcome,
 };
-use wysiwyd_server::proto_map::timings_to_proto;
 
 /// What one request came to.
 #[derive(Clone, Debug, PartialEq)]
@@ -180,11 +178,11 @@ async fn http_send(client: &reqwest::Client, url: &str, body: bytes::Bytes, kind
     let status = resp.status();
     let Ok(bytes) = resp.bytes().await else { return Outcome::Err("CONNECTION".into()) };
     if !status.is_success() {
-        // The service's error body names the code; anything else (a proxy's
-        // page) is counted by its HTTP status.
+        // The service's error body (Google's shape) names the gRPC code in
+        // `error.status`; anything else (a proxy's page) is counted by its HTTP status.
         let code = serde_json::from_slice::<serde_json::Value>(&bytes)
             .ok()
-            .and_then(|v| v["error"]["code"].as_str().map(str::to_string));
+            .and_then(|v| v["error"]["status"].as_str().map(str::to_string));
         return Outcome::Err(code.unwrap_or_else(|| format!("HTTP_{}", status.as_u16())));
     }
     if json {
@@ -202,13 +200,12 @@ pub fn json_outcome(body: &[u8]) -> Outcome {
     let Ok(v) = serde_json::from_slice::<serde_json::Value>(body) else {
         return Outcome::Err("BAD_RESPONSE".into());
     };
-    // The JSON `timings` object is the core's `StageTimings`, field for field.
-    let timings =
-        serde_json::from_value::<StageTimings>(v["timings"].clone()).map(|t| timings_to_proto(&t)).unwrap_or_default();
+    // Canonical proto3 JSON: `timings` is a `StageTimings` message (uint64 as strings).
+    let timings = serde_json::from_value::<proto::StageTimings>(v["timings"].clone()).unwrap_or_default();
     let list = v["instances"].as_array();
     let instances = list.map_or(0, |a| a.len() as u32);
     let is_degraded =
-        |i: &serde_json::Value| i["fallback_reason"].as_str().is_some_and(|r| r.starts_with(DEGRADED_PREFIX));
+        |i: &serde_json::Value| i["fallbackReason"].as_str().is_some_and(|r| r.starts_with(DEGRADED_PREFIX));
     let degraded = list.map_or(0, |a| a.iter().filter(|i| is_degraded(i)).count() as u32);
     Outcome::Ok { instances, timings, degraded }
 }
@@ -236,7 +233,7 @@ mod tests {
 
     #[test]
     fn reads_a_json_response() {
-        let body = br#"{"frame_id": "a", "instances": [{}, {}], "timings": {"total_us": 9, "ifst_compute_us": 4}}"#;
+        let body = br#"{"frameId": "a", "instances": [{}, {}], "timings": {"totalUs": "9", "ifstComputeUs": "4"}}"#;
         let Outcome::Ok { instances, timings, .. } = json_outcome(body) else { panic!("not ok") };
         assert_eq!((instances, timings.total_us, timings.ifst_compute_us), (2, 9, 4));
         assert_eq!(json_outcome(b"<html>"), Outcome::Err("BAD_RESPONSE".into()));

@@ -325,7 +325,9 @@ impl<M: BatchModel> Batcher<M> {
         group: u64,
     ) -> Result<Vec<Answer<M::Output>>> {
         if self.shared.closed.load(Ordering::SeqCst) {
-            return Err(Error::unavailable(format!("{}: the batcher is shutting down", self.name)));
+            return Err(
+                Error::unavailable(format!("{}: the batcher is shutting down", self.name)).with_reason("DRAINING")
+            );
         }
         if self.alive_workers() == 0 {
             return Err(Error::unavailable(format!("{}: no model worker is left", self.name)));
