@@ -266,6 +266,7 @@ fn cases() -> Vec<Case> {
             "calibration of the wrong length" => Some("calibration.kitti.r0Rect"),
             "malformed compressed RLE" => Some("instances[0].mask.rle.countsCompressed"),
             "polygon with two points" => Some("instances[0].mask.polygons.polygons[0].xy"),
+            "64 full-width masks at pixel_stride 1 with the merged cloud" => Some("options.returnMerged"),
             _ => None,
         };
         // JSON spells out the Polygons wrapper that decode's path leaves implicit.
