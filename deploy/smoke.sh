@@ -178,10 +178,10 @@ fi
 
 # --- metrics -----------------------------------------------------------------
 metrics=$(curl -fsS "$HTTP/metrics") || fail "/metrics failed"
-served=$(printf '%s\n' "$metrics" | awk '/^wysiwyd_requests_total\{/ && /transport="grpc"/ && /outcome="ok"/ { s += $NF } END { print s + 0 }')
-[ "$served" = "$frames" ] || fail "wysiwyd_requests_total{transport=grpc,outcome=ok} is $served, sent $frames frames"
-grep -q '^wysiwyd_frame_duration_seconds_count{transport="grpc"}' <<<"$metrics" || fail "no wysiwyd_frame_duration_seconds for grpc"
-echo "metrics: wysiwyd_requests_total{transport=\"grpc\",outcome=\"ok\"} = $served (sent $frames)"
+served=$(printf '%s\n' "$metrics" | awk '/^wysiwyd_requests_total\{/ && /transport="grpc_unary"/ && /outcome="ok"/ { s += $NF } END { print s + 0 }')
+[ "$served" = "$frames" ] || fail "wysiwyd_requests_total{transport=grpc_unary,outcome=ok} is $served, sent $frames frames"
+grep -q '^wysiwyd_frame_duration_seconds_count{transport="grpc_unary"}' <<<"$metrics" || fail "no wysiwyd_frame_duration_seconds for grpc"
+echo "metrics: wysiwyd_requests_total{transport=\"grpc_unary\",outcome=\"ok\"} = $served (sent $frames)"
 
 # Peak resident memory so far (VmHWM of the server process, seen from the host).
 pid=$("$ENGINE" inspect --format '{{.State.Pid}}' "$NAME")

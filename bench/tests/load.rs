@@ -200,9 +200,12 @@ async fn model_only_times_both_models_on_the_frames_instances() {
     assert_eq!((m.frames, m.passes), (1, 2));
     assert!(m.instances_per_frame > 0.0 && m.instances_per_frame <= reference_instances() as f64);
     assert!(m.ifst_compute_p50_ms > 0.0 && m.mdcnet_compute_p50_ms > 0.0, "{m:?}");
-    // One session per model: the batches of a frame run one after another inside its stage.
-    assert!(m.ifst_compute_p50_ms <= m.ifst_wall_p50_ms && m.mdcnet_compute_p50_ms <= m.mdcnet_wall_p50_ms, "{m:?}");
-    assert!(m.model_compute_p50_ms <= m.model_wall_p50_ms);
+    // Each of a model's sessions runs one batch at a time, so a stage's
+    // batches add up to at most (sessions x its wall time).
+    let sessions = wysiwyd_core::config::BatchConfig::default().workers as f64;
+    assert!(m.ifst_compute_p50_ms <= m.ifst_wall_p50_ms * sessions, "{m:?}");
+    assert!(m.mdcnet_compute_p50_ms <= m.mdcnet_wall_p50_ms * sessions, "{m:?}");
+    assert!(m.model_compute_p50_ms <= m.model_wall_p50_ms * sessions);
     let sizes: Vec<(&str, usize)> = report.batch_sizes.iter().map(|b| (b.model, b.batch_size)).collect();
     assert_eq!(sizes, [("ifst", 1), ("ifst", 3), ("mdcnet", 1), ("mdcnet", 3)]);
     for b in &report.batch_sizes {

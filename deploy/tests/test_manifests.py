@@ -308,9 +308,11 @@ def test_shutdown_fits_the_grace_period(service_objects):
 def test_thread_counts_follow_the_cpu_limit(service_objects):
     c = server_container(one(service_objects, "Deployment"))
     env = env_of(c)
-    for name in ("TOKIO_WORKER_THREADS", "WYSIWYD_IFST_THREADS", "WYSIWYD_MDCNET_THREADS"):
+    for name in ("TOKIO_WORKER_THREADS", "WYSIWYD_IFST_WORKERS", "WYSIWYD_MDCNET_WORKERS"):
         ref = env[name]["valueFrom"]["resourceFieldRef"]
         assert ref == {"containerName": c["name"], "resource": "limits.cpu", "divisor": "1"}, name
+    # One intra-op thread per session: the parallelism is in the workers.
+    assert env["WYSIWYD_IFST_THREADS"]["value"] == env["WYSIWYD_MDCNET_THREADS"]["value"] == "1"
     limits, requests = c["resources"]["limits"], c["resources"]["requests"]
     assert cpu_cores(limits["cpu"]) >= 1
     # Guaranteed QoS: whole cores, no CPU or memory overcommit.

@@ -67,14 +67,20 @@ pub struct BatchConfig {
 
 /// Both models batch alike by default: the costs are in each model's own
 /// unit (points, vertices) and both buckets top out well below 8192.
+/// Two sessions of one intra-op thread each, not one of two: at these
+/// sizes a second ORT thread barely pays, while a second session runs a
+/// frame's other size bucket (or another frame's batch) at the same time.
+/// Measured on the 2-core machine, reference frame, one run after the other
+/// (README "Performance"): p50 at one frame in flight 41.7 -> 32.0 ms,
+/// 8 in flight 43.0 -> 50.7 frames/s.
 impl Default for BatchConfig {
     fn default() -> Self {
         BatchConfig {
             max_batch_cost: 8192,
             max_queue_delay: Duration::from_millis(2),
             queue_capacity: 1024,
-            workers: 1,
-            intra_threads: 2,
+            workers: 2,
+            intra_threads: 1,
         }
     }
 }

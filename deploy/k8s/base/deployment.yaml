@@ -72,17 +72,20 @@ spec:
             - {name: WYSIWYD_DRAIN_TIMEOUT_S, value: "20"}
             - {name: RUST_LOG, value: info}
             # Thread counts follow the CPU limit (rounded up to whole cores):
-            # tokio's worker threads and each model's ONNX Runtime intra-op
-            # threads, as on the 2-core machine the README's figures are from.
+            # tokio's worker threads and each model's session workers, each
+            # with one ONNX Runtime intra-op thread (the measured default:
+            # two 1-thread sessions beat one 2-thread session on 2 cores).
             - name: TOKIO_WORKER_THREADS
               valueFrom:
                 resourceFieldRef: {containerName: wysiwyd, resource: limits.cpu, divisor: "1"}
-            - name: WYSIWYD_IFST_THREADS
+            - name: WYSIWYD_IFST_WORKERS
               valueFrom:
                 resourceFieldRef: {containerName: wysiwyd, resource: limits.cpu, divisor: "1"}
-            - name: WYSIWYD_MDCNET_THREADS
+            - name: WYSIWYD_MDCNET_WORKERS
               valueFrom:
                 resourceFieldRef: {containerName: wysiwyd, resource: limits.cpu, divisor: "1"}
+            - {name: WYSIWYD_IFST_THREADS, value: "1"}
+            - {name: WYSIWYD_MDCNET_THREADS, value: "1"}
           resources:
             # requests == limits: Guaranteed QoS, so the pod keeps whole
             # cores and the latency figures hold.
