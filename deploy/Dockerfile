@@ -92,9 +92,11 @@ EXPOSE 50051 8080
 # (up to WYSIWYD_DRAIN_TIMEOUT_S), then the process exits 0.
 STOPSIGNAL SIGTERM
 # Exec form: the base may have no shell. `wysiwyd health` is a
-# grpc.health.v1 client: exit 0 when the server answers SERVING.
+# grpc.health.v1 client: exit 0 when the server answers SERVING. With no
+# --grpc it checks the address serve listens on (WYSIWYD_GRPC_ADDR), so the
+# check follows a port changed at run time.
 HEALTHCHECK --interval=10s --timeout=5s --start-period=60s --retries=3 \
-  CMD ["/usr/local/bin/wysiwyd", "health", "--grpc", "http://127.0.0.1:50051", "--timeout-ms", "3000"]
+  CMD ["/usr/local/bin/wysiwyd", "health", "--timeout-ms", "3000"]
 ENTRYPOINT ["/usr/local/bin/wysiwyd"]
 CMD ["serve"]
 

@@ -28,9 +28,12 @@ pub const EXIT_ERROR: u8 = 5;
 
 #[derive(Args, Debug)]
 pub struct HealthArgs {
-    /// The service's gRPC address.
-    #[arg(long, env = "WYSIWYD_GRPC_URL", default_value = "http://127.0.0.1:50051")]
-    pub grpc: String,
+    /// The service's gRPC address (default: the address `serve` listens on
+    /// by WYSIWYD_GRPC_ADDR, a wildcard host read as 127.0.0.1, so a
+    /// container's HEALTHCHECK follows its configured port; else
+    /// http://127.0.0.1:50051).
+    #[arg(long, env = "WYSIWYD_GRPC_URL")]
+    pub grpc: Option<String>,
 
     /// Service to check: "" (the server as a whole) or wysiwyd.v1.Densifier; both turn SERVING together.
     #[arg(long, env = "WYSIWYD_HEALTH_SERVICE", default_value = "")]
@@ -48,18 +51,32 @@ pub struct Verdict {
     pub code: u8,
 }
 
+/// The URL to check: `--grpc`, else the server's own listen address.
+fn target(args: &HealthArgs) -> String {
+    target_of(args.grpc.as_deref(), std::env::var("WYSIWYD_GRPC_ADDR").ok())
+}
+
+fn target_of(grpc: Option<&str>, listen: Option<String>) -> String {
+    if let Some(url) = grpc {
+        return url.to_string();
+    }
+    let listen = listen.unwrap_or_else(|| "127.0.0.1:50051".into());
+    let local = listen.replacen("0.0.0.0:", "127.0.0.1:", 1).replacen("[::]:", "[::1]:", 1);
+    format!("http://{local}")
+}
+
 pub async fn check(args: &HealthArgs) -> Verdict {
     let timeout = Duration::from_millis(args.timeout_ms.max(1));
-    let unreachable =
-        |why: String| Verdict { line: format!("UNREACHABLE {}: {why}", args.grpc), code: EXIT_UNREACHABLE };
-    let endpoint = match Endpoint::from_shared(args.grpc.clone()) {
+    let url = target(args);
+    let unreachable = |why: String| Verdict { line: format!("UNREACHABLE {url}: {why}"), code: EXIT_UNREACHABLE };
+    let endpoint = match Endpoint::from_shared(url.clone()) {
         Ok(e) => e.connect_timeout(timeout).timeout(timeout),
         Err(e) => return unreachable(format!("bad address: {e}")),
     };
     let call = async {
         let channel = endpoint.connect().await.map_err(|e| unreachable(error_chain(&e)))?;
         let request = HealthCheckRequest { service: args.service.clone() };
-        HealthClient::new(channel).check(request).await.map_err(|s| status_verdict(args, &s))
+        HealthClient::new(channel).check(request).await.map_err(|s| status_verdict(args, &url, &s))
     };
     match tokio::time::timeout(timeout, call).await {
         Err(_) => unreachable(format!("no answer within {} ms", timeout.as_millis())),
@@ -72,18 +89,16 @@ pub async fn check(args: &HealthArgs) -> Verdict {
     }
 }
 
-fn status_verdict(args: &HealthArgs, s: &tonic::Status) -> Verdict {
+fn status_verdict(args: &HealthArgs, url: &str, s: &tonic::Status) -> Verdict {
     match s.code() {
         tonic::Code::NotFound => {
-            Verdict { line: format!("SERVICE_UNKNOWN {:?} at {}", args.service, args.grpc), code: EXIT_SERVICE_UNKNOWN }
+            Verdict { line: format!("SERVICE_UNKNOWN {:?} at {}", args.service, url), code: EXIT_SERVICE_UNKNOWN }
         }
         tonic::Code::Unavailable | tonic::Code::DeadlineExceeded | tonic::Code::Cancelled => Verdict {
-            line: format!("UNREACHABLE {}: {}: {}", args.grpc, s.code().description(), s.message()),
+            line: format!("UNREACHABLE {}: {}: {}", url, s.code().description(), s.message()),
             code: EXIT_UNREACHABLE,
         },
-        code => {
-            Verdict { line: format!("ERROR {}: {}: {}", args.grpc, code.description(), s.message()), code: EXIT_ERROR }
-        }
+        code => Verdict { line: format!("ERROR {}: {}: {}", url, code.description(), s.message()), code: EXIT_ERROR },
     }
 }
 
@@ -102,4 +117,18 @@ pub async fn run(args: HealthArgs) -> anyhow::Result<ExitCode> {
     let v = check(&args).await;
     println!("{}", v.line);
     Ok(ExitCode::from(v.code))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_default_target_follows_the_servers_listen_address() {
+        assert_eq!(target_of(Some("http://h:1"), Some("0.0.0.0:7".into())), "http://h:1");
+        assert_eq!(target_of(None, Some("0.0.0.0:50151".into())), "http://127.0.0.1:50151");
+        assert_eq!(target_of(None, Some("[::]:9".into())), "http://[::1]:9");
+        assert_eq!(target_of(None, Some("10.1.2.3:5".into())), "http://10.1.2.3:5");
+        assert_eq!(target_of(None, None), "http://127.0.0.1:50051");
+    }
 }
