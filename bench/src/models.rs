@@ -179,10 +179,11 @@ pub async fn batch_sizes(
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
-    struct Fake;
+    /// A model whose items are their own cost (shared with `profile`'s tests).
+    pub struct Fake;
     impl BatchModel for Fake {
         type Item = usize;
         type Output = ();

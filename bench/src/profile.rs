@@ -320,17 +320,7 @@ pub fn print(p: &OpProfile) {
 mod tests {
     use super::*;
 
-    struct Fake;
-    impl BatchModel for Fake {
-        type Item = usize;
-        type Output = ();
-        fn cost(item: &usize) -> usize {
-            *item
-        }
-        fn run(&mut self, items: &[usize], _: usize) -> wysiwyd_core::error::Result<Vec<()>> {
-            Ok(vec![(); items.len()])
-        }
-    }
+    use crate::models::tests::Fake;
 
     #[test]
     fn batches_follow_the_batcher_at_one_frame_in_flight() {
