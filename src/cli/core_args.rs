@@ -93,7 +93,7 @@ pub struct CoreArgs {
     pub mdcnet_threads: usize,
 
     /// Intensity written on virtual points.
-    #[arg(long, env = "WYSIWYD_VIRTUAL_INTENSITY", default_value_t = 0.0)]
+    #[arg(long, env = "WYSIWYD_VIRTUAL_INTENSITY", default_value_t = CoreConfig::default().virtual_intensity)]
     pub virtual_intensity: f32,
 
     /// Instances with fewer IFST-kept points fall back to the `nearest` method.

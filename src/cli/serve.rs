@@ -9,6 +9,7 @@ use super::core_args::CoreArgs;
 use clap::Args;
 use std::net::SocketAddr;
 use std::time::Duration;
+use wysiwyd_core::config::CoreConfig;
 use wysiwyd_core::Core;
 use wysiwyd_server::ServeConfig;
 
@@ -27,7 +28,7 @@ pub struct ServeArgs {
     pub metrics_addr: Option<SocketAddr>,
 
     /// Seconds in-flight frames may take to finish after SIGTERM or ctrl-c.
-    #[arg(long, env = "WYSIWYD_DRAIN_TIMEOUT_S", default_value_t = 10.0)]
+    #[arg(long, env = "WYSIWYD_DRAIN_TIMEOUT_S", default_value_t = CoreConfig::default().drain_timeout.as_secs_f64())]
     pub drain_timeout_s: f64,
 
     #[command(flatten)]
