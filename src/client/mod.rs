@@ -19,21 +19,40 @@ pub use percentile::percentile;
 /// Largest gRPC message a client sends or accepts (merged clouds of big frames).
 pub const MAX_GRPC_MESSAGE: usize = wysiwyd_proto::MAX_MESSAGE_BYTES;
 
-/// Connects to the service's gRPC address, retrying every 250 ms for up to
-/// `timeout` (a service that is still loading its models refuses connections).
+/// Connects to the service's gRPC address and waits until it is ready,
+/// retrying every 250 ms for up to `timeout`: the service listens from the
+/// moment it starts and answers UNAVAILABLE while its models load, so a
+/// client that sends at once would be refused. Ready = grpc.health.v1 says
+/// SERVING (a server without the health service counts as ready once it
+/// accepts the connection).
 pub async fn connect_grpc(
     url: &str,
     timeout: Duration,
 ) -> anyhow::Result<proto::densifier_client::DensifierClient<tonic::transport::Channel>> {
+    use tonic_health::pb::{health_check_response::ServingStatus, health_client::HealthClient, HealthCheckRequest};
     let until = Instant::now() + timeout;
     loop {
-        match proto::densifier_client::DensifierClient::connect(url.to_string()).await {
-            Ok(c) => {
-                return Ok(c.max_decoding_message_size(MAX_GRPC_MESSAGE).max_encoding_message_size(MAX_GRPC_MESSAGE))
+        let why = match tonic::transport::Endpoint::from_shared(url.to_string())?.connect().await {
+            Ok(channel) => {
+                let health = HealthClient::new(channel.clone()).check(HealthCheckRequest::default()).await;
+                let ready = match health {
+                    Ok(r) => r.into_inner().status == ServingStatus::Serving as i32,
+                    Err(s) => s.code() == tonic::Code::Unimplemented,
+                };
+                if ready {
+                    let c = proto::densifier_client::DensifierClient::new(channel);
+                    return Ok(c
+                        .max_decoding_message_size(MAX_GRPC_MESSAGE)
+                        .max_encoding_message_size(MAX_GRPC_MESSAGE));
+                }
+                "reachable but not ready (models loading or draining)".to_string()
             }
-            Err(e) if Instant::now() >= until => anyhow::bail!("cannot reach {url}: {e}"),
-            Err(_) => tokio::time::sleep(Duration::from_millis(250)).await,
+            Err(e) => e.to_string(),
+        };
+        if Instant::now() >= until {
+            anyhow::bail!("{url} not ready within {:.0} s: {why}", timeout.as_secs_f64());
         }
+        tokio::time::sleep(Duration::from_millis(250)).await;
     }
 }
 
