@@ -11,7 +11,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 use wysiwyd::client::percentile;
 use wysiwyd_core::config::CoreConfig;
-use wysiwyd_core::infer::{BatchModel, ContractModel, Done, IfstModel, MdcnetModel};
+use wysiwyd_core::infer::{bucket_index, BatchModel, ContractModel, Done, IfstModel, MdcnetModel};
 use wysiwyd_core::Core;
 
 /// Medians over every (pass, frame) of the model-only mode, ms per frame.
@@ -108,7 +108,7 @@ pub fn bucket_group<M: BatchModel>(items: &[M::Item], buckets: &[usize]) -> Opti
 where
     M::Item: Clone,
 {
-    let bucket_of = |it: &M::Item| buckets.iter().copied().find(|&b| b >= M::cost(it));
+    let bucket_of = |it: &M::Item| bucket_index(buckets, M::cost(it)).and_then(|i| buckets.get(i).copied());
     let best =
         buckets.iter().copied().max_by_key(|&b| (items.iter().filter(|it| bucket_of(it) == Some(b)).count(), b))?;
     let group: Vec<M::Item> = items.iter().filter(|it| bucket_of(it) == Some(best)).cloned().collect();

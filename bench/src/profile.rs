@@ -17,7 +17,9 @@ use std::collections::BTreeMap;
 use std::path::Path;
 use std::time::Instant;
 use wysiwyd_core::config::{BatchConfig, CoreConfig};
-use wysiwyd_core::infer::{BatchModel, ContractModel, IfstModel, MdcnetModel, ModelSession, SessionSettings};
+use wysiwyd_core::infer::{
+    batch_cap, bucket_index, BatchModel, ContractModel, IfstModel, MdcnetModel, ModelSession, SessionSettings,
+};
 
 /// One op type's share of a model's kernel time.
 #[derive(Clone, Debug, Serialize)]
@@ -78,12 +80,10 @@ where
     M::Item: Clone,
 {
     let mut out = Vec::new();
-    for &bucket in buckets {
-        let lower = buckets.iter().copied().filter(|&b| b < bucket).max().unwrap_or(0);
+    for (index, &bucket) in buckets.iter().enumerate() {
         let group: Vec<M::Item> =
-            items.iter().filter(|it| M::cost(it) > lower && M::cost(it) <= bucket).cloned().collect();
-        let cap = (max_cost / bucket).max(1);
-        out.extend(group.chunks(cap).map(|c| (bucket, c.to_vec())));
+            items.iter().filter(|it| bucket_index(buckets, M::cost(it)) == Some(index)).cloned().collect();
+        out.extend(group.chunks(batch_cap(max_cost, bucket)).map(|c| (bucket, c.to_vec())));
     }
     out
 }
@@ -331,6 +331,9 @@ mod tests {
             got,
             vec![(10, vec![3, 9, 1, 2]), (10, vec![4]), (20, vec![15]), (40, vec![30]), (40, vec![35]), (40, vec![40])]
         );
+        // A zero-cost item goes to the first bucket, as the batcher pads it; one above the last is left out.
+        let b = frame_batches::<Fake>(&[0, 5, 41], &[10, 20, 40], 40);
+        assert_eq!(b, vec![(10, vec![0, 5])]);
     }
 
     #[test]

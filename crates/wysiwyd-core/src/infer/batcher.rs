@@ -92,6 +92,18 @@ pub struct Done<T> {
     pub batch_size: usize,
 }
 
+/// The padding rule: the index of the smallest bucket that holds `cost`
+/// (`None` above the largest). The bench groups items by the same rule.
+pub fn bucket_index(buckets: &[usize], cost: usize) -> Option<usize> {
+    buckets.iter().position(|&b| b >= cost)
+}
+
+/// Most items of `bucket` in one batch: more would push the padded cost
+/// past `max_batch_cost` (at least one, so an item is never stranded).
+pub fn batch_cap(max_batch_cost: usize, bucket: usize) -> usize {
+    (max_batch_cost / bucket.max(1)).max(1)
+}
+
 type Reply<T> = oneshot::Sender<Result<Done<T>>>;
 type Answer<T> = oneshot::Receiver<Result<Done<T>>>;
 type MakeWorker<M> = Arc<dyn Fn(usize) -> Result<M> + Send + Sync>;
@@ -229,7 +241,7 @@ impl<M: BatchModel> Batcher<M> {
     }
 
     fn bucket_index(&self, cost: usize) -> Result<usize> {
-        self.buckets.iter().position(|&b| b >= cost).ok_or_else(|| {
+        bucket_index(&self.buckets, cost).ok_or_else(|| {
             Error::invalid(
                 "",
                 format!(
@@ -460,7 +472,7 @@ impl<M: BatchModel> Scheduler<M> {
     }
 
     fn cap(&self, bucket: usize) -> usize {
-        (self.max_batch_cost / bucket.max(1)).max(1)
+        batch_cap(self.max_batch_cost, bucket)
     }
 
     fn answer(&self, p: Pending<M>, err: Error) {

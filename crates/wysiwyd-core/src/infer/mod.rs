@@ -18,7 +18,7 @@ pub mod session;
 pub mod start;
 pub mod warmup;
 
-pub use batcher::{BatchModel, Batcher, Done};
+pub use batcher::{batch_cap, bucket_index, BatchModel, Batcher, Done};
 pub use ifst::IfstModel;
 pub use mdcnet::{MdcnetModel, MdcnetOutput};
 pub use runtime::{environment, init_runtime};
