@@ -99,6 +99,10 @@ pub struct CoreArgs {
     /// Instances with fewer IFST-kept points fall back to the `nearest` method.
     #[arg(long, env = "WYSIWYD_MIN_KEPT_POINTS", default_value_t = CoreConfig::default().min_kept_points)]
     pub min_kept_points: usize,
+
+    /// Threads for the CPU stages (frustum, split, mesh, fill, unproject), off the async runtime; 0 = one per core.
+    #[arg(long, env = "WYSIWYD_CPU_THREADS", default_value_t = CoreConfig::default().cpu_threads)]
+    pub cpu_threads: usize,
 }
 
 /// `--overload-policy` (the CLI spelling of [`OverloadPolicy`]).
@@ -173,6 +177,7 @@ impl CoreArgs {
             min_kept_points: self.min_kept_points,
             drain_timeout: d.drain_timeout,
             overload_policy: self.overload_policy.into(),
+            cpu_threads: self.cpu_threads,
         }
     }
 }

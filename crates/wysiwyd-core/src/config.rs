@@ -113,6 +113,8 @@ pub struct CoreConfig {
     /// How long in-flight frames may take to finish after SIGTERM.
     pub drain_timeout: Duration,
     pub overload_policy: OverloadPolicy,
+    /// Threads of the CPU-stage pool (frustum, split, mesh, fill, unproject); 0 = one per core.
+    pub cpu_threads: usize,
 }
 
 impl Default for CoreConfig {
@@ -127,6 +129,7 @@ impl Default for CoreConfig {
             min_kept_points: 3,
             drain_timeout: Duration::from_secs(10),
             overload_policy: OverloadPolicy::default(),
+            cpu_threads: 0,
         }
     }
 }

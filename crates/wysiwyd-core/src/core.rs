@@ -13,6 +13,7 @@
 
 use crate::config::{BatchConfig, CoreConfig, Limits, OverloadPolicy};
 use crate::contract::{self, ModelKind};
+use crate::cpu_pool::CpuPool;
 use crate::error::{ErrorKind, Result};
 use crate::frame::{Deadline, Frame, FrameResult, Method, StageTimings};
 use crate::infer::admission::{self, Candidate, Decision, Forecast};
@@ -22,7 +23,7 @@ use crate::metrics;
 use crate::pipeline::budget;
 use crate::pipeline::work::FrameWork;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Mutex;
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 /// When the request arrived and how long decoding it took.
@@ -53,6 +54,8 @@ pub struct Core {
     ifst: Batcher<IfstModel>,
     mdcnet: Batcher<MdcnetModel>,
     models: Vec<LoadedModel>,
+    /// Where the CPU stages run (never on the caller's async threads).
+    cpu_pool: CpuPool,
     /// CPU-stage time per instance of the frames served (units = instances).
     cpu: Mutex<ServiceRate>,
     /// Actual over predicted duration of admitted frames: corrects the
@@ -89,8 +92,11 @@ impl Core {
             let (name, path) = (m.meta.kind.name(), m.meta.path.display());
             tracing::info!(model = name, path = %path, weights = %m.meta.weights, "model loaded and warmed");
         }
+        let cpu_pool = CpuPool::new(config.cpu_threads)?;
+        tracing::info!(threads = cpu_pool.threads(), "CPU stage pool started");
         Ok(Core {
             config,
+            cpu_pool,
             ready: AtomicBool::new(true),
             ifst: ifst.batcher,
             mdcnet: mdc.batcher,
@@ -177,37 +183,60 @@ impl Core {
     async fn run_stages(&self, frame: Frame, timing: RequestTiming, decision: Decision) -> Result<FrameResult> {
         let mut t = StageTimings { decode_us: timing.decode_us, ..StageTimings::default() };
         let deadline = Deadline(frame.options.deadline);
+        let (frame_id, method, return_kept) = (frame.frame_id.clone(), frame.options.method, frame.options.return_kept);
+        let before_kept = return_kept.then(|| budget::ResponseEstimate::of(&frame).bytes());
+        let frame = Arc::new(frame);
         let mut clock = Instant::now();
-        let mut work = FrameWork::gather(&frame);
+        let work = self.cpu_pool.run(move || FrameWork::gather(frame)).await?;
         t.frustum_us = lap(&mut clock);
-        if frame.options.return_kept {
-            let before_kept = budget::ResponseEstimate::of(&frame).bytes();
+        if let Some(before_kept) = before_kept {
             budget::check_kept(work.frustum_points(), before_kept, self.config.limits.max_response_bytes)?;
         }
         stage_done(deadline, "frustum")?;
 
-        match frame.options.method {
+        let work = match method {
             Method::Wysiwyd => {
-                if decision == Decision::Degrade {
-                    self.degrade(&mut work, deadline);
-                }
-                self.learned(&mut work, deadline, &mut t, &mut clock).await?;
+                let work = if decision == Decision::Degrade { self.degrade(work, deadline).await? } else { work };
+                self.learned(work, deadline, &mut t, &mut clock).await?
             }
             geometric => {
-                work.geometric(geometric, deadline).inspect_err(|_| metrics::record_refusal("DEADLINE_PASSED"))?;
+                let (work, done) = self.on_cpu(work, move |w| w.geometric(geometric, deadline)).await?;
+                done.inspect_err(|_| metrics::record_refusal("DEADLINE_PASSED"))?;
                 // The geometric methods' per-pixel completion is what they have
                 // in place of mesh + MDCNet; it is timed as `mesh`.
                 t.mesh_us = lap(&mut clock);
+                work
             }
-        }
+        };
         stage_done(deadline, "mesh")?;
 
-        work.fill(deadline).inspect_err(|_| metrics::record_refusal("DEADLINE_PASSED"))?;
-        let (instances, merged) = work.finish(self.config.virtual_intensity);
+        let intensity = self.config.virtual_intensity;
+        let (instances, merged) = self
+            .cpu_pool
+            .run(move || {
+                let mut work = work;
+                work.fill(deadline).inspect_err(|_| metrics::record_refusal("DEADLINE_PASSED"))?;
+                Ok::<_, crate::error::Error>(work.finish(intensity))
+            })
+            .await??;
         t.unproject_us = lap(&mut clock);
         t.close(timing.received);
         self.observe_cpu(&t, instances.len());
-        Ok(FrameResult { frame_id: frame.frame_id, instances, merged, timings: t })
+        Ok(FrameResult { frame_id, instances, merged, timings: t })
+    }
+
+    /// Runs one stage method on `work` in the CPU pool and hands both back.
+    async fn on_cpu<R: Send + 'static>(
+        &self,
+        mut work: FrameWork,
+        stage: impl FnOnce(&mut FrameWork) -> R + Send + 'static,
+    ) -> Result<(FrameWork, R)> {
+        self.cpu_pool
+            .run(move || {
+                let r = stage(&mut work);
+                (work, r)
+            })
+            .await
     }
 
     /// Predicted CPU-stage time of `instances` instances (zero before any frame).
@@ -254,7 +283,7 @@ impl Core {
     /// Serves by `nearest` the instances the time left cannot carry through
     /// both models, keeping the learned path for those with the most
     /// expected MAE gain per second of model time.
-    fn degrade(&self, work: &mut FrameWork<'_>, deadline: Deadline) {
+    async fn degrade(&self, work: FrameWork, deadline: Deadline) -> Result<FrameWork> {
         let sizes = work.sizes();
         let now = Instant::now();
         let backlog = self.ifst.predict(0).unwrap_or_default() + self.mdcnet.predict(0).unwrap_or_default();
@@ -282,48 +311,62 @@ impl Core {
              ({kept} of {} kept it, ranked by expected gain per model time)",
             sizes.len()
         );
-        let mut degraded = 0;
-        for (s, keep) in sizes.iter().zip(keep) {
-            if !keep {
-                work.degrade(s.instance, reason.clone());
-                degraded += 1;
-            }
-        }
-        metrics::record_degraded("DEADLINE", degraded);
+        let degraded: Vec<usize> = sizes.iter().zip(keep).filter(|(_, keep)| !keep).map(|(s, _)| s.instance).collect();
+        metrics::record_degraded("DEADLINE", degraded.len());
+        let (work, ()) = self
+            .on_cpu(work, move |w| {
+                for instance in degraded {
+                    w.degrade(instance, reason.clone());
+                }
+            })
+            .await?;
+        Ok(work)
     }
 
-    /// IFST, then mesh, then MDCNet, with the fallbacks the contract needs.
+    /// IFST, then mesh, then MDCNet, with the fallbacks the contract needs;
+    /// the CPU stages between the models run on the CPU pool.
     async fn learned(
         &self,
-        work: &mut FrameWork<'_>,
+        work: FrameWork,
         deadline: Deadline,
         t: &mut StageTimings,
         clock: &mut Instant,
-    ) -> Result<()> {
-        let items = work.ifst_inputs(deadline)?;
+    ) -> Result<FrameWork> {
+        let (work, items) = self.on_cpu(work, move |w| w.ifst_inputs(deadline)).await?;
+        let items = items?;
         t.split_us = lap(clock);
         stage_done(deadline, "split")?;
-        let deadline = deadline.0;
 
         let started = Instant::now();
-        let ifst_done = self.ifst.submit_group(items.iter().map(|(_, item)| item.clone()).collect(), deadline).await?;
+        let ifst_done =
+            self.ifst.submit_group(items.iter().map(|(_, item)| item.clone()).collect(), deadline.0).await?;
         (t.ifst_queue_us, t.ifst_compute_us) = stage_split(started.elapsed(), &ifst_done);
         *clock = Instant::now();
 
-        let logits: Vec<&[f32]> = ifst_done.iter().map(|d| d.output.as_slice()).collect();
-        let args = work.keep(&items, &logits, self.config.min_kept_points);
-        let meshes = work.meshes(&args, Deadline(deadline))?;
+        let min_kept = self.config.min_kept_points;
+        let (work, meshes) = self
+            .on_cpu(work, move |w| {
+                let logits: Vec<&[f32]> = ifst_done.iter().map(|d| d.output.as_slice()).collect();
+                let args = w.keep(&items, &logits, min_kept);
+                w.meshes(&args, deadline)
+            })
+            .await?;
+        let meshes = meshes?;
         t.mesh_us = lap(clock);
 
         let started = Instant::now();
         let mdc_done =
-            self.mdcnet.submit_group(meshes.iter().map(|(_, item)| item.clone()).collect(), deadline).await?;
+            self.mdcnet.submit_group(meshes.iter().map(|(_, item)| item.clone()).collect(), deadline.0).await?;
         (t.mdcnet_queue_us, t.mdcnet_compute_us) = stage_split(started.elapsed(), &mdc_done);
         *clock = Instant::now();
 
-        let depth2: Vec<&[f32]> = mdc_done.iter().map(|d| d.output.depth2.as_slice()).collect();
-        work.depths(&meshes, &depth2);
-        Ok(())
+        let (work, ()) = self
+            .on_cpu(work, move |w| {
+                let depth2: Vec<&[f32]> = mdc_done.iter().map(|d| d.output.depth2.as_slice()).collect();
+                w.depths(&meshes, &depth2);
+            })
+            .await?;
+        Ok(work)
     }
 }
 

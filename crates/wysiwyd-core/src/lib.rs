@@ -6,12 +6,14 @@
 //! the ONNX boundary agree on) -> `geometry` -> `masks` -> `frame` ->
 //! `sources` (KITTI/COCO files into frames) and `pipeline` (one module per
 //! stage, the geometric baselines) and `infer` (ONNX sessions, batchers) ->
-//! `core` (the lifecycle: loads the models, runs a frame through the stages).
+//! `core` (the lifecycle: loads the models, runs a frame through the stages
+//! on `cpu_pool`, the CPU stages' own threads).
 #![forbid(unsafe_code)]
 
 pub mod config;
 pub mod contract;
 pub mod core;
+pub mod cpu_pool;
 pub mod error;
 pub mod frame;
 pub mod geometry;

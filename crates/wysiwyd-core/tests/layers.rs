@@ -17,7 +17,8 @@ const ALLOWED: &[(&str, &[&str])] = &[
     ("sources", &["error", "geometry", "masks", "frame"]),
     ("pipeline", &["error", "contract", "geometry", "masks", "frame"]),
     ("infer", &["error", "config", "contract", "metrics"]),
-    ("core", &["error", "config", "contract", "frame", "infer", "pipeline", "metrics"]),
+    ("cpu_pool", &["error"]),
+    ("core", &["error", "config", "contract", "cpu_pool", "frame", "infer", "pipeline", "metrics"]),
 ];
 
 fn rust_files(path: &Path, out: &mut Vec<PathBuf>) {

@@ -5,6 +5,7 @@
 use crate::frame::Point;
 use crate::geometry::{Calibration, MIN_DEPTH_M};
 use crate::masks::Mask;
+use rayon::prelude::*;
 
 /// The lidar points of one mask, in frame order.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -48,35 +49,84 @@ struct Rect {
     y1: f64,
 }
 
+/// Points per parallel job: big enough that a job's setup (an empty
+/// frustum per mask) is noise, small enough to spread a 120 k-point frame.
+const CHUNK: usize = 16 * 1024;
+
 /// One frustum per mask, in mask order. Points behind the camera (or nearer
 /// than `MIN_DEPTH_M`), outside the image, or non-finite are skipped.
+/// Chunks of points are projected in parallel (current rayon pool) and
+/// joined in point order, so the result is the serial one.
 pub fn gather(points: &[Point], calib: &Calibration, image_w: u32, image_h: u32, masks: &[&Mask]) -> Vec<Frustum> {
-    let mut out = vec![Frustum::default(); masks.len()];
     if masks.is_empty() {
-        return out;
+        return Vec::new();
     }
-    let rects: Vec<Rect> = masks
-        .iter()
-        .map(|m| Rect {
-            x0: m.x0 as f64,
-            y0: m.y0 as f64,
-            x1: m.x0 as f64 + m.width as f64,
-            y1: m.y0 as f64 + m.height as f64,
-        })
+    let index = MaskIndex::new(masks, image_w);
+    let parts: Vec<Vec<Frustum>> = points
+        .par_chunks(CHUNK)
+        .enumerate()
+        .map(|(c, chunk)| gather_chunk(chunk, c * CHUNK, calib, image_w, image_h, &index))
         .collect();
-    // Masks whose crop meets each band of BAND image columns: a point tests
-    // only the few masks of its band, not all of them.
-    let n_bands = (image_w as usize).div_ceil(BAND);
-    let mut bands: Vec<Vec<u32>> = vec![Vec::new(); n_bands];
-    for (k, m) in masks.iter().enumerate() {
-        let first = m.x0 as usize / BAND;
-        let last = ((m.x0 as usize + m.width as usize).saturating_sub(1) / BAND).min(n_bands.saturating_sub(1));
-        for band in bands.iter_mut().take(last + 1).skip(first) {
-            if m.width > 0 && m.height > 0 {
-                band.push(k as u32);
-            }
+    let mut out = vec![Frustum::default(); masks.len()];
+    for (k, f) in out.iter_mut().enumerate() {
+        let n: usize = parts.iter().filter_map(|p| p.get(k)).map(Frustum::len).sum();
+        f.point_index.reserve_exact(n);
+        f.cam.reserve_exact(n);
+        f.pixel.reserve_exact(n);
+        for part in parts.iter().filter_map(|p| p.get(k)) {
+            f.point_index.extend_from_slice(&part.point_index);
+            f.cam.extend_from_slice(&part.cam);
+            f.pixel.extend_from_slice(&part.pixel);
         }
     }
+    out
+}
+
+/// The masks, their crop rectangles, and which masks meet each column band.
+struct MaskIndex<'m> {
+    masks: &'m [&'m Mask],
+    rects: Vec<Rect>,
+    /// Masks whose crop meets each band of BAND image columns: a point tests
+    /// only the few masks of its band, not all of them.
+    bands: Vec<Vec<u32>>,
+}
+
+impl<'m> MaskIndex<'m> {
+    fn new(masks: &'m [&'m Mask], image_w: u32) -> Self {
+        let rects = masks
+            .iter()
+            .map(|m| Rect {
+                x0: m.x0 as f64,
+                y0: m.y0 as f64,
+                x1: m.x0 as f64 + m.width as f64,
+                y1: m.y0 as f64 + m.height as f64,
+            })
+            .collect();
+        let n_bands = (image_w as usize).div_ceil(BAND);
+        let mut bands: Vec<Vec<u32>> = vec![Vec::new(); n_bands];
+        for (k, m) in masks.iter().enumerate() {
+            let first = m.x0 as usize / BAND;
+            let last = ((m.x0 as usize + m.width as usize).saturating_sub(1) / BAND).min(n_bands.saturating_sub(1));
+            for band in bands.iter_mut().take(last + 1).skip(first) {
+                if m.width > 0 && m.height > 0 {
+                    band.push(k as u32);
+                }
+            }
+        }
+        MaskIndex { masks, rects, bands }
+    }
+}
+
+/// The frustums of `points` (frame indices from `base`), one per mask.
+fn gather_chunk(
+    points: &[Point],
+    base: usize,
+    calib: &Calibration,
+    image_w: u32,
+    image_h: u32,
+    index: &MaskIndex<'_>,
+) -> Vec<Frustum> {
+    let mut out = vec![Frustum::default(); index.masks.len()];
     let (w, h) = (image_w as f64, image_h as f64);
     // The same maths as `Calibration::lidar_to_camera` and `camera_to_pixel`,
     // unrolled, with depth computed first: about half of a spinning lidar's
@@ -104,14 +154,16 @@ pub fn gather(points: &[Point], calib: &Calibration, image_w: u32, image_h: u32,
         if !(u >= 0.0 && u < w && v >= 0.0 && v < h) {
             continue;
         }
-        let Some(band) = bands.get(u as usize / BAND) else { continue };
+        let Some(band) = index.bands.get(u as usize / BAND) else { continue };
         let (x, y) = (u.floor() as i64, v.floor() as i64);
         let cam32 = [cam[0] as f32, cam[1] as f32, cam[2] as f32];
         for &k in band {
             let k = k as usize;
-            let (Some(mask), Some(r), Some(f)) = (masks.get(k), rects.get(k), out.get_mut(k)) else { continue };
+            let (Some(mask), Some(r), Some(f)) = (index.masks.get(k), index.rects.get(k), out.get_mut(k)) else {
+                continue;
+            };
             if u >= r.x0 && u < r.x1 && v >= r.y0 && v < r.y1 && mask.contains(x, y) {
-                f.push(i as u32, cam32, [u as f32, v as f32]);
+                f.push((base + i) as u32, cam32, [u as f32, v as f32]);
             }
         }
     }
@@ -132,6 +184,39 @@ mod tests {
 
     fn rect(x0: u32, y0: u32, w: u32, h: u32) -> Mask {
         Mask { x0, y0, width: w, height: h, bits: vec![true; (w * h) as usize] }
+    }
+
+    #[test]
+    fn parallel_chunks_give_the_serial_result() {
+        // Enough points for several chunks, spread over the image and
+        // behind the camera; masks overlap and straddle band edges.
+        let c = calib();
+        let n = CHUNK * 3 + 123;
+        let points: Vec<Point> = (0..n)
+            .map(|i| {
+                let f = i as f32;
+                [(f * 0.37) % 30.0 - 5.0, (f * 0.11) % 8.0 - 4.0, (f * 0.07) % 3.0 - 1.5, 0.0]
+            })
+            .collect();
+        let masks = [rect(10, 10, 40, 30), rect(30, 20, 50, 40), rect(0, 0, 100, 80)];
+        let refs: Vec<&Mask> = masks.iter().collect();
+        let got = gather(&points, &c, 100, 80, &refs);
+        for (k, mask) in masks.iter().enumerate() {
+            let mut want = Frustum::default();
+            for (i, p) in points.iter().enumerate() {
+                let cam = c.lidar_to_camera([p[0], p[1], p[2]]);
+                if cam[2] < MIN_DEPTH_M {
+                    continue;
+                }
+                let Some((u, v)) = c.camera_to_pixel(cam) else { continue };
+                if u >= 0.0 && u < 100.0 && v >= 0.0 && v < 80.0 && mask.contains(u.floor() as i64, v.floor() as i64) {
+                    want.push(i as u32, [cam[0] as f32, cam[1] as f32, cam[2] as f32], [u as f32, v as f32]);
+                }
+            }
+            assert!(want.len() > 100, "mask {k} should see points from several chunks");
+            assert_eq!(got[k].point_index, want.point_index, "mask {k}");
+            assert_eq!(got[k].pixel, want.pixel, "mask {k}");
+        }
     }
 
     #[test]

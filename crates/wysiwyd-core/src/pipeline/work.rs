@@ -2,6 +2,12 @@
 //! method per stage. The core (`Core::densify`) calls them in order, times them and
 //! runs the model batches in between; the bench calls the same methods to
 //! capture each stage's inputs. Nothing here waits or knows about batching.
+//!
+//! Instances are independent, so each stage runs them in parallel on the
+//! current rayon pool (the core's CPU pool; rayon's global one elsewhere).
+//! Results keep instance order, so the output does not depend on the
+//! number of threads. The frame is owned (shared), so the core can move a
+//! `FrameWork` onto its CPU pool and back between the model stages.
 
 use super::baselines::{ipbasic, nearest};
 use super::frustum::{self, Frustum};
@@ -13,6 +19,7 @@ use crate::contract::{IFST_BINS, IFST_MAX_POINTS, KDE_BANDWIDTH_M, MDC_MAX_VERTI
 use crate::error::Result;
 use crate::frame::{Deadline, Frame, InstanceResult, Method};
 use crate::masks::Mask;
+use rayon::prelude::*;
 use std::sync::Arc;
 
 /// What `mesh::build` is given for one instance besides its mask: the
@@ -79,14 +86,17 @@ impl InstanceWork {
 }
 
 /// A frame in flight: its instances' state between stages.
-pub struct FrameWork<'f> {
-    frame: &'f Frame,
+pub struct FrameWork {
+    frame: Arc<Frame>,
     instances: Vec<InstanceWork>,
 }
 
-impl<'f> FrameWork<'f> {
+/// One instance's state and mask, handed to a stage's per-instance job.
+type Slot<'a> = (usize, &'a mut InstanceWork, &'a Mask);
+
+impl FrameWork {
     /// Stage "frustum": every mask's lidar points.
-    pub fn gather(frame: &'f Frame) -> Self {
+    pub fn gather(frame: Arc<Frame>) -> Self {
         let masks: Vec<_> = frame.instances.iter().map(|i| &i.mask).collect();
         let frustums = frustum::gather(&frame.points, &frame.calib, frame.image_width, frame.image_height, &masks);
         let instances = frame
@@ -111,15 +121,43 @@ impl<'f> FrameWork<'f> {
         FrameWork { frame, instances }
     }
 
+    /// The frame being worked on.
+    pub fn frame(&self) -> &Frame {
+        &self.frame
+    }
+
+    /// Runs `f` on the instances named by `jobs` (instance index, payload),
+    /// in parallel; the results come back in `jobs` order. An index that is
+    /// out of range or named twice runs once at most.
+    fn par_jobs<T: Send, R: Send>(&mut self, jobs: Vec<(usize, T)>, f: impl Fn(Slot<'_>, T) -> R + Sync) -> Vec<R> {
+        let mut slots: Vec<Option<Slot<'_>>> = self
+            .instances
+            .iter_mut()
+            .zip(&self.frame.instances)
+            .enumerate()
+            .map(|(k, (w, inst))| Some((k, w, &inst.mask)))
+            .collect();
+        let tasks: Vec<(Slot<'_>, T)> =
+            jobs.into_iter().filter_map(|(k, t)| slots.get_mut(k)?.take().map(|slot| (slot, t))).collect();
+        tasks.into_par_iter().map(|(slot, t)| f(slot, t)).collect()
+    }
+
+    /// [`Self::par_jobs`] over every instance.
+    fn par_all<R: Send>(&mut self, f: impl Fn(Slot<'_>) -> R + Sync) -> Vec<R> {
+        let jobs = (0..self.instances.len()).map(|k| (k, ())).collect();
+        self.par_jobs(jobs, |slot, ()| f(slot))
+    }
+
     /// Every instance densified by a geometric method (`nearest`, `ipbasic`);
-    /// stops at the first instance that finds the deadline passed.
+    /// an instance that finds the deadline passed fails the frame.
     pub fn geometric(&mut self, method: Method, deadline: Deadline) -> Result<()> {
-        let masks = self.frame.instances.iter().map(|i| &i.mask);
-        for (k, (w, mask)) in self.instances.iter_mut().zip(masks).enumerate() {
+        self.par_all(|(k, w, mask)| {
             deadline.check(&format!("in the {} stage (instance {k})", method.name()))?;
             w.geometric(mask, method, None);
-        }
-        Ok(())
+            Ok(())
+        })
+        .into_iter()
+        .collect()
     }
 
     /// Frustum points of all instances (what `return_kept` can return at most).
@@ -161,32 +199,29 @@ impl<'f> FrameWork<'f> {
     /// marked as having none. Checks the deadline before each instance.
     pub fn ifst_inputs(&mut self, deadline: Deadline) -> Result<Vec<Indexed<IfstItem>>> {
         let (w_img, h_img) = (self.frame.image_width, self.frame.image_height);
-        let mut items = Vec::new();
-        let masks = self.frame.instances.iter().map(|i| &i.mask);
-        for (index, (w, mask)) in self.instances.iter_mut().zip(masks).enumerate() {
+        let items = self.par_all(|(index, w, mask)| {
             deadline.check(&format!("in the split stage (instance {index})"))?;
             if w.result.method != Method::Wysiwyd {
-                continue;
+                return Ok(None);
             }
             if w.frustum.is_empty() {
                 w.result.fallback_reason = Some("no lidar points in the mask's frustum".into());
-                continue;
+                return Ok(None);
             }
             let s = split::split(&w.frustum.depths(), KDE_BANDWIDTH_M, IFST_BINS);
             let item = ifst_input::build(&w.frustum, &s, mask, w_img, h_img);
             w.kde = s.kde;
-            items.push((index, Arc::new(item)));
-        }
-        Ok(items)
+            Ok(Some((index, Arc::new(item))))
+        });
+        flatten(items)
     }
 
     /// IFST's logits back onto each frustum (aligned with `items`). An
     /// instance with fewer than `min_kept` kept points falls back to
     /// `nearest`; the others' kept points are returned for the mesh stage.
     pub fn keep(&mut self, items: &[Indexed<IfstItem>], logits: &[&[f32]], min_kept: usize) -> Vec<MeshArgs> {
-        let mut args = Vec::new();
-        for ((index, item), logits) in items.iter().zip(logits) {
-            let Some((w, mask)) = self.instance(*index) else { continue };
+        let jobs = items.iter().zip(logits).map(|((index, item), logits)| (*index, (item, *logits))).collect();
+        let args = self.par_jobs(jobs, |(index, w, mask), (item, logits)| {
             w.keep = ifst_input::keep_mask(item, &w.frustum, logits);
             let kept: Vec<usize> = w.keep.iter().enumerate().filter(|(_, k)| **k).map(|(i, _)| i).collect();
             w.result.kept_count = kept.len();
@@ -194,41 +229,40 @@ impl<'f> FrameWork<'f> {
                 let reason =
                     format!("IFST kept {} of {} frustum points (fewer than {min_kept})", kept.len(), w.frustum.len());
                 w.geometric(mask, Method::Nearest, Some(reason));
-                continue;
+                return None;
             }
-            args.push(MeshArgs {
-                instance: *index,
+            Some(MeshArgs {
+                instance: index,
                 kept_pixel: kept.iter().filter_map(|&i| w.frustum.pixel.get(i).copied()).collect(),
                 kept_depth: kept.iter().filter_map(|&i| w.frustum.cam.get(i).map(|c| c[2])).collect(),
                 kept_kde: kept.iter().filter_map(|&i| w.kde.get(i).copied()).collect(),
-            });
-        }
-        args
+            })
+        });
+        args.into_iter().flatten().collect()
     }
 
     /// Stage "mesh": MDCNet's input per instance; a mask too thin for the
     /// coarse lattices (e.g. a two-pixel diagonal) falls back to `nearest`.
     pub fn meshes(&mut self, args: &[MeshArgs], deadline: Deadline) -> Result<Vec<Indexed<MeshItem>>> {
-        let mut items = Vec::new();
-        for a in args {
-            deadline.check(&format!("in the mesh stage (instance {})", a.instance))?;
-            let Some((w, mask)) = self.instance(a.instance) else { continue };
+        let jobs = args.iter().map(|a| (a.instance, a)).collect();
+        let items = self.par_jobs(jobs, |(index, w, mask), a| {
+            deadline.check(&format!("in the mesh stage (instance {index})"))?;
             let built = mesh::build(mask, w.grid(mask), &a.kept_pixel, &a.kept_depth, &a.kept_kde);
-            match built {
-                Some(m) => items.push((a.instance, Arc::new(m))),
-                None => w.geometric(mask, Method::Nearest, Some("the mask is too small for the mesh".into())),
-            }
-        }
-        Ok(items)
+            Ok(match built {
+                Some(m) => Some((index, Arc::new(m))),
+                None => {
+                    w.geometric(mask, Method::Nearest, Some("the mask is too small for the mesh".into()));
+                    None
+                }
+            })
+        });
+        flatten(items)
     }
 
     /// MDCNet's vertex depths (aligned with `items`) as virtual pixels.
     pub fn depths(&mut self, items: &[Indexed<MeshItem>], depth2: &[&[f32]]) {
-        for ((index, item), d) in items.iter().zip(depth2) {
-            if let Some(w) = self.instances.get_mut(*index) {
-                w.pixels_depth = mesh::depths(item, d);
-            }
-        }
+        let jobs = items.iter().zip(depth2).map(|((index, item), d)| (*index, (item, *d))).collect();
+        self.par_jobs(jobs, |(_, w, _), (item, d)| w.pixels_depth = mesh::depths(item, d));
     }
 
     /// With `options.pixel_stride > 0`, every k-th mask pixel gets a depth
@@ -238,15 +272,16 @@ impl<'f> FrameWork<'f> {
         if stride == 0 {
             return Ok(());
         }
-        let masks = self.frame.instances.iter().map(|i| &i.mask);
-        for (k, (w, mask)) in self.instances.iter_mut().zip(masks).enumerate() {
+        self.par_all(|(k, w, mask)| {
             deadline.check(&format!("in the fill stage (instance {k})"))?;
             if !w.pixels_depth.is_empty() {
                 let lattice = w.grid(mask).stride;
                 w.pixels_depth = fill::fill(mask, lattice, &w.pixels_depth, stride);
             }
-        }
-        Ok(())
+            Ok(())
+        })
+        .into_iter()
+        .collect()
     }
 
     /// The `unproject` input of every instance: (u, v, z) of its virtual points.
@@ -257,33 +292,41 @@ impl<'f> FrameWork<'f> {
     /// Stage "unproject": virtual points into the lidar frame, the kept
     /// points and the merged cloud when asked for.
     pub fn finish(self, intensity: f32) -> (Vec<InstanceResult>, Option<Vec<[f32; 5]>>) {
-        let frame = self.frame;
+        let frame = &*self.frame;
         let options = &frame.options;
-        let mut merged_virtual = Vec::new();
-        let mut results = Vec::with_capacity(self.instances.len());
-        for mut w in self.instances {
-            w.result.virtual_points = unproject::unproject(&frame.calib, &w.pixels_depth, intensity);
-            if options.return_kept && !w.keep.is_empty() {
-                w.result.kept_points = w
-                    .frustum
-                    .point_index
-                    .iter()
-                    .zip(&w.keep)
-                    .filter(|(_, k)| **k)
-                    .filter_map(|(&i, _)| frame.points.get(i as usize).copied())
-                    .collect();
-            }
-            if options.return_merged {
-                merged_virtual.extend_from_slice(&w.result.virtual_points);
-            }
-            results.push(w.result);
-        }
-        let merged = options.return_merged.then(|| unproject::merge(&frame.points, &merged_virtual));
+        let results: Vec<InstanceResult> = self
+            .instances
+            .into_par_iter()
+            .map(|mut w| {
+                w.result.virtual_points = unproject::unproject(&frame.calib, &w.pixels_depth, intensity);
+                if options.return_kept && !w.keep.is_empty() {
+                    w.result.kept_points = w
+                        .frustum
+                        .point_index
+                        .iter()
+                        .zip(&w.keep)
+                        .filter(|(_, k)| **k)
+                        .filter_map(|(&i, _)| frame.points.get(i as usize).copied())
+                        .collect();
+                }
+                w.result
+            })
+            .collect();
+        let merged = options.return_merged.then(|| {
+            let virtual_points: Vec<_> = results.iter().flat_map(|r| r.virtual_points.iter().copied()).collect();
+            unproject::merge(&frame.points, &virtual_points)
+        });
         (results, merged)
     }
 
-    fn instance(&mut self, index: usize) -> Option<(&mut InstanceWork, &'f Mask)> {
+    fn instance(&mut self, index: usize) -> Option<(&mut InstanceWork, &Mask)> {
         let mask = &self.frame.instances.get(index)?.mask;
         self.instances.get_mut(index).map(|w| (w, mask))
     }
+}
+
+/// The per-instance results of a stage that checks the deadline: the first
+/// error (in instance order) fails the frame; instances without an item drop out.
+fn flatten<T>(results: Vec<Result<Option<T>>>) -> Result<Vec<T>> {
+    results.into_iter().filter_map(Result::transpose).collect()
 }
