@@ -10,6 +10,7 @@ pub use crate::contract::items::IfstItem;
 use crate::contract::{IFST_MAX_POINTS, IFST_NEIGHBOURS, IFST_THRESHOLD, IFST_XYZ_CLIP, IFST_XYZ_SCALE_M};
 use crate::masks::Mask;
 use crate::pipeline::grid::tight_box;
+use rayon::prelude::*;
 
 /// The IFST item of one frustum. `split` must be aligned with the frustum.
 pub fn build(frustum: &Frustum, split: &Split, mask: &Mask, image_w: u32, image_h: u32) -> IfstItem {
@@ -43,16 +44,20 @@ pub fn build(frustum: &Frustum, split: &Split, mask: &Mask, image_w: u32, image_
         .collect();
     let bin = sampled.iter().map(|&i| split.bin.get(i as usize).copied().unwrap_or(0) as i64).collect();
 
+    // Rows are independent queries of one tree: in parallel (current rayon
+    // pool), one scratch list per job, results in row order.
     let tree = KdTree::new(&cam);
-    let mut found = Vec::with_capacity(IFST_NEIGHBOURS);
     let nbr = cam
-        .iter()
+        .par_iter()
         .enumerate()
-        .map(|(row, c)| {
-            tree.nearest_k::<IFST_NEIGHBOURS>(c, &mut found);
-            self_first(&mut found, row as u32);
-            repeat_to::<IFST_NEIGHBOURS>(&found, row as i64)
-        })
+        .map_init(
+            || Vec::with_capacity(IFST_NEIGHBOURS),
+            |found, (row, c)| {
+                tree.nearest_k::<IFST_NEIGHBOURS>(c, found);
+                self_first(found, row as u32);
+                repeat_to::<IFST_NEIGHBOURS>(found, row as i64)
+            },
+        )
         .collect();
 
     let ratio = |a: f32, b: u32| if b > 0 { a / b as f32 } else { 0.0 };

@@ -25,6 +25,7 @@
 //! bandwidths (`exp(-18)`, under 2e-8 of a coincident point each) are
 //! skipped. Error against the direct sum is under 1e-5 relative (tested).
 
+use rayon::prelude::*;
 use std::f64::consts::PI;
 
 /// Blocks further than this many bandwidths from a point do not contribute.
@@ -95,44 +96,70 @@ fn depth_order(depths: &[f32]) -> Vec<usize> {
     order
 }
 
-/// `f(z_i) = 1/(n h) sum_j phi((z_i - z_j)/h)` for ascending `z`.
+/// Targets per parallel job of the KDE: a near car's frustum has thousands
+/// of points, a far one a few dozen (which then run in one job).
+const KDE_CHUNK: usize = 512;
+
+/// `f(z_i) = 1/(n h) sum_j phi((z_i - z_j)/h)` for ascending `z`. Chunks of
+/// targets run in parallel (current rayon pool); each target's sum is the
+/// same arithmetic in the same order as a serial pass, so the result does
+/// not depend on the chunking.
 fn kde_sorted(z: &[f64], h: f64) -> Vec<f64> {
     let n = z.len();
     let h = if h.is_finite() && h > 0.0 { h } else { 1e-6 };
     let blocks = make_blocks(z, h);
-    let norm = 1.0 / (n as f64 * h * (2.0 * PI).sqrt());
-    let inv_2h2 = 1.0 / (2.0 * h * h);
-    let (mut first, mut end) = (0usize, 0usize);
-    z.iter()
-        .map(|&zi| {
-            // Targets ascend, so the window of blocks only moves forward.
-            while blocks.get(first).is_some_and(|b| b.z_hi < zi - CUTOFF * h) {
-                first += 1;
-            }
-            end = end.max(first);
-            while blocks.get(end).is_some_and(|b| b.z_lo <= zi + CUTOFF * h) {
-                end += 1;
-            }
-            let mut s = 0.0;
-            for b in blocks.get(first..end).unwrap_or(&[]) {
-                s += match &b.moments {
-                    None => z
-                        .get(b.lo..b.hi)
-                        .unwrap_or(&[])
-                        .iter()
-                        .map(|&zj| (-(zi - zj) * (zi - zj) * inv_2h2).exp())
-                        .sum(),
-                    Some(m) => {
-                        let a = (zi - b.centre) / h;
-                        // Horner over sum_k m_k a^k.
-                        let poly = m.iter().rev().fold(0.0, |acc, &mk| acc * a + mk);
-                        (-0.5 * a * a).exp() * poly
-                    }
-                };
-            }
-            s * norm
-        })
-        .collect()
+    let kernel = Kernel { z, blocks: &blocks, h, norm: 1.0 / (n as f64 * h * (2.0 * PI).sqrt()) };
+    let parts: Vec<Vec<f64>> = z.par_chunks(KDE_CHUNK).map(|targets| kernel.at(targets)).collect();
+    parts.concat()
+}
+
+/// The blocked sum over every source, for ascending targets.
+struct Kernel<'a> {
+    z: &'a [f64],
+    blocks: &'a [Block],
+    h: f64,
+    norm: f64,
+}
+
+impl Kernel<'_> {
+    fn at(&self, targets: &[f64]) -> Vec<f64> {
+        let (z, blocks, h) = (self.z, self.blocks, self.h);
+        let inv_2h2 = 1.0 / (2.0 * h * h);
+        // Targets ascend, so the window of blocks only moves forward; it
+        // starts where a serial pass over the earlier targets would have it.
+        let mut first = targets.first().map_or(0, |&z0| blocks.partition_point(|b| b.z_hi < z0 - CUTOFF * h));
+        let mut end = first;
+        targets
+            .iter()
+            .map(|&zi| {
+                while blocks.get(first).is_some_and(|b| b.z_hi < zi - CUTOFF * h) {
+                    first += 1;
+                }
+                end = end.max(first);
+                while blocks.get(end).is_some_and(|b| b.z_lo <= zi + CUTOFF * h) {
+                    end += 1;
+                }
+                let mut s = 0.0;
+                for b in blocks.get(first..end).unwrap_or(&[]) {
+                    s += match &b.moments {
+                        None => z
+                            .get(b.lo..b.hi)
+                            .unwrap_or(&[])
+                            .iter()
+                            .map(|&zj| (-(zi - zj) * (zi - zj) * inv_2h2).exp())
+                            .sum(),
+                        Some(m) => {
+                            let a = (zi - b.centre) / h;
+                            // Horner over sum_k m_k a^k.
+                            let poly = m.iter().rev().fold(0.0, |acc, &mk| acc * a + mk);
+                            (-0.5 * a * a).exp() * poly
+                        }
+                    };
+                }
+                s * self.norm
+            })
+            .collect()
+    }
 }
 
 struct Block {
@@ -193,6 +220,19 @@ mod tests {
                 s * INV_SQRT_2PI / (n * h)
             })
             .collect()
+    }
+
+    #[test]
+    fn chunked_kde_is_the_serial_kde_bit_for_bit() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let mut z: Vec<f64> = (0..KDE_CHUNK * 5 + 17).map(|_| 5.0 + rng.random::<f64>() * 4.0).collect();
+        z.extend((0..300).map(|i| 30.0 + i as f64 * 0.5));
+        z.sort_by(f64::total_cmp);
+        let h = H as f64;
+        let blocks = make_blocks(&z, h);
+        let kernel = Kernel { z: &z, blocks: &blocks, h, norm: 1.0 / (z.len() as f64 * h * (2.0 * PI).sqrt()) };
+        let serial = kernel.at(&z);
+        assert_eq!(kde_sorted(&z, h), serial);
     }
 
     #[test]
