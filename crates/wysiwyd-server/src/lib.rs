@@ -12,6 +12,7 @@
 pub mod decode;
 pub mod encode;
 pub mod exporter;
+pub mod fuzzing;
 pub mod grpc;
 pub mod http;
 pub mod info;
