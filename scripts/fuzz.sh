@@ -52,7 +52,7 @@ nice -n 10 cargo +nightly fuzz build -s "$sanitizer" -a --target-dir "$target_di
 summary="$work/summary.md"
 mkdir -p "$work"
 {
-    echo "| target | executions | exec/s | wall s | peak RSS MB | crashes | timeouts | out of memory |"
+    echo "| target | executions | exec/s | fuzzing s | peak RSS MB | crashes | timeouts | out of memory |"
     echo "|---|---:|---:|---:|---:|---:|---:|---:|"
 } >"$summary"
 failed=0
@@ -61,6 +61,9 @@ for t in "${targets[@]}"; do
     log="$work/logs/$t.log"
     echo "== $t (${budget})"
     start=$(date +%s)
+    # `cargo fuzz run` rebuilds first when the sources moved: build now, so
+    # that the time below is fuzzing time alone.
+    nice -n 10 cargo +nightly fuzz build -s "$sanitizer" -a --target-dir "$target_dir" "$t" >/dev/null 2>&1
     # libFuzzer with -jobs writes the run's output to fuzz-<job>.log in the
     # working folder: run there and keep it as the target's log.
     (
@@ -72,7 +75,7 @@ for t in "${targets[@]}"; do
             -artifact_prefix="$work/artifacts/$t/" "${limit[@]}" >/dev/null 2>&1 || true
         mv -f fuzz-0.log "$log" 2>/dev/null || true
     )
-    wall=$(($(date +%s) - start))
+    wall=$(grep -o 'Done [0-9]* runs in [0-9]* second' "$log" 2>/dev/null | grep -o 'in [0-9]*' | grep -o '[0-9]*' || echo "?")
     stat() { grep -o "stat::$1: *[0-9]*" "$log" 2>/dev/null | tail -n 1 | grep -o '[0-9]*$' || echo "?"; }
     count() { find "$work/artifacts/$t" -name "$1-*" -newermt "@$start" | wc -l; }
     crashes=$(count crash)

@@ -21,11 +21,14 @@ fn rotation(yaw: f64, pitch: f64, roll: f64) -> [[f64; 3]; 3] {
 /// A pinhole camera (focal lengths, principal point) looking down lidar +x
 /// after a random small rotation and offset, as a car's camera would.
 fn generic() -> impl Strategy<Value = Calibration> {
-    (50.0f64..2000.0, 50.0f64..2000.0, 0.0f64..2000.0, 0.0f64..1000.0, [-0.3f64..0.3, -0.3f64..0.3, -0.3f64..0.3], [
-        -2.0f64..2.0,
-        -2.0f64..2.0,
-        -2.0f64..2.0,
-    ])
+    (
+        50.0f64..2000.0,
+        50.0f64..2000.0,
+        0.0f64..2000.0,
+        0.0f64..1000.0,
+        [-0.3f64..0.3, -0.3f64..0.3, -0.3f64..0.3],
+        [-2.0f64..2.0, -2.0f64..2.0, -2.0f64..2.0],
+    )
         .prop_map(|(fx, fy, cx, cy, [yaw, pitch, roll], t)| {
             let k = [fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0];
             // Lidar axes (x forward, y left, z up) to camera axes (x right, y down, z forward), then the pose.
@@ -48,7 +51,8 @@ fn calibration() -> impl Strategy<Value = Calibration> {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(512))]
+    // No failure files in the source tree: a failing case is printed.
+    #![proptest_config(ProptestConfig { cases: 512, failure_persistence: None, ..ProptestConfig::default() })]
 
     #[test]
     fn pixel_to_lidar_undoes_camera_to_pixel(

@@ -14,7 +14,7 @@ const ALLOWED: &[(&str, &[&str])] = &[
     ("masks", &["error", "geometry"]),
     ("frame", &["error", "geometry", "masks"]),
     ("metrics", &["frame"]),
-    ("sources", &["error", "geometry", "masks", "frame"]),
+    ("sources", &["error", "config", "geometry", "masks", "frame"]),
     ("pipeline", &["error", "contract", "geometry", "masks", "frame"]),
     ("infer", &["error", "config", "contract", "metrics"]),
     ("core", &["error", "config", "contract", "frame", "infer", "pipeline", "metrics"]),

@@ -4,19 +4,21 @@
 //!
 //! The two rules differ on purpose (see `masks::polygon`): we take a pixel
 //! when its centre is inside the outline (even-odd), pycocotools' `frPoly`
-//! snaps the vertices to a 1/5-pixel grid and rounds each edge's row
-//! crossings to whole pixels. So a pixel may differ only where the outline
-//! passes close to its centre: every pixel that differs has its centre
-//! within [`TOLERANCE_PX`] of an edge, and every other pixel agrees.
+//! rounds the vertices to a 1/5-pixel grid, traces the edges on that grid
+//! and samples each column on it. So a pixel may differ only where the
+//! outline passes close to its centre: every pixel that differs has its
+//! centre within [`TOLERANCE_PX`] of the outline, and every other pixel
+//! agrees exactly.
 
 use serde::Deserialize;
 use wysiwyd_core::masks::{decode_compressed, rasterize_polygons, Mask};
 
-/// How far from the outline a pixel centre may be and still differ.
-/// pycocotools moves each vertex by up to 0.1 px (the 1/5 grid) and each
-/// crossing by up to half a pixel when it rounds it, so a centre up to
-/// 0.5 + 0.1 px from the outline may land on either side.
-const TOLERANCE_PX: f64 = 0.6;
+/// How far from the outline a pixel centre may be and still differ:
+/// pycocotools moves a vertex by up to 0.1 px in x and in y (0.14 px) when
+/// it rounds it to the 1/5 grid, and its traced edge and column samples sit
+/// on that grid too (up to 0.1 px more). Over the 300 vectors the farthest
+/// differing centre is 0.16 px from the outline.
+const TOLERANCE_PX: f64 = 0.25;
 
 #[derive(Deserialize)]
 struct Vectors {

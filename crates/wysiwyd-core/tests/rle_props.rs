@@ -29,7 +29,8 @@ fn ok(r: wysiwyd_core::error::Result<Mask>) -> Mask {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(256))]
+    // No failure files in the source tree: a failing case is printed.
+    #![proptest_config(ProptestConfig { cases: 256, failure_persistence: None, ..ProptestConfig::default() })]
 
     #[test]
     fn masks_round_trip_through_both_forms((w, h, bits) in image()) {

@@ -48,6 +48,10 @@ fn committed_seeds_are_the_generated_ones() {
             std::fs::write(&path, &seed.bytes).unwrap();
         }
         let committed = std::fs::read(&path).unwrap_or_default();
-        assert!(committed == seed.bytes, "{} differs from its generator: run with WYSIWYD_WRITE_FUZZ_SEEDS=1", path.display());
+        assert!(
+            committed == seed.bytes,
+            "{} differs from its generator: run with WYSIWYD_WRITE_FUZZ_SEEDS=1",
+            path.display()
+        );
     }
 }

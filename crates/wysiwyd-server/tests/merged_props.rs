@@ -20,7 +20,8 @@ fn points(max: usize) -> impl Strategy<Value = Vec<Point>> {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(128))]
+    // No failure files in the source tree: a failing case is printed.
+    #![proptest_config(ProptestConfig { cases: 128, failure_persistence: None, ..ProptestConfig::default() })]
 
     #[test]
     fn merged_cloud_is_the_originals_then_the_virtual_points(

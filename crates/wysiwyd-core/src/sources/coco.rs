@@ -14,9 +14,10 @@
 //!   dataset file's `categories`, see [`parse_categories`]). Instance ids
 //!   are the entries' `id` when present, else their position in the list.
 
+use crate::config::Limits;
 use crate::error::{Error, Result};
 use crate::frame::Instance;
-use crate::masks::{decode_rle, encode_compressed, rasterize_polygons, Mask, RleCounts};
+use crate::masks::{decode_rle_within, encode_compressed, rasterize_polygons_within, Mask, RleCounts};
 use anyhow::Context;
 use serde::{Deserialize, Serialize};
 use std::collections::{HashMap, HashSet};
@@ -94,14 +95,20 @@ pub enum CocoCounts {
 impl Segmentation {
     /// Decode against an image of `image_w` x `image_h`. Error fields are
     /// relative (`size`, `counts`, `[1]` for the second polygon, ...).
+    ///
+    /// A mask whose box is above the server's `limits.max_mask_box_pixels`
+    /// is refused before its crop is allocated: a file is input too, and a
+    /// huge image size with a few long runs (or one big polygon) would
+    /// otherwise allocate gigabytes.
     pub fn decode(&self, image_w: u32, image_h: u32) -> Result<Mask> {
+        let max_box = Limits::default().max_mask_box_pixels;
         match self {
             Segmentation::Rle(rle) => {
                 let counts = match &rle.counts {
                     CocoCounts::Compressed(s) => RleCounts::Compressed(s),
                     CocoCounts::Uncompressed(c) => RleCounts::Uncompressed(c),
                 };
-                decode_rle(&rle.size, counts, image_w, image_h).map_err(|mut e| {
+                decode_rle_within(&rle.size, counts, image_w, image_h, max_box).map_err(|mut e| {
                     // Both forms live in the one JSON field `counts`.
                     if e.field == "counts_compressed" {
                         e.field = "counts".into();
@@ -109,7 +116,7 @@ impl Segmentation {
                     e
                 })
             }
-            Segmentation::Polygons(p) => rasterize_polygons(p, image_w, image_h).map_err(|mut e| {
+            Segmentation::Polygons(p) => rasterize_polygons_within(p, image_w, image_h, max_box).map_err(|mut e| {
                 // `polygons[1].xy[3]` -> `[1][3]`: the JSON has no named levels.
                 e.field = e.field.replacen("polygons", "", 1).replacen(".xy", "", 1);
                 e
@@ -339,6 +346,21 @@ mod tests {
 
     fn parsed() -> CocoFile {
         serde_json::from_str(JSON).unwrap()
+    }
+
+    /// Fuzz findings (fuzz/regressions/coco_json/): a 65536 x 65536 image
+    /// whose mask is one run of 2^32 - 1 pixels (three counts), or one
+    /// triangle over it, made the loader allocate a 4 GiB crop and spend
+    /// seconds filling it; now refused by the mask box limit, unallocated.
+    #[test]
+    fn a_huge_mask_box_in_a_file_is_refused_before_allocation() {
+        for name in ["huge-image-rle.json", "huge-image-polygon.json"] {
+            let path = format!("{}/../../fuzz/regressions/coco_json/{name}", env!("CARGO_MANIFEST_DIR"));
+            let coco = parse_coco(&std::fs::read_to_string(path).unwrap()).unwrap();
+            let e = instances_for_image(&coco, "a").unwrap_err();
+            assert!(e.field.starts_with("annotations[0].segmentation"), "{name}: {e}");
+            assert!(e.message.contains("65536x65536") && e.message.contains("max_mask_box_pixels"), "{name}: {e}");
+        }
     }
 
     #[test]

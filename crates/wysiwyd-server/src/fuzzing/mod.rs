@@ -247,8 +247,7 @@ pub fn polygon(data: &[u8]) {
     let Ok(case) = PolygonCase::arbitrary_take_rest(Unstructured::new(data)) else { return };
     let limits = Limits::default();
     let (w, h) = case.image.get(&limits);
-    let polygons =
-        case.polygons.iter().map(|p| proto::Polygon { xy: p.iter().map(Coord::value).collect() }).collect();
+    let polygons = case.polygons.iter().map(|p| proto::Polygon { xy: p.iter().map(Coord::value).collect() }).collect();
     let mask = proto::Mask { kind: Some(proto::mask::Kind::Polygons(proto::Polygons { polygons })) };
     checked_mask(mask, w, h, &limits);
 }

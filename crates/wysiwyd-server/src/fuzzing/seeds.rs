@@ -13,8 +13,8 @@ use super::{BitmapCase, Coord, ImageSize, PolygonCase, RleCase, Runs};
 use crate::json::request_to_json;
 use crate::proto;
 use prost::Message as _;
-use wysiwyd_core::geometry::{KITTI_P2, KITTI_R0_RECT, KITTI_TR_VELO_TO_CAM};
 use wysiwyd_core::geometry::kitti::{self, KittiCalib, Label};
+use wysiwyd_core::geometry::{KITTI_P2, KITTI_R0_RECT, KITTI_TR_VELO_TO_CAM};
 use wysiwyd_core::masks::{self, Mask};
 
 /// One seed file: `fuzz/corpus/<target>/seed-<name>`.
@@ -46,7 +46,8 @@ pub fn seeds() -> Vec<Seed> {
 }
 
 /// Lidar points in front of the camera (x forward), a little spread.
-const POINTS: [[f32; 4]; 4] = [[8.0, 0.5, -0.7, 0.3], [8.2, 0.4, -0.6, 0.25], [12.5, -1.0, -0.9, 0.5], [30.0, 3.0, 0.2, 0.0]];
+const POINTS: [[f32; 4]; 4] =
+    [[8.0, 0.5, -0.7, 0.3], [8.2, 0.4, -0.6, 0.25], [12.5, -1.0, -0.9, 0.5], [30.0, 3.0, 0.2, 0.0]];
 
 /// A 64 x 48 image: an ellipse, the mask shape segmenters give.
 const IMAGE: (u32, u32) = (64, 48);
@@ -84,7 +85,11 @@ fn request(kitti: bool) -> proto::DensifyRequest {
             counts_compressed: masks::encode_compressed(&blob, w, h),
             counts: Vec::new(),
         }),
-        Kind::Rle(proto::CocoRle { size: vec![h, w], counts_compressed: String::new(), counts: vec![300, 4, 44, 4, 2720] }),
+        Kind::Rle(proto::CocoRle {
+            size: vec![h, w],
+            counts_compressed: String::new(),
+            counts: vec![300, 4, 44, 4, 2720],
+        }),
         Kind::Polygons(proto::Polygons {
             polygons: vec![proto::Polygon { xy: vec![40.0, 10.0, 52.5, 11.0, 50.0, 20.25, 41.0, 19.0] }],
         }),
@@ -135,7 +140,10 @@ pub(super) fn rle_cases() -> Vec<(&'static str, RleCase)> {
         // pycocotools: mask.encode of a 3 x 4 mask (see masks::rle's tests), on a 4 x 3 image.
         ("small", RleCase { image: ImageSize { width: 3, height: 2 }, size: None, runs: Runs::Text("11133M".into()) }),
         ("ellipse", RleCase { image: image(), size: None, runs: Runs::Text(masks::encode_compressed(&blob, w, h)) }),
-        ("encoded", RleCase { image: image(), size: None, runs: Runs::Encoded(short_runs(&ellipse(40.0, 10.0, 5.0, 9.0))) }),
+        (
+            "encoded",
+            RleCase { image: image(), size: None, runs: Runs::Encoded(short_runs(&ellipse(40.0, 10.0, 5.0, 9.0))) },
+        ),
         ("counts", RleCase { image: image(), size: None, runs: Runs::Covering(short_runs(&blob)) }),
         ("raw", RleCase { image: image(), size: Some(vec![h, w]), runs: Runs::Raw(vec![100, 20, 2952]) }),
     ]
@@ -147,13 +155,28 @@ pub(super) fn polygon_case() -> PolygonCase {
         image: image(),
         polygons: vec![
             vec![px(3, 0), px(4, 128), px(20, 64), px(5, 0), px(12, 200), px(30, 0)],
-            vec![Coord::Raw(40.0), Coord::Raw(2.5), Coord::Raw(60.25), Coord::Raw(3.0), Coord::Raw(50.0), Coord::Raw(40.0)],
+            vec![
+                Coord::Raw(40.0),
+                Coord::Raw(2.5),
+                Coord::Raw(60.25),
+                Coord::Raw(3.0),
+                Coord::Raw(50.0),
+                Coord::Raw(40.0),
+            ],
         ],
     }
 }
 
 pub(super) fn bitmap_case() -> BitmapCase {
-    BitmapCase { image: image(), x: 10, y: 12, width: 4, height: 3, fit: true, data: vec![0, 1, 1, 0, 1, 1, 1, 1, 0, 9, 1, 0] }
+    BitmapCase {
+        image: image(),
+        x: 10,
+        y: 12,
+        width: 4,
+        height: 3,
+        fit: true,
+        data: vec![0, 1, 1, 0, 1, 1, 1, 1, 0, 9, 1, 0],
+    }
 }
 
 /// Made-up numbers in a KITTI calib file's layout (not a real camera).
@@ -284,5 +307,28 @@ mod tests {
         }
         assert_eq!(decoded::<PolygonCase>(&encode_polygon(&polygon_case())), polygon_case());
         assert_eq!(decoded::<BitmapCase>(&encode_bitmap(&bitmap_case())), bitmap_case());
+    }
+
+    /// The seeds reach past validation, where the deeper code is.
+    #[test]
+    fn request_and_mask_seeds_are_accepted() {
+        use crate::decode::decode_request;
+        use wysiwyd_core::config::Limits;
+        for kitti in [false, true] {
+            let frame = decode_request(request(kitti), &Limits::default(), std::time::Instant::now()).unwrap();
+            assert_eq!(frame.instances.len(), 4);
+        }
+        let limits = Limits::default();
+        for (name, case) in rle_cases() {
+            let (w, h) = case.image.get(&limits);
+            let decoded = match &case.runs {
+                Runs::Text(s) => masks::decode_compressed(h, w, s),
+                Runs::Raw(c) => masks::decode_counts(h, w, c),
+                Runs::Covering(r) | Runs::Encoded(r) => {
+                    masks::decode_counts(h, w, &super::super::covering(r, u64::from(w * h)))
+                }
+            };
+            assert!(!decoded.unwrap().is_empty(), "{name}");
+        }
     }
 }
