@@ -34,14 +34,11 @@ fn generic() -> impl Strategy<Value = Calibration> {
             // Lidar axes (x forward, y left, z up) to camera axes (x right, y down, z forward), then the pose.
             let axes = [[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]];
             let r = rotation(yaw, pitch, roll);
-            let mut m = [0.0; 16];
-            for i in 0..3 {
-                for j in 0..3 {
-                    m[4 * i + j] = (0..3).map(|k| r[i][k] * axes[k][j]).sum();
-                }
-                m[4 * i + 3] = t[i];
-            }
-            m[15] = 1.0;
+            let row = |i: usize| -> [f64; 4] {
+                let x = |j: usize| r[i].iter().zip(&axes).map(|(a, axis)| a * axis[j]).sum();
+                [x(0), x(1), x(2), t[i]]
+            };
+            let m: Vec<f64> = [row(0), row(1), row(2), [0.0, 0.0, 0.0, 1.0]].concat();
             Calibration::generic(&k, &m).unwrap()
         })
 }

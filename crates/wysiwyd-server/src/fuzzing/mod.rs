@@ -179,7 +179,7 @@ fn canonical(runs: &[u32]) -> Vec<u32> {
             ones = !ones;
             continue;
         }
-        let value_of_last = out.len() % 2 == 0;
+        let value_of_last = out.len().is_multiple_of(2);
         if value_of_last == ones {
             if let Some(last) = out.last_mut() {
                 *last += u64::from(r);
