@@ -348,10 +348,11 @@ mod tests {
         serde_json::from_str(JSON).unwrap()
     }
 
-    /// Fuzz findings (fuzz/regressions/coco_json/): a 65536 x 65536 image
-    /// whose mask is one run of 2^32 - 1 pixels (three counts), or one
-    /// triangle over it, made the loader allocate a 4 GiB crop and spend
-    /// seconds filling it; now refused by the mask box limit, unallocated.
+    /// The `coco_json` fuzz target's findings (fuzz/regressions/coco_json/):
+    /// a 65536 x 65536 image whose mask is one run of 2^32 - 1 pixels (three
+    /// counts), or one triangle over it, made the loader allocate a 4 GiB
+    /// crop and spend seconds filling it; now refused by the mask box limit,
+    /// unallocated.
     #[test]
     fn a_huge_mask_box_in_a_file_is_refused_before_allocation() {
         for name in ["huge-image-rle.json", "huge-image-polygon.json"] {
