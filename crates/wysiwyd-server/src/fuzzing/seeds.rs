@@ -223,7 +223,7 @@ impl Layout {
     }
     /// Variant `i` of `n`: the `u32` whose `(x * n) >> 32` is `i`.
     fn variant(&mut self, i: u64, n: u64) -> &mut Self {
-        let x = ((i << 32) + n - 1) / n;
+        let x = (i << 32).div_ceil(n);
         self.bytes(&u32::try_from(x).unwrap_or(u32::MAX).to_le_bytes())
     }
     /// A sequence: each element after a `1`; a `0` ends it unless it is the
