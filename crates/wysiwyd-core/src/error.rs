@@ -22,6 +22,8 @@ pub enum ErrorKind {
     Unavailable,
     /// A bug or a model failure (500, INTERNAL).
     Internal,
+    /// The caller sent no bearer token or a wrong one (401, UNAUTHENTICATED).
+    Unauthenticated,
 }
 
 impl ErrorKind {
@@ -35,6 +37,7 @@ impl ErrorKind {
             ErrorKind::Unimplemented => "UNIMPLEMENTED",
             ErrorKind::Unavailable => "UNAVAILABLE",
             ErrorKind::Internal => "INTERNAL",
+            ErrorKind::Unauthenticated => "UNAUTHENTICATED",
         }
     }
 }
@@ -78,6 +81,9 @@ impl Error {
     }
     pub fn unavailable(message: impl Into<String>) -> Self {
         Self::new(ErrorKind::Unavailable, "", message)
+    }
+    pub fn unauthenticated(message: impl Into<String>) -> Self {
+        Self::new(ErrorKind::Unauthenticated, "", message)
     }
     pub fn unimplemented(field: impl Into<String>, message: impl Into<String>) -> Self {
         Self::new(ErrorKind::Unimplemented, field, message)

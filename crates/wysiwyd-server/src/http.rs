@@ -17,7 +17,12 @@
 //!
 //! Every response carries `x-request-id`: the caller's, or one generated
 //! for it (see [`super::request_context`]).
+//!
+//! With a token file (see [`super::auth`]) every route needs
+//! `authorization: Bearer <token>` (401 with `WWW-Authenticate: Bearer`
+//! otherwise), the health routes too unless the server exempts them.
 
+use super::auth::Auth;
 use super::process::{Shared, HTTP};
 use super::request_context::{RequestContext, REQUEST_ID};
 use super::{json, status};
@@ -47,23 +52,49 @@ struct HttpState {
 /// The router over the shared core. `body_limit` bounds `POST` bodies.
 /// `/metrics` is served here when `metrics_here` (false when it has a port
 /// of its own, see [`metrics_router`]); `metrics` is None when no Prometheus
-/// recorder could be installed.
-pub fn router(shared: Arc<Shared>, metrics: Option<PrometheusHandle>, metrics_here: bool, body_limit: usize) -> Router {
+/// recorder could be installed. `auth`: the tokens every route needs (see
+/// the module docs); None = no authentication.
+pub fn router(
+    shared: Arc<Shared>,
+    metrics: Option<PrometheusHandle>,
+    metrics_here: bool,
+    body_limit: usize,
+    auth: Option<&Auth>,
+) -> Router {
     let state = Arc::new(HttpState { shared, body_limit });
-    let app = Router::new()
+    let api = Router::new()
         .route("/v1/densify", post(densify))
         .route("/v1/info", get(info))
-        .route("/health/live", get(live))
-        .route("/health/ready", get(ready))
         .layer(DefaultBodyLimit::max(body_limit))
-        .with_state(state);
-    let app = if metrics_here { app.merge(metrics_router(metrics)) } else { app };
-    app.layer(axum::middleware::from_fn(with_request_id))
+        .with_state(state.clone());
+    let api = if metrics_here { api.merge(scrape_router(metrics)) } else { api };
+    let health = Router::new().route("/health/live", get(live)).route("/health/ready", get(ready)).with_state(state);
+    let health = guarded(health, auth.filter(|a| a.covers_health()));
+    guarded(api, auth).merge(health).layer(axum::middleware::from_fn(with_request_id))
 }
 
-/// `GET /metrics` alone (for `--metrics-addr`, or merged into [`router`]).
-pub fn metrics_router(handle: Option<PrometheusHandle>) -> Router {
+/// `GET /metrics` alone, for `--metrics-addr` (the same token rule as the API).
+pub fn metrics_router(handle: Option<PrometheusHandle>, auth: Option<&Auth>) -> Router {
+    guarded(scrape_router(handle), auth)
+}
+
+fn scrape_router(handle: Option<PrometheusHandle>) -> Router {
     Router::new().route("/metrics", get(scrape)).with_state(Arc::new(handle))
+}
+
+/// `routes` behind the bearer-token check, when there is one.
+fn guarded(routes: Router, auth: Option<&Auth>) -> Router {
+    match auth {
+        Some(auth) => routes.layer(axum::middleware::from_fn_with_state(auth.clone(), require_token)),
+        None => routes,
+    }
+}
+
+async fn require_token(State(auth): State<Auth>, req: Request, next: Next) -> Response {
+    match auth.check(req.headers().get(header::AUTHORIZATION).map(|v| v.as_bytes())) {
+        Ok(()) => next.run(req).await,
+        Err(e) => status::http_error(&e),
+    }
 }
 
 /// Takes or makes the request id (and the trace context), hands it to the

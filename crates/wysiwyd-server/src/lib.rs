@@ -9,6 +9,7 @@
 //! [`status`], so both transports reject the same input with the same words.
 #![forbid(unsafe_code)]
 
+pub mod auth;
 pub mod decode;
 pub mod encode;
 pub mod exporter;
@@ -22,6 +23,8 @@ pub mod proto_map;
 pub mod request_context;
 pub mod server;
 pub mod status;
+pub mod tls;
 
 pub use server::{bind, serve, start, ServeConfig, Servers};
+pub use tls::TlsPaths;
 pub use wysiwyd_proto as proto;

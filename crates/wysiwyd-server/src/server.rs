@@ -16,20 +16,30 @@
 //! 3. in-flight requests get the drain timeout to finish; whatever
 //!    is still running then is abandoned;
 //! 4. the core's batchers stop (`Core::shutdown`).
+//!
+//! TLS (optionally mutual) and bearer tokens are set in [`ServeConfig`] and
+//! apply to every port alike (see [`crate::tls`] and [`crate::auth`]); the
+//! drain is the same with them. The files are read and checked before
+//! anything is bound, so a bad certificate, key or token file stops the
+//! start with a message naming the file.
 
+use super::auth::{self, Auth};
 use super::grpc::DensifierService;
 use super::http;
 use super::process::{Readiness, Shared};
+use super::tls::{Tls, TlsPaths};
 use crate::proto;
 use crate::proto::densifier_server::DensifierServer;
 use anyhow::Context as _;
 use std::future::{Future, IntoFuture};
 use std::net::SocketAddr;
+use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
 use tokio::net::TcpListener;
 use tokio::task::JoinHandle;
 use tokio_util::sync::CancellationToken;
+use tonic::service::interceptor::InterceptedService;
 use tonic::transport::server::TcpIncoming;
 use tonic_health::server::HealthReporter;
 use tonic_health::ServingStatus;
@@ -59,6 +69,12 @@ pub struct ServeConfig {
     pub limits: Limits,
     /// How long in-flight frames may take to finish once draining starts.
     pub drain_timeout: Duration,
+    /// TLS on every port (mTLS with a client CA); None = plain TCP.
+    pub tls: Option<TlsPaths>,
+    /// Bearer tokens every call must send (see [`crate::auth`]); None = no authentication.
+    pub auth_token_file: Option<PathBuf>,
+    /// Health checks (gRPC health, `/health/*`) need no token.
+    pub auth_exempt_health: bool,
 }
 
 impl ServeConfig {
@@ -70,6 +86,9 @@ impl ServeConfig {
             metrics_addr: None,
             limits: config.limits.clone(),
             drain_timeout: config.drain_timeout,
+            tls: None,
+            auth_token_file: None,
+            auth_exempt_health: false,
         }
     }
 }
@@ -143,19 +162,49 @@ pub async fn start(core: Arc<Core>, grpc_addr: SocketAddr, http_addr: SocketAddr
 }
 
 /// The gRPC server builder: transport-level settings go here.
-fn grpc_builder(_cfg: &ServeConfig) -> tonic::transport::Server {
-    tonic::transport::Server::builder()
+fn grpc_builder(_cfg: &ServeConfig, tls: Option<&Tls>) -> anyhow::Result<tonic::transport::Server> {
+    let builder = tonic::transport::Server::builder();
+    match tls {
+        Some(tls) => builder.tls_config(tls.grpc_config()).context("setting up gRPC TLS"),
+        None => Ok(builder),
+    }
 }
 
-/// Serves `app` on `listener` until `stop`: the one place an HTTP server is
-/// built (the API port and the metrics port).
+/// Serves `app` on `listener` until `stop`, over TLS when given: the one
+/// place an HTTP server is built (the API port and the metrics port).
 fn spawn_http(
     _cfg: &ServeConfig,
+    tls: Option<&Tls>,
     listener: TcpListener,
     app: axum::Router,
     stop: &CancellationToken,
-) -> JoinHandle<std::io::Result<()>> {
-    tokio::spawn(axum::serve(listener, app).with_graceful_shutdown(stop.clone().cancelled_owned()).into_future())
+) -> std::io::Result<JoinHandle<std::io::Result<()>>> {
+    let shutdown = stop.clone().cancelled_owned();
+    Ok(match tls {
+        Some(tls) => {
+            let listener = tls.listen(listener, stop)?;
+            tokio::spawn(axum::serve(listener, app).with_graceful_shutdown(shutdown).into_future())
+        }
+        None => tokio::spawn(axum::serve(listener, app).with_graceful_shutdown(shutdown).into_future()),
+    })
+}
+
+/// What the start-up log says about TLS and authentication (never a token).
+fn security_summary(tls: Option<&Tls>, auth: Option<&Auth>) -> (&'static str, String) {
+    let tls = match tls {
+        None => "off",
+        Some(t) if t.is_mutual() => "on, client certificates required (mTLS)",
+        Some(_) => "on",
+    };
+    let auth = match auth {
+        None => "off".to_string(),
+        Some(a) => format!(
+            "bearer token ({} accepted){}",
+            a.token_count(),
+            if a.covers_health() { "" } else { ", health checks exempt" }
+        ),
+    };
+    (tls, auth)
 }
 
 async fn listen(addr: SocketAddr, what: &str) -> anyhow::Result<TcpListener> {
@@ -165,6 +214,8 @@ async fn listen(addr: SocketAddr, what: &str) -> anyhow::Result<TcpListener> {
 /// Binds every listener and serves with no core yet: live, not ready,
 /// frames UNAVAILABLE until [`Servers::attach`] (see the module docs).
 pub async fn bind(cfg: ServeConfig) -> anyhow::Result<Servers> {
+    let tls = cfg.tls.as_ref().map(Tls::load).transpose()?;
+    let auth = cfg.auth_token_file.as_deref().map(|p| Auth::load(p, cfg.auth_exempt_health)).transpose()?;
     let metrics = crate::exporter::install();
     let shared = Arc::new(Shared::new(cfg.limits.clone()));
     let stop = CancellationToken::new();
@@ -190,24 +241,29 @@ pub async fn bind(cfg: ServeConfig) -> anyhow::Result<Servers> {
     let densifier = DensifierServer::new(DensifierService::new(shared.clone(), stop.clone()))
         .max_decoding_message_size(request_limit)
         .max_encoding_message_size(proto::MAX_MESSAGE_BYTES);
-    let grpc_future = grpc_builder(&cfg)
-        .add_service(health_service)
-        .add_service(reflection)
-        .add_service(densifier)
+    let guard = |health: bool| auth::interceptor(auth.as_ref(), health);
+    let grpc_future = grpc_builder(&cfg, tls.as_ref())?
+        .add_service(InterceptedService::new(health_service, guard(true)))
+        .add_service(InterceptedService::new(reflection, guard(false)))
+        .add_service(InterceptedService::new(densifier, guard(false)))
         .serve_with_incoming_shutdown(
             TcpIncoming::from(grpc_listener).with_nodelay(Some(true)),
             stop.clone().cancelled_owned(),
         );
     let grpc_task = tokio::spawn(grpc_future);
 
-    let app = http::router(shared.clone(), metrics.clone(), metrics_listener.is_none(), request_limit);
-    let http_task = spawn_http(&cfg, http_listener, app, &stop);
+    let app = http::router(shared.clone(), metrics.clone(), metrics_listener.is_none(), request_limit, auth.as_ref());
+    let http_task = spawn_http(&cfg, tls.as_ref(), http_listener, app, &stop)?;
     let (metrics_addr, metrics_task) = match metrics_listener {
-        Some(l) => (Some(l.local_addr()?), Some(spawn_http(&cfg, l, http::metrics_router(metrics), &stop))),
+        Some(l) => {
+            let app = http::metrics_router(metrics, auth.as_ref());
+            (Some(l.local_addr()?), Some(spawn_http(&cfg, tls.as_ref(), l, app, &stop)?))
+        }
         None => (None, None),
     };
 
-    tracing::info!(%grpc, %http, metrics = ?metrics_addr, "listening");
+    let (tls_state, auth_state) = security_summary(tls.as_ref(), auth.as_ref());
+    tracing::info!(%grpc, %http, metrics = ?metrics_addr, tls = tls_state, auth = %auth_state, "listening");
     Ok(Servers {
         grpc,
         http,

@@ -18,6 +18,10 @@
 //! | Unimplemented      | UNIMPLEMENTED      | 501  |                     |
 //! | Unavailable        | UNAVAILABLE        | 503  | 1 s                 |
 //! | Internal           | INTERNAL           | 500  |                     |
+//! | Unauthenticated    | UNAUTHENTICATED    | 401  |                     |
+//!
+//! A 401 also carries `WWW-Authenticate: Bearer realm="wysiwyd"` (RFC 6750;
+//! with `error="invalid_token"` when a token was sent but is not known).
 //!
 //! Every error carries, on every transport:
 //! - `google.rpc.BadRequest` with one `FieldViolation {field, description}`
@@ -58,7 +62,7 @@ pub const DOMAIN: &str = "wysiwyd";
 
 /// Every `ErrorInfo.reason` the service sends, and when. Stable: clients may
 /// branch on them. An error without a specific reason sends its kind's code
-/// name (the first seven).
+/// name (the first eight).
 pub const REASONS: &[(&str, &str)] = &[
     ("INVALID_ARGUMENT", "the request breaks a rule; the field and the description say which"),
     ("RESOURCE_EXHAUSTED", "overload other than a full queue"),
@@ -67,6 +71,7 @@ pub const REASONS: &[(&str, &str)] = &[
     ("UNIMPLEMENTED", "a feature this build does not have"),
     ("UNAVAILABLE", "the service cannot serve now (models not loaded, no worker left)"),
     ("INTERNAL", "a bug or a model failure"),
+    ("UNAUTHENTICATED", "the call needs a bearer token (`--auth-token-file`)"),
     ("INVALID_MASK", "an instance's mask is malformed, outside the image, empty or too large"),
     ("MALFORMED_BODY", "the body is not a JSON / protobuf DensifyRequest (unknown field, wrong type, bad base64)"),
     ("UNSUPPORTED_MEDIA_TYPE", "HTTP content type other than JSON or protobuf (415)"),
@@ -77,7 +82,14 @@ pub const REASONS: &[(&str, &str)] = &[
     ("DEADLINE_UNREACHABLE", "the predicted completion is past the frame's deadline: refused before any compute"),
     ("WORK_OVER_BUDGET", "points x instances is over `--max-work`: refused at decode"),
     ("RESPONSE_OVER_BUDGET", "the answer would be larger than `--max-response-bytes`: refused before it is computed"),
+    (TOKEN_MISSING, "no `authorization: Bearer <token>` header, and the server requires one (401)"),
+    (TOKEN_INVALID, "the bearer token is not one of the server's `--auth-token-file` tokens (401)"),
 ];
+
+/// Reason of a call without a bearer token (the server needs one).
+pub const TOKEN_MISSING: &str = "TOKEN_MISSING";
+/// Reason of a call whose bearer token the server does not know.
+pub const TOKEN_INVALID: &str = "TOKEN_INVALID";
 
 /// Retry hint of a RESOURCE_EXHAUSTED without its own: about one batch's wait.
 pub const DEFAULT_RETRY_EXHAUSTED: Duration = Duration::from_millis(100);
@@ -93,6 +105,7 @@ pub fn grpc_code(kind: ErrorKind) -> tonic::Code {
         ErrorKind::Unimplemented => tonic::Code::Unimplemented,
         ErrorKind::Unavailable => tonic::Code::Unavailable,
         ErrorKind::Internal => tonic::Code::Internal,
+        ErrorKind::Unauthenticated => tonic::Code::Unauthenticated,
     }
 }
 
@@ -108,6 +121,7 @@ pub fn http_status(kind: ErrorKind) -> StatusCode {
         ErrorKind::Unimplemented => StatusCode::NOT_IMPLEMENTED,
         ErrorKind::Unavailable => StatusCode::SERVICE_UNAVAILABLE,
         ErrorKind::Internal => StatusCode::INTERNAL_SERVER_ERROR,
+        ErrorKind::Unauthenticated => StatusCode::UNAUTHORIZED,
     }
 }
 
@@ -211,7 +225,19 @@ pub fn http_error_with(status: StatusCode, err: &Error) -> Response {
         let secs = delay.as_nanos().div_ceil(1_000_000_000).max(1);
         headers.insert(header::RETRY_AFTER, HeaderValue::from(u64::try_from(secs).unwrap_or(u64::MAX)));
     }
+    if err.kind == ErrorKind::Unauthenticated {
+        headers.insert(header::WWW_AUTHENTICATE, HeaderValue::from_static(www_authenticate(err)));
+    }
     resp
+}
+
+/// The RFC 6750 challenge of a 401: which scheme, and whether the token sent was bad.
+fn www_authenticate(err: &Error) -> &'static str {
+    if err.reason == TOKEN_INVALID {
+        r#"Bearer realm="wysiwyd", error="invalid_token""#
+    } else {
+        r#"Bearer realm="wysiwyd""#
+    }
 }
 
 #[cfg(test)]
@@ -229,6 +255,7 @@ mod tests {
             (ErrorKind::Unimplemented, tonic::Code::Unimplemented, 501),
             (ErrorKind::Unavailable, tonic::Code::Unavailable, 503),
             (ErrorKind::Internal, tonic::Code::Internal, 500),
+            (ErrorKind::Unauthenticated, tonic::Code::Unauthenticated, 401),
         ];
         for (kind, code, http) in cases {
             assert_eq!(grpc_code(kind), code);
@@ -310,6 +337,17 @@ mod tests {
             ["type.googleapis.com/google.rpc.ErrorInfo", "type.googleapis.com/google.rpc.RetryInfo"],
             "no BadRequest without a field"
         );
+    }
+
+    #[test]
+    fn a_401_names_the_bearer_scheme() {
+        let missing = http_error(&Error::unauthenticated("no token").with_reason(TOKEN_MISSING));
+        assert_eq!(missing.status(), StatusCode::UNAUTHORIZED);
+        assert_eq!(missing.headers()[header::WWW_AUTHENTICATE], r#"Bearer realm="wysiwyd""#);
+        let wrong = http_error(&Error::unauthenticated("bad token").with_reason(TOKEN_INVALID));
+        assert_eq!(wrong.headers()[header::WWW_AUTHENTICATE], r#"Bearer realm="wysiwyd", error="invalid_token""#);
+        assert!(http_error(&Error::internal("x")).headers().get(header::WWW_AUTHENTICATE).is_none());
+        assert_eq!(to_status(&Error::unauthenticated("no token")).code(), tonic::Code::Unauthenticated);
     }
 
     #[test]
