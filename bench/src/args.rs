@@ -154,6 +154,10 @@ pub struct BenchArgs {
     #[arg(long, env = "WYSIWYD_BENCH_CONNECT_TIMEOUT_S", default_value_t = 60.0)]
     pub connect_timeout_s: f64,
 
+    /// TLS and the bearer token of an external target (gRPC transports only).
+    #[command(flatten)]
+    pub credentials: wysiwyd::client::CredentialArgs,
+
     #[command(flatten)]
     pub core: CoreArgs,
 }

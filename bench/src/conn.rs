@@ -10,11 +10,9 @@ use std::time::Duration;
 use tokio::sync::mpsc;
 use tokio::time::Instant;
 use tokio_stream::wrappers::ReceiverStream;
-use tonic::transport::Channel;
+use wysiwyd::client::{Credentials, GrpcClient};
 use wysiwyd_core::core::DEGRADED_PREFIX;
-use wysiwyd_proto::{
-    self as proto, densifier_client::DensifierClient, densify_stream_response::Outcome as StreamOutcome,
-};
+use wysiwyd_proto::{self as proto, densify_stream_response::Outcome as StreamOutcome};
 
 /// What one request came to.
 #[derive(Clone, Debug, PartialEq)]
@@ -75,13 +73,17 @@ pub fn code_name(code: tonic::Code) -> String {
 
 /// A gRPC channel to the endpoint, retrying until `timeout` (a service
 /// still loading its models refuses connections).
-pub async fn grpc_client(endpoint: &Endpoint, timeout: Duration) -> anyhow::Result<DensifierClient<Channel>> {
-    wysiwyd::client::connect_grpc(&endpoint.url(), timeout).await
+pub async fn grpc_client(
+    endpoint: &Endpoint,
+    timeout: Duration,
+    credentials: &Credentials,
+) -> anyhow::Result<GrpcClient> {
+    wysiwyd::client::connect_grpc(&endpoint.url(), timeout, credentials).await
 }
 
 /// A sender for one worker.
 pub enum Conn {
-    Unary(DensifierClient<Channel>),
+    Unary(GrpcClient),
     Stream(StreamConn),
     Http { client: reqwest::Client, url: String, json: bool },
 }
@@ -89,14 +91,14 @@ pub enum Conn {
 /// A bidirectional stream used one frame at a time (a closed-loop worker):
 /// opened on first use, reopened after the stream fails.
 pub struct StreamConn {
-    client: DensifierClient<Channel>,
+    client: GrpcClient,
     open: Option<(mpsc::Sender<proto::DensifyRequest>, tonic::Streaming<proto::DensifyStreamResponse>)>,
 }
 
 impl Conn {
     /// `grpc` is the shared channel for gRPC endpoints, `http` the shared
     /// HTTP client pool.
-    pub fn new(endpoint: &Endpoint, grpc: Option<&DensifierClient<Channel>>, http: &reqwest::Client) -> Conn {
+    pub fn new(endpoint: &Endpoint, grpc: Option<&GrpcClient>, http: &reqwest::Client) -> Conn {
         match (endpoint.transport, grpc) {
             (Transport::GrpcUnary, Some(c)) => Conn::Unary(c.clone()),
             (Transport::GrpcStream, Some(c)) => Conn::Stream(StreamConn { client: c.clone(), open: None }),

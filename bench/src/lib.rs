@@ -101,8 +101,10 @@ pub async fn run(args: BenchArgs) -> anyhow::Result<Report> {
         let method = wysiwyd::cli::output_args::parse_method(&args.method)?;
         let payloads = conn::Payloads::new(inputs::requests(&frames, method, &args));
         let timeout = Duration::from_secs_f64(args.connect_timeout_s.max(0.0));
+        let credentials = args.credentials.load()?;
         for endpoint in target::endpoints(&targets, &grpc_modes(&args), &args.body) {
-            levels.extend(run_endpoint(&args, &plan, endpoint, payloads.clone(), timeout).await?);
+            let connect = load::Connect { timeout, credentials: &credentials };
+            levels.extend(run_endpoint(&args, &plan, endpoint, payloads.clone(), connect).await?);
         }
     }
 
@@ -197,13 +199,13 @@ async fn run_endpoint(
     plan: &Plan,
     endpoint: Endpoint,
     payloads: Arc<conn::Payloads>,
-    timeout: Duration,
+    connect: load::Connect<'_>,
 ) -> anyhow::Result<Vec<Level>> {
     let name = endpoint.transport.name();
     let target = endpoint.target();
     println!("\n{name} -> {target}");
     println!("{}", report::TABLE_HEADER);
-    let driver = load::Driver::new(endpoint, payloads, timeout).await?;
+    let driver = load::Driver::new(endpoint, payloads, connect).await?;
     let mut out = Vec::new();
     if args.rate.is_empty() {
         let levels = if args.concurrency.is_empty() { vec![1] } else { args.concurrency.clone() };

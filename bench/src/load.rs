@@ -24,23 +24,31 @@ use std::time::Duration;
 use tokio::sync::{mpsc, Semaphore};
 use tokio::task::JoinSet;
 use tokio::time::Instant;
-use tonic::transport::Channel;
-use wysiwyd_proto::densifier_client::DensifierClient;
+use wysiwyd::client::{Credentials, GrpcClient};
 use wysiwyd_proto::DensifyRequest;
 
 /// What every level of one endpoint shares.
 pub struct Driver {
     pub endpoint: Endpoint,
     pub payloads: Arc<Payloads>,
-    pub grpc: Option<DensifierClient<Channel>>,
+    pub grpc: Option<GrpcClient>,
     pub http: reqwest::Client,
 }
 
+/// How a driver connects: the wait for the service, TLS and the token.
+#[derive(Clone, Copy)]
+pub struct Connect<'a> {
+    pub timeout: Duration,
+    pub credentials: &'a Credentials,
+}
+
 impl Driver {
-    /// Connects (gRPC: waits up to `timeout` for the service).
-    pub async fn new(endpoint: Endpoint, payloads: Arc<Payloads>, timeout: Duration) -> anyhow::Result<Driver> {
+    /// Connects (gRPC: waits up to `connect.timeout` for the service).
+    pub async fn new(endpoint: Endpoint, payloads: Arc<Payloads>, connect: Connect<'_>) -> anyhow::Result<Driver> {
         let grpc = match endpoint.transport {
-            Transport::GrpcUnary | Transport::GrpcStream => Some(conn::grpc_client(&endpoint, timeout).await?),
+            Transport::GrpcUnary | Transport::GrpcStream => {
+                Some(conn::grpc_client(&endpoint, connect.timeout, connect.credentials).await?)
+            }
             Transport::HttpJson | Transport::HttpProtobuf => None,
         };
         Ok(Driver { endpoint, payloads, grpc, http: conn::http_client()? })
@@ -166,7 +174,7 @@ struct Lane {
 }
 
 fn stream_lane(
-    mut client: DensifierClient<Channel>,
+    mut client: GrpcClient,
     tx: mpsc::UnboundedSender<Sample>,
     max_in_flight: usize,
     tasks: &mut JoinSet<()>,

@@ -12,11 +12,15 @@
 //! | 5 | `ERROR ...` | answered with another gRPC error |
 //!
 //! (2 is left alone: Docker reserves it, and clap exits 2 on a usage error.)
+//!
+//! A TLS + token server: `--tls-ca` (the default address then turns
+//! https://) and `--token-file`, unless it exempts health checks; a refused
+//! token is exit 5 (`ERROR ... Unauthenticated`).
 
+use crate::client::{error_chain, CredentialArgs};
 use clap::Args;
 use std::process::ExitCode;
 use std::time::Duration;
-use tonic::transport::Endpoint;
 use tonic_health::pb::health_check_response::ServingStatus;
 use tonic_health::pb::health_client::HealthClient;
 use tonic_health::pb::HealthCheckRequest;
@@ -42,6 +46,9 @@ pub struct HealthArgs {
     /// Give up (exit 4) after this many milliseconds, connecting included.
     #[arg(long, env = "WYSIWYD_HEALTH_TIMEOUT_MS", default_value_t = 2000)]
     pub timeout_ms: u64,
+
+    #[command(flatten)]
+    pub credentials: CredentialArgs,
 }
 
 /// The line to print and the exit code.
@@ -67,16 +74,21 @@ fn target_of(grpc: Option<&str>, listen: Option<String>) -> String {
 
 pub async fn check(args: &HealthArgs) -> Verdict {
     let timeout = Duration::from_millis(args.timeout_ms.max(1));
-    let url = target(args);
+    let credentials = match args.credentials.load() {
+        Ok(c) => c,
+        Err(e) => return Verdict { line: format!("ERROR {e:#}"), code: EXIT_ERROR },
+    };
+    let url = credentials.url(&target(args));
     let unreachable = |why: String| Verdict { line: format!("UNREACHABLE {url}: {why}"), code: EXIT_UNREACHABLE };
-    let endpoint = match Endpoint::from_shared(url.clone()) {
+    let endpoint = match credentials.endpoint(&url) {
         Ok(e) => e.connect_timeout(timeout).timeout(timeout),
-        Err(e) => return unreachable(format!("bad address: {e}")),
+        Err(e) => return unreachable(format!("{e:#}")),
     };
     let call = async {
         let channel = endpoint.connect().await.map_err(|e| unreachable(error_chain(&e)))?;
         let request = HealthCheckRequest { service: args.service.clone() };
-        HealthClient::new(channel).check(request).await.map_err(|s| status_verdict(args, &url, &s))
+        let mut client = HealthClient::with_interceptor(channel, credentials.interceptor());
+        client.check(request).await.map_err(|s| status_verdict(args, &url, &s))
     };
     match tokio::time::timeout(timeout, call).await {
         Err(_) => unreachable(format!("no answer within {} ms", timeout.as_millis())),
@@ -100,17 +112,6 @@ fn status_verdict(args: &HealthArgs, url: &str, s: &tonic::Status) -> Verdict {
         },
         code => Verdict { line: format!("ERROR {}: {}: {}", url, code.description(), s.message()), code: EXIT_ERROR },
     }
-}
-
-/// "transport error: tcp connect error: Connection refused" rather than just the outer words.
-fn error_chain(e: &dyn std::error::Error) -> String {
-    let mut parts = vec![e.to_string()];
-    let mut source = e.source();
-    while let Some(s) = source {
-        parts.push(s.to_string());
-        source = s.source();
-    }
-    parts.join(": ")
 }
 
 pub async fn run(args: HealthArgs) -> anyhow::Result<ExitCode> {

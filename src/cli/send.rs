@@ -1,7 +1,7 @@
 //! `wysiwyd send`: a small gRPC client that sends frames to a running
 //! service and prints what came back (the README's demo uses it).
 
-use crate::client::{connect_grpc, percentile, SourceArgs};
+use crate::client::{connect_grpc, percentile, CredentialArgs, SourceArgs};
 use clap::Args;
 use std::time::{Duration, Instant};
 use wysiwyd_core::frame::Method;
@@ -36,6 +36,10 @@ pub struct SendArgs {
     /// Wait up to this many seconds for the service to become reachable.
     #[arg(long, env = "WYSIWYD_CONNECT_TIMEOUT_S", default_value_t = 60.0)]
     pub connect_timeout_s: f64,
+
+    /// TLS and the bearer token of a server that needs them.
+    #[command(flatten)]
+    pub credentials: CredentialArgs,
 }
 
 pub async fn run(args: SendArgs) -> anyhow::Result<()> {
@@ -43,7 +47,9 @@ pub async fn run(args: SendArgs) -> anyhow::Result<()> {
     let source = args.source.load()?;
     let options = proto::Options { method: method_to_proto(method) as i32, ..proto::Options::default() };
     let request = source.to_request(options);
-    let mut client = connect_grpc(&args.grpc, Duration::from_secs_f64(args.connect_timeout_s.max(0.0))).await?;
+    let credentials = args.credentials.load()?;
+    let timeout = Duration::from_secs_f64(args.connect_timeout_s.max(0.0));
+    let mut client = connect_grpc(&args.grpc, timeout, &credentials).await?;
     println!(
         "sending frame {} ({} points, {} instances) to {} x{} ({})",
         source.id,

@@ -6,6 +6,7 @@ use anyhow::Context;
 use clap::Args;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
+use tonic::transport::Channel;
 use wysiwyd_core::error::Result;
 use wysiwyd_core::frame::{Frame, Instance, Options, Point};
 use wysiwyd_core::geometry::kitti::{points_to_bytes, KittiCalib, KittiFrame};
@@ -13,8 +14,15 @@ use wysiwyd_core::masks::encode_compressed;
 use wysiwyd_core::sources::{coco, from_boxes};
 use wysiwyd_proto as proto;
 
+mod credentials;
 mod percentile;
+pub use credentials::{BearerToken, CredentialArgs, Credentials};
 pub use percentile::percentile;
+
+/// The gRPC client of `send` and the bench: a channel (TLS or plain) that
+/// adds the bearer token, if any, to every call.
+pub type GrpcClient =
+    proto::densifier_client::DensifierClient<tonic::service::interceptor::InterceptedService<Channel, BearerToken>>;
 
 /// Largest gRPC message a client sends or accepts (merged clouds of big frames).
 pub const MAX_GRPC_MESSAGE: usize = wysiwyd_proto::MAX_MESSAGE_BYTES;
@@ -24,36 +32,52 @@ pub const MAX_GRPC_MESSAGE: usize = wysiwyd_proto::MAX_MESSAGE_BYTES;
 /// moment it starts and answers UNAVAILABLE while its models load, so a
 /// client that sends at once would be refused. Ready = grpc.health.v1 says
 /// SERVING (a server without the health service counts as ready once it
-/// accepts the connection).
-pub async fn connect_grpc(
-    url: &str,
-    timeout: Duration,
-) -> anyhow::Result<proto::densifier_client::DensifierClient<tonic::transport::Channel>> {
+/// accepts the connection). `credentials`: TLS and the bearer token (a
+/// refused token ends the wait at once: retrying will not help).
+pub async fn connect_grpc(url: &str, timeout: Duration, credentials: &Credentials) -> anyhow::Result<GrpcClient> {
     use tonic_health::pb::{health_check_response::ServingStatus, health_client::HealthClient, HealthCheckRequest};
     let until = Instant::now() + timeout;
+    let endpoint = credentials.endpoint(url)?;
     loop {
-        let why = match tonic::transport::Endpoint::from_shared(url.to_string())?.connect().await {
+        let why = match endpoint.connect().await {
             Ok(channel) => {
-                let health = HealthClient::new(channel.clone()).check(HealthCheckRequest::default()).await;
+                let health = HealthClient::with_interceptor(channel.clone(), credentials.interceptor())
+                    .check(HealthCheckRequest::default())
+                    .await;
                 let ready = match health {
                     Ok(r) => r.into_inner().status == ServingStatus::Serving as i32,
+                    Err(s) if s.code() == tonic::Code::Unauthenticated => {
+                        anyhow::bail!("{url} refused the call: {}", s.message())
+                    }
                     Err(s) => s.code() == tonic::Code::Unimplemented,
                 };
                 if ready {
-                    let c = proto::densifier_client::DensifierClient::new(channel);
+                    let c =
+                        proto::densifier_client::DensifierClient::with_interceptor(channel, credentials.interceptor());
                     return Ok(c
                         .max_decoding_message_size(MAX_GRPC_MESSAGE)
                         .max_encoding_message_size(MAX_GRPC_MESSAGE));
                 }
                 "reachable but not ready (models loading or draining)".to_string()
             }
-            Err(e) => e.to_string(),
+            Err(e) => error_chain(&e),
         };
         if Instant::now() >= until {
             anyhow::bail!("{url} not ready within {:.0} s: {why}", timeout.as_secs_f64());
         }
         tokio::time::sleep(Duration::from_millis(250)).await;
     }
+}
+
+/// "transport error: invalid peer certificate: Expired" rather than just the outer words.
+pub fn error_chain(e: &dyn std::error::Error) -> String {
+    let mut parts = vec![e.to_string()];
+    let mut source = e.source();
+    while let Some(s) = source {
+        parts.push(s.to_string());
+        source = s.source();
+    }
+    parts.join(": ")
 }
 
 /// A frame as a client has it: points, KITTI calibration, image size, masks.

@@ -3,6 +3,8 @@
 //! the JSON form of a request, and result checks.
 #![allow(dead_code)]
 
+pub mod certs;
+
 use base64::engine::general_purpose::STANDARD as B64;
 use base64::Engine as _;
 use serde_json::{json, Value};
