@@ -80,12 +80,15 @@ impl Auth {
     /// token, else UNAUTHENTICATED with reason TOKEN_MISSING or TOKEN_INVALID.
     pub fn check(&self, authorization: Option<&[u8]>) -> Result<(), Error> {
         let Some(value) = authorization else {
-            return Err(Error::unauthenticated("this server needs a bearer token: send `authorization: Bearer <token>`")
-                .with_reason(TOKEN_MISSING));
+            return Err(Error::unauthenticated(
+                "this server needs a bearer token: send `authorization: Bearer <token>`",
+            )
+            .with_reason(TOKEN_MISSING));
         };
         let Some(token) = bearer(value) else {
-            return Err(Error::unauthenticated("the authorization header is not `Bearer <token>`")
-                .with_reason(TOKEN_MISSING));
+            return Err(
+                Error::unauthenticated("the authorization header is not `Bearer <token>`").with_reason(TOKEN_MISSING)
+            );
         };
         // Every token is compared, whichever matches.
         let known = self.tokens.iter().fold(subtle::Choice::from(0), |acc, t| acc | (**t).ct_eq(token));

@@ -96,8 +96,8 @@ impl Tls {
         let builder = rustls::ServerConfig::builder_with_provider(provider.clone())
             .with_safe_default_protocol_versions()
             .context("rustls protocol versions")?;
-        let mut grpc =
-            tonic::transport::ServerTlsConfig::new().identity(tonic::transport::Identity::from_pem(&cert_pem, &key_pem));
+        let mut grpc = tonic::transport::ServerTlsConfig::new()
+            .identity(tonic::transport::Identity::from_pem(&cert_pem, &key_pem));
         let builder = match &paths.client_ca {
             Some(ca_path) => {
                 let ca_pem = read(ca_path, "TLS client CA")?;
@@ -147,7 +147,12 @@ type Accepted = (tokio_rustls::server::TlsStream<TcpStream>, SocketAddr);
 
 /// Accepts TCP connections and handshakes each in a task of its own, so a
 /// slow or silent client delays only itself.
-async fn accept_loop(listener: TcpListener, acceptor: TlsAcceptor, tx: mpsc::Sender<Accepted>, stop: CancellationToken) {
+async fn accept_loop(
+    listener: TcpListener,
+    acceptor: TlsAcceptor,
+    tx: mpsc::Sender<Accepted>,
+    stop: CancellationToken,
+) {
     loop {
         let (tcp, peer) = tokio::select! {
             _ = stop.cancelled() => return,
