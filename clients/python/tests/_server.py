@@ -5,13 +5,14 @@ from __future__ import annotations
 import os
 import signal
 import socket
+import ssl
 import subprocess
 import time
 import urllib.error
 import urllib.request
 from dataclasses import dataclass
 from pathlib import Path
-from typing import List, Optional, Sequence
+from typing import List, Optional, Sequence, Tuple
 
 #: clients/python/tests -> the repository root.
 REPO = Path(__file__).resolve().parents[3]
@@ -56,6 +57,7 @@ class Server:
     grpc_port: int
     http_port: int
     log: Path
+    tls: bool = False
 
     @property
     def target(self) -> str:
@@ -63,7 +65,7 @@ class Server:
 
     @property
     def http(self) -> str:
-        return f"http://127.0.0.1:{self.http_port}"
+        return f"{'https' if self.tls else 'http'}://127.0.0.1:{self.http_port}"
 
     def log_tail(self, lines: int = 40) -> str:
         try:
@@ -81,17 +83,31 @@ class Server:
                 self.proc.wait(timeout=10)
 
 
-def _ready(http: str) -> bool:
+def _ready(http: str, token: Optional[str], client_cert: Optional[Tuple[Path, Path]]) -> bool:
+    # Readiness only: the certificate is not checked here (a test may serve
+    # an expired one on purpose); the tests check what clients accept.
+    context = ssl._create_unverified_context() if http.startswith("https") else None
+    if context is not None and client_cert is not None:
+        context.load_cert_chain(str(client_cert[0]), str(client_cert[1]))
+    request = urllib.request.Request(f"{http}/health/ready")
+    if token:
+        request.add_header("authorization", f"Bearer {token}")
     try:
-        with urllib.request.urlopen(f"{http}/health/ready", timeout=2) as r:
+        with urllib.request.urlopen(request, timeout=2, context=context) as r:
             return r.status == 200
     except (urllib.error.URLError, OSError):
         return False
 
 
 def start_server(binary: Path, ort: Path, log_dir: Path, extra: Sequence[str] = (), name: str = "server",
-                 ready_timeout_s: float = 180.0, grpc_port: Optional[int] = None) -> Server:
-    """Spawns ``wysiwyd serve`` on free loopback ports (or the given gRPC one) and waits for ``/health/ready``."""
+                 ready_timeout_s: float = 180.0, grpc_port: Optional[int] = None, tls: bool = False,
+                 token: Optional[str] = None, client_cert: Optional[Tuple[Path, Path]] = None) -> Server:
+    """Spawns ``wysiwyd serve`` on free loopback ports (or the given gRPC one) and waits for ``/health/ready``.
+
+    ``tls``: ``extra`` makes the server serve TLS (``--tls-cert`` ...); ``token``: the bearer token
+    readiness is asked with, when ``extra`` gives the server a token file; ``client_cert``: the
+    (certificate, key) files readiness shows a server that requires one.
+    """
     last_error = ""
     fixed_grpc = grpc_port
     for attempt in range(3):
@@ -108,12 +124,12 @@ def start_server(binary: Path, ort: Path, log_dir: Path, extra: Sequence[str] = 
         env = dict(os.environ, RUST_LOG=os.environ.get("RUST_LOG", "wysiwyd=info"))
         with open(log, "wb") as out:
             proc = subprocess.Popen(args, stdout=out, stderr=subprocess.STDOUT, env=env)
-        server = Server(proc, grpc_port, http_port, log)
+        server = Server(proc, grpc_port, http_port, log, tls)
         end = time.monotonic() + ready_timeout_s
         while time.monotonic() < end:
             if proc.poll() is not None:
                 break
-            if _ready(server.http):
+            if _ready(server.http, token, client_cert):
                 return server
             time.sleep(0.2)
         server.stop()

@@ -114,7 +114,7 @@ pub fn interceptor(auth: Option<&Auth>, health: bool) -> GrpcAuth {
 /// The token of `Bearer <token>` (scheme case-insensitive, RFC 7235).
 fn bearer(value: &[u8]) -> Option<&[u8]> {
     let (scheme, rest) = value.split_at_checked(6)?;
-    if !scheme.eq_ignore_ascii_case(b"bearer") || !rest.first().is_some_and(|b| *b == b' ') {
+    if !scheme.eq_ignore_ascii_case(b"bearer") || rest.first() != Some(&b' ') {
         return None;
     }
     let token = rest.trim_ascii();

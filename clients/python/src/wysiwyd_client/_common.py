@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from typing import List, Optional, Sequence, Tuple, Union
 
+import grpc
+
 from ._proto import densify_pb2 as pb
 from .errors import WysiwydError
 from .request import Frame
@@ -28,6 +30,40 @@ def channel_options(max_message_bytes: int, extra: Sequence[Tuple[str, object]])
         ("grpc.enable_retries", 0),
         *extra,
     ]
+
+
+def tls_credentials(
+    credentials: Optional[grpc.ChannelCredentials],
+    root_certificates: Optional[bytes],
+    private_key: Optional[bytes],
+    certificate_chain: Optional[bytes],
+) -> Optional[grpc.ChannelCredentials]:
+    """The channel's TLS credentials: ``credentials`` as given, or made from the PEM bytes; ``None`` = plaintext."""
+    pem = (root_certificates, private_key, certificate_chain)
+    if credentials is not None and any(p is not None for p in pem):
+        raise ValueError("give either credentials or root_certificates/private_key/certificate_chain, not both")
+    if (private_key is None) != (certificate_chain is None):
+        raise ValueError("a client certificate needs both private_key and certificate_chain")
+    if credentials is None and any(p is not None for p in pem):
+        return grpc.ssl_channel_credentials(root_certificates, private_key, certificate_chain)
+    return credentials
+
+
+def token_metadata(token: Optional[str]) -> Tuple[Tuple[str, str], ...]:
+    """The ``authorization: Bearer`` header of every call (none without a token); works over plaintext too."""
+    if token is None:
+        return ()
+    token = token.strip()
+    if not token or any(c.isspace() or not c.isprintable() for c in token):
+        raise ValueError("the token must be visible ASCII without spaces")
+    return (("authorization", f"Bearer {token}"),)
+
+
+def with_metadata(own: Tuple[Tuple[str, str], ...], metadata: Optional[Sequence[Tuple[str, str]]]) -> Optional[list]:
+    """A call's metadata: the caller's, then the client's own (the token)."""
+    if not own:
+        return None if metadata is None else list(metadata)
+    return [*(metadata or ()), *own]
 
 
 def health_request(service: str) -> bytes:

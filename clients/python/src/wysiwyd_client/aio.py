@@ -42,9 +42,14 @@ class AsyncClient:
         max_message_bytes: int = _common.MAX_MESSAGE_BYTES,
         options: Sequence[Tuple[str, object]] = (),
         on_retry: Optional[OnRetry] = None,
+        root_certificates: Optional[bytes] = None,
+        private_key: Optional[bytes] = None,
+        certificate_chain: Optional[bytes] = None,
+        token: Optional[str] = None,
     ) -> None:
         self._target = target
-        self._credentials = credentials
+        self._credentials = _common.tls_credentials(credentials, root_certificates, private_key, certificate_chain)
+        self._auth = _common.token_metadata(token)
         self._options = _common.channel_options(max_message_bytes, options)
         self._channel: Optional[grpc.aio.Channel] = None
         self._stub: Optional[pb_grpc.DensifierStub] = None
@@ -81,7 +86,10 @@ class AsyncClient:
         assert self._channel is not None
         check = self._channel.unary_unary(_common.HEALTH_CHECK, request_serializer=None, response_deserializer=None)
         try:
-            return _common.health_status(await check(_common.health_request(""), timeout=timeout)) == _common.SERVING
+            answer = await check(
+                _common.health_request(""), timeout=timeout, metadata=_common.with_metadata(self._auth, None)
+            )
+            return _common.health_status(answer) == _common.SERVING
         except grpc.RpcError:
             return False
 
@@ -132,7 +140,9 @@ class AsyncClient:
             attempt += 1
             try:
                 response = await stub.Densify(
-                    request, timeout=_common.remaining(deadline, time.monotonic()), metadata=metadata
+                    request,
+                    timeout=_common.remaining(deadline, time.monotonic()),
+                    metadata=_common.with_metadata(self._auth, metadata),
                 )
                 return _common.from_response(request, response, attempt)
             except grpc.aio.AioRpcError as rpc_err:
@@ -179,7 +189,7 @@ class AsyncClient:
                 sent.append(request)
                 yield request
 
-        call = stub.DensifyStream(requests(), timeout=timeout, metadata=metadata)
+        call = stub.DensifyStream(requests(), timeout=timeout, metadata=_common.with_metadata(self._auth, metadata))
         try:
             try:
                 async for item in call:

@@ -29,6 +29,12 @@ class Client:
     Args:
         target: ``host:port`` of the gRPC server.
         credentials: ``grpc.ssl_channel_credentials(...)`` for TLS; plaintext when ``None``.
+        root_certificates: PEM bytes of the CA that signed the server's certificate: TLS without
+            building ``credentials`` yourself (``None`` with ``private_key`` = the system roots).
+        private_key, certificate_chain: PEM bytes of a client certificate, for a server that
+            requires one (``--tls-client-ca``).
+        token: bearer token sent as ``authorization: Bearer <token>`` on every call
+            (``--auth-token-file`` on the server).
         retry: the :class:`RetryPolicy` of unary calls (``NO_RETRY`` to disable).
         timeout: default whole-call budget in seconds (retries included), ``None`` = none.
         max_message_bytes: send and receive limit, by default the server's (256 MiB).
@@ -50,8 +56,14 @@ class Client:
         options: Sequence[Tuple[str, object]] = (),
         on_retry: Optional[OnRetry] = None,
         channel: Optional[grpc.Channel] = None,
+        root_certificates: Optional[bytes] = None,
+        private_key: Optional[bytes] = None,
+        certificate_chain: Optional[bytes] = None,
+        token: Optional[str] = None,
     ) -> None:
+        self._auth = _common.token_metadata(token)
         if channel is None:
+            credentials = _common.tls_credentials(credentials, root_certificates, private_key, certificate_chain)
             opts = _common.channel_options(max_message_bytes, options)
             if credentials is None:
                 channel = grpc.insecure_channel(target, options=opts)
@@ -79,7 +91,10 @@ class Client:
     def ready(self, timeout: float = 5.0) -> bool:
         """True when the server's gRPC health reports SERVING (models loaded and warmed)."""
         try:
-            return _common.health_status(self._health(_common.health_request(""), timeout=timeout)) == _common.SERVING
+            answer = self._health(
+                _common.health_request(""), timeout=timeout, metadata=_common.with_metadata(self._auth, None)
+            )
+            return _common.health_status(answer) == _common.SERVING
         except grpc.RpcError:
             return False
 
@@ -154,7 +169,9 @@ class Client:
             attempt += 1
             try:
                 response = self._stub.Densify(
-                    request, timeout=_common.remaining(deadline, time.monotonic()), metadata=metadata
+                    request,
+                    timeout=_common.remaining(deadline, time.monotonic()),
+                    metadata=_common.with_metadata(self._auth, metadata),
                 )
                 return _common.from_response(request, response, attempt)
             except grpc.RpcError as rpc_err:
@@ -209,7 +226,9 @@ class Client:
                 sent.append(request)
                 yield request
 
-        call = self._stub.DensifyStream(requests(), timeout=timeout, metadata=metadata)
+        call = self._stub.DensifyStream(
+            requests(), timeout=timeout, metadata=_common.with_metadata(self._auth, metadata)
+        )
         try:
             try:
                 for item in call:
