@@ -86,6 +86,17 @@ spec:
                 resourceFieldRef: {containerName: wysiwyd, resource: limits.cpu, divisor: "1"}
             - {name: WYSIWYD_IFST_THREADS, value: "1"}
             - {name: WYSIWYD_MDCNET_THREADS, value: "1"}
+            # TLS and bearer tokens (README "TLS and authentication"), from a
+            # Secret mounted at /etc/wysiwyd/tls (see volumes below):
+            # - {name: WYSIWYD_TLS_CERT, value: /etc/wysiwyd/tls/tls.crt}
+            # - {name: WYSIWYD_TLS_KEY, value: /etc/wysiwyd/tls/tls.key}
+            # - {name: WYSIWYD_TLS_CLIENT_CA, value: /etc/wysiwyd/tls/ca.crt}   # mTLS
+            # - {name: WYSIWYD_AUTH_TOKEN_FILE, value: /etc/wysiwyd/tls/tokens}
+            # - {name: WYSIWYD_AUTH_EXEMPT_HEALTH, value: "true"}
+            # kubelet's gRPC probes speak plaintext only: with TLS switch the
+            # probes below to httpGet {scheme: HTTPS, path: /health/ready}
+            # (kubelet does not verify the certificate; exempt health, or
+            # give the probe an authorization header).
           resources:
             # requests == limits: Guaranteed QoS, so the pod keeps whole
             # cores and the latency figures hold.
@@ -127,7 +138,10 @@ spec:
               drop: [ALL]
           volumeMounts:
             - {name: tmp, mountPath: /tmp}
+            # - {name: tls, mountPath: /etc/wysiwyd/tls, readOnly: true}
       volumes:
+        # - name: tls
+        #   secret: {secretName: wysiwyd-tls}   # keys tls.crt, tls.key, ca.crt, tokens
         # The root filesystem is read-only; anything that wants a scratch
         # file (ONNX Runtime, a profiler) gets a small tmpfs.
         - name: tmp
