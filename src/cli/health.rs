@@ -15,7 +15,7 @@
 //!
 //! A TLS + token server: `--tls-ca` (the default address then turns
 //! https://) and `--token-file`, unless it exempts health checks; a refused
-//! token is exit 5 (`ERROR ... Unauthenticated`).
+//! token is exit 5 (`ERROR <url>: ...: this server needs a bearer token ...`).
 
 use crate::client::{error_chain, CredentialArgs};
 use clap::Args;
