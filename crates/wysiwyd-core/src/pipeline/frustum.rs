@@ -209,7 +209,10 @@ mod tests {
                     continue;
                 }
                 let Some((u, v)) = c.camera_to_pixel(cam) else { continue };
-                if u >= 0.0 && u < 100.0 && v >= 0.0 && v < 80.0 && mask.contains(u.floor() as i64, v.floor() as i64) {
+                if (0.0..100.0).contains(&u)
+                    && (0.0..80.0).contains(&v)
+                    && mask.contains(u.floor() as i64, v.floor() as i64)
+                {
                     want.push(i as u32, [cam[0] as f32, cam[1] as f32, cam[2] as f32], [u as f32, v as f32]);
                 }
             }
