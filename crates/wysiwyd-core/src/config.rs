@@ -63,7 +63,20 @@ pub struct BatchConfig {
     pub workers: usize,
     /// ONNX Runtime intra-op threads per session.
     pub intra_threads: usize,
+    /// A batch running longer than this has stalled (the model hangs): its
+    /// items are answered UNAVAILABLE (`MODEL_STALLED`) and the worker is
+    /// replaced. `None` = [`STALL_FACTOR`] times the batch's predicted
+    /// compute time, at least [`STALL_FLOOR`].
+    pub batch_timeout: Option<Duration>,
 }
+
+/// Without `batch_timeout`, a batch has stalled once it has run this many
+/// times its predicted compute time...
+pub const STALL_FACTOR: f64 = 50.0;
+/// ... and at least this long: a busy shared machine may slow a batch
+/// tenfold, and a false alarm costs a worker rebuild (seconds of load and
+/// warm-up), so only a batch that is surely stuck counts.
+pub const STALL_FLOOR: Duration = Duration::from_secs(5);
 
 /// Both models batch alike by default: the costs are in each model's own
 /// unit (points, vertices) and both buckets top out well below 8192.
@@ -81,6 +94,7 @@ impl Default for BatchConfig {
             queue_capacity: 1024,
             workers: 2,
             intra_threads: 1,
+            batch_timeout: None,
         }
     }
 }

@@ -138,6 +138,14 @@ impl Core {
         format!("{} ({})", contract::CONTRACT, models.join(", "))
     }
 
+    /// What `kind`'s workers are doing (live, rebuilding, stuck).
+    pub fn worker_counts(&self, kind: ModelKind) -> infer::WorkerCounts {
+        match kind {
+            ModelKind::Ifst => self.ifst.worker_counts(),
+            ModelKind::Mdcnet => self.mdcnet.worker_counts(),
+        }
+    }
+
     /// The IFST batcher (the bench's model-only mode submits to it directly).
     pub fn ifst_batcher(&self) -> &Batcher<IfstModel> {
         &self.ifst

@@ -49,7 +49,7 @@ struct HttpState {
 /// of its own, see [`metrics_router`]); `metrics` is None when no Prometheus
 /// recorder could be installed.
 pub fn router(shared: Arc<Shared>, metrics: Option<PrometheusHandle>, metrics_here: bool, body_limit: usize) -> Router {
-    let state = Arc::new(HttpState { shared, body_limit });
+    let state = Arc::new(HttpState { shared: shared.clone(), body_limit });
     let app = Router::new()
         .route("/v1/densify", post(densify))
         .route("/v1/info", get(info))
@@ -59,6 +59,19 @@ pub fn router(shared: Arc<Shared>, metrics: Option<PrometheusHandle>, metrics_he
         .with_state(state);
     let app = if metrics_here { app.merge(metrics_router(metrics)) } else { app };
     app.layer(axum::middleware::from_fn(with_request_id))
+        .layer(axum::middleware::from_fn_with_state(shared, close_when_draining))
+}
+
+/// While draining, every response closes its HTTP/1 connection: the
+/// client's next request then opens a new one, which the closed listener
+/// refuses before anything is sent, instead of racing the server's close
+/// of an idle keep-alive connection (a request lost in flight).
+async fn close_when_draining(State(shared): State<Arc<Shared>>, req: Request, next: Next) -> Response {
+    let mut resp = next.run(req).await;
+    if shared.is_draining() {
+        resp.headers_mut().insert(header::CONNECTION, HeaderValue::from_static("close"));
+    }
+    resp
 }
 
 /// `GET /metrics` alone (for `--metrics-addr`, or merged into [`router`]).

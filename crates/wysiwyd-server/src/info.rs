@@ -5,6 +5,7 @@
 use serde::Serialize;
 use wysiwyd_core::core::LoadedModel;
 use wysiwyd_core::frame::Method;
+use wysiwyd_core::infer::WorkerCounts;
 use wysiwyd_core::{contract, Core};
 
 #[derive(Clone, Debug, Serialize)]
@@ -35,12 +36,17 @@ pub struct ModelInfo {
     pub max_queue_delay_ms: f64,
     pub queue_capacity: usize,
     pub workers: usize,
+    /// Workers that can compute now (the others are being rebuilt, stuck
+    /// in a stalled batch, or gone).
+    pub live_workers: usize,
+    pub rebuilding_workers: usize,
+    pub stuck_batches: usize,
     pub intra_threads: usize,
     pub buckets: Vec<usize>,
 }
 
 impl ModelInfo {
-    fn new(m: &LoadedModel) -> Self {
+    fn new(m: &LoadedModel, w: WorkerCounts) -> Self {
         let cfg = &m.batching;
         ModelInfo {
             name: m.meta.kind.name().into(),
@@ -51,6 +57,9 @@ impl ModelInfo {
             max_queue_delay_ms: cfg.max_queue_delay.as_secs_f64() * 1000.0,
             queue_capacity: cfg.queue_capacity,
             workers: cfg.workers,
+            live_workers: w.live,
+            rebuilding_workers: w.rebuilding,
+            stuck_batches: w.stuck,
             intra_threads: cfg.intra_threads,
             buckets: m.buckets.to_vec(),
         }
@@ -62,7 +71,7 @@ impl Info {
         let l = core.limits();
         Info {
             contract: contract::CONTRACT.into(),
-            models: core.models().iter().map(ModelInfo::new).collect(),
+            models: core.models().iter().map(|m| ModelInfo::new(m, core.worker_counts(m.meta.kind))).collect(),
             methods: Method::ALL.iter().map(|m| m.name().to_string()).collect(),
             default_method: Method::default().name().into(),
             limits: LimitsInfo {

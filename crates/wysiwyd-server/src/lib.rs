@@ -10,6 +10,7 @@
 #![forbid(unsafe_code)]
 
 pub mod decode;
+pub mod drain;
 pub mod encode;
 pub mod exporter;
 pub mod grpc;

@@ -17,6 +17,7 @@ use tracing::Instrument as _;
 use wysiwyd_core::config::Limits;
 use wysiwyd_core::error::{Error, Result};
 use wysiwyd_core::frame::StageTimings;
+use wysiwyd_core::infer::WorkerCounts;
 use wysiwyd_core::{Core, RequestTiming};
 
 /// The `transport` label of the metrics and spans: unary and streaming
@@ -24,6 +25,9 @@ use wysiwyd_core::{Core, RequestTiming};
 pub const GRPC_UNARY: &str = "grpc_unary";
 pub const GRPC_STREAM: &str = "grpc_stream";
 pub const HTTP: &str = "http";
+
+/// How often the drain looks at the in-flight count.
+const IDLE_POLL: Duration = Duration::from_millis(5);
 
 /// How long a client is told to wait before retrying while the models load.
 const LOADING_RETRY: Duration = Duration::from_secs(1);
@@ -43,8 +47,9 @@ pub enum Readiness {
     Ready,
     /// Shutting down: finishing what is in flight.
     Draining,
-    /// A model has no worker left (a worker panicked and could not be rebuilt).
-    NoWorker(&'static str),
+    /// A model has no live worker: its instances panicked or stalled and
+    /// are being rebuilt, could not be rebuilt, or are stuck.
+    NoWorker(&'static str, WorkerCounts),
 }
 
 impl Readiness {
@@ -57,7 +62,7 @@ impl Readiness {
             Readiness::Loading => "loading",
             Readiness::Ready => "ready",
             Readiness::Draining => "draining",
-            Readiness::NoWorker(_) => "no_model_worker",
+            Readiness::NoWorker(..) => "no_model_worker",
         }
     }
 
@@ -66,7 +71,15 @@ impl Readiness {
             Readiness::Loading => "the models are loading and warming up".into(),
             Readiness::Ready => String::new(),
             Readiness::Draining => "the server is draining".into(),
-            Readiness::NoWorker(model) => format!("{model}: no model worker is left (it could not be rebuilt)"),
+            Readiness::NoWorker(model, w) if w.rebuilding > 0 => {
+                format!("{model}: no live model worker; {} being rebuilt after a panic or a stall", w.rebuilding)
+            }
+            Readiness::NoWorker(model, w) if w.stuck > 0 => {
+                format!("{model}: no live model worker; {} stuck in a stalled batch, and no more are rebuilt", w.stuck)
+            }
+            Readiness::NoWorker(model, _) => {
+                format!("{model}: no model worker is left (it could not be rebuilt; see the log for why)")
+            }
         }
     }
 }
@@ -130,6 +143,24 @@ impl Shared {
         self.in_flight.load(Ordering::SeqCst)
     }
 
+    /// True from the start of the drain: new frames are refused (DRAINING).
+    pub fn is_draining(&self) -> bool {
+        self.draining.load(Ordering::SeqCst)
+    }
+
+    /// Waits until no frame is in flight, or `timeout` passes; returns the
+    /// frames still in flight then (0 = every accepted frame was answered).
+    pub async fn wait_idle(&self, timeout: Duration) -> usize {
+        let until = tokio::time::Instant::now() + timeout;
+        loop {
+            let n = self.in_flight();
+            if n == 0 || tokio::time::Instant::now() >= until {
+                return n;
+            }
+            tokio::time::sleep(IDLE_POLL.min(until.saturating_duration_since(tokio::time::Instant::now()))).await;
+        }
+    }
+
     pub fn set_draining(&self) {
         self.draining.store(true, Ordering::SeqCst);
         if let Some(core) = self.core() {
@@ -146,9 +177,9 @@ impl Shared {
             return Readiness::Ready;
         }
         if core.ifst_batcher().alive_workers() == 0 {
-            Readiness::NoWorker(core.ifst_batcher().name())
+            Readiness::NoWorker(core.ifst_batcher().name(), core.ifst_batcher().worker_counts())
         } else if core.mdcnet_batcher().alive_workers() == 0 {
-            Readiness::NoWorker(core.mdcnet_batcher().name())
+            Readiness::NoWorker(core.mdcnet_batcher().name(), core.mdcnet_batcher().worker_counts())
         } else {
             Readiness::Draining
         }
@@ -165,7 +196,14 @@ impl Shared {
         received: Instant,
         parse: impl FnOnce() -> Result<proto::DensifyRequest>,
     ) -> Result<proto::DensifyResponse> {
+        // Counted before the draining check, so a frame that passes it is
+        // seen by the drain's wait for zero (both sides are SeqCst).
         let _in_flight = InFlight::enter(&self.in_flight);
+        if self.is_draining() {
+            wysiwyd_core::metrics::record_request(transport, "UNAVAILABLE");
+            wysiwyd_core::metrics::record_refusal("DRAINING");
+            return Err(draining_error());
+        }
         let span = frame_span(transport, ctx);
         crate::otlp::link(&span, ctx);
         let outcome = self.run(received, parse, &span).instrument(span.clone()).await;
@@ -210,6 +248,15 @@ impl Shared {
         let (resp, timings) = encode::encode_response(result, contract, received);
         Ok((resp, timings, methods))
     }
+}
+
+/// A frame that arrives once the drain has begun: not taken, so the
+/// client may send it elsewhere without fear of doing it twice.
+pub fn draining_error() -> Error {
+    Error::unavailable(
+        "the server is draining: this frame was not accepted; send it again to another replica (or after the restart)",
+    )
+    .with_reason("DRAINING")
 }
 
 fn loading_error() -> Error {

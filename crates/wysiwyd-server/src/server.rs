@@ -9,14 +9,27 @@
 //!    [`Servers::attach`]es it; readiness then follows the core, which is
 //!    false again if a model loses its last worker.
 //!
-//! Drain order, so load balancers stop sending before anything is refused:
+//! Drain order, so load balancers stop sending before anything is refused,
+//! and every frame is either answered or plainly refused before it was
+//! taken (see `drain` for why the transports are stopped last):
 //! 1. readiness false (`/health/ready` 503, gRPC health NOT_SERVING);
-//! 2. stop accepting connections; open gRPC streams stop reading new
-//!    frames, finish the ones in flight and end with UNAVAILABLE;
-//! 3. in-flight requests get the drain timeout to finish; whatever
-//!    is still running then is abandoned;
-//! 4. the core's batchers stop (`Core::shutdown`).
+//! 2. the listeners close (new connections are refused); a new frame on an
+//!    open connection is answered UNAVAILABLE with reason `DRAINING`
+//!    (HTTP responses also say `Connection: close`); open gRPC streams stop
+//!    reading new frames, answer the ones in flight and end with
+//!    UNAVAILABLE `DRAINING`;
+//! 3. the frames in flight get the drain timeout to be answered;
+//! 4. after [`DRAIN_LINGER`] more of in-band refusals (a client answered
+//!    a moment ago learns DRAINING from its next frame), the servers close
+//!    their (now idle) connections: HTTP/2 GOAWAY,
+//!    HTTP/1 close; responses still being written get what is left of the
+//!    drain timeout (at least [`TRANSPORT_GRACE`]);
+//! 5. the core's batchers stop (`Core::shutdown`).
+//!
+//! A drain that runs out of time abandons what is left, logs how many
+//! frames that was, and returns an error (so `wysiwyd serve` exits 1).
 
+use super::drain::{AcceptUntilDraining, ListenUntilDraining};
 use super::grpc::DensifierService;
 use super::http;
 use super::process::{Readiness, Shared};
@@ -38,6 +51,15 @@ use wysiwyd_core::Core;
 
 /// How often readiness is copied from the core to the gRPC health service.
 const READINESS_POLL: Duration = Duration::from_millis(50);
+
+/// How long new frames keep getting DRAINING in-band once nothing is in
+/// flight, before the servers close their connections.
+pub const DRAIN_LINGER: Duration = Duration::from_millis(100);
+
+/// Least time the servers get to write the last responses and close their
+/// connections once nothing is in flight, even when the drain timeout is
+/// (nearly) spent.
+pub const TRANSPORT_GRACE: Duration = Duration::from_millis(500);
 
 /// Largest request body, gRPC message or HTTP body: the points of a
 /// `max_points` frame as base64 (JSON is the larger form) plus room for
@@ -85,6 +107,9 @@ pub struct Servers {
     shared: Arc<Shared>,
     drain_timeout: Duration,
     health: HealthReporter,
+    /// Drain step 2: listeners close, new frames DRAINING, streams stop reading.
+    draining: CancellationToken,
+    /// Drain step 4: the servers close their connections.
     stop: CancellationToken,
     grpc_task: JoinHandle<Result<(), tonic::transport::Error>>,
     http_task: JoinHandle<std::io::Result<()>>,
@@ -151,7 +176,7 @@ fn grpc_builder(_cfg: &ServeConfig) -> tonic::transport::Server {
 /// built (the API port and the metrics port).
 fn spawn_http(
     _cfg: &ServeConfig,
-    listener: TcpListener,
+    listener: impl axum::serve::Listener<Addr = SocketAddr>,
     app: axum::Router,
     stop: &CancellationToken,
 ) -> JoinHandle<std::io::Result<()>> {
@@ -168,6 +193,7 @@ pub async fn bind(cfg: ServeConfig) -> anyhow::Result<Servers> {
     let metrics = crate::exporter::install();
     let shared = Arc::new(Shared::new(cfg.limits.clone()));
     let stop = CancellationToken::new();
+    let draining = CancellationToken::new();
     let grpc_listener = listen(cfg.grpc_addr, "gRPC").await?;
     let http_listener = listen(cfg.http_addr, "HTTP").await?;
     let metrics_listener = match cfg.metrics_addr {
@@ -179,7 +205,7 @@ pub async fn bind(cfg: ServeConfig) -> anyhow::Result<Servers> {
 
     let (health, health_service) = tonic_health::server::health_reporter();
     set_health(&health, false).await;
-    tokio::spawn(watch_readiness(shared.clone(), health.clone(), stop.clone()));
+    tokio::spawn(watch_readiness(shared.clone(), health.clone(), draining.clone()));
 
     let reflection = tonic_reflection::server::Builder::configure()
         .register_encoded_file_descriptor_set(proto::FILE_DESCRIPTOR_SET)
@@ -187,7 +213,7 @@ pub async fn bind(cfg: ServeConfig) -> anyhow::Result<Servers> {
         .build_v1()
         .context("building the gRPC reflection service")?;
     let request_limit = max_request_bytes(&cfg.limits);
-    let densifier = DensifierServer::new(DensifierService::new(shared.clone(), stop.clone()))
+    let densifier = DensifierServer::new(DensifierService::new(shared.clone(), draining.clone()))
         .max_decoding_message_size(request_limit)
         .max_encoding_message_size(proto::MAX_MESSAGE_BYTES);
     let grpc_future = grpc_builder(&cfg)
@@ -195,14 +221,15 @@ pub async fn bind(cfg: ServeConfig) -> anyhow::Result<Servers> {
         .add_service(reflection)
         .add_service(densifier)
         .serve_with_incoming_shutdown(
-            TcpIncoming::from(grpc_listener).with_nodelay(Some(true)),
+            AcceptUntilDraining::new(TcpIncoming::from(grpc_listener).with_nodelay(Some(true)), &draining),
             stop.clone().cancelled_owned(),
         );
     let grpc_task = tokio::spawn(grpc_future);
 
     let app = http::router(shared.clone(), metrics.clone(), metrics_listener.is_none(), request_limit);
-    let http_task = spawn_http(&cfg, http_listener, app, &stop);
+    let http_task = spawn_http(&cfg, ListenUntilDraining::new(http_listener, &draining)?, app, &stop);
     let (metrics_addr, metrics_task) = match metrics_listener {
+        // Scraping goes on while the API drains: this one stops with `stop`.
         Some(l) => (Some(l.local_addr()?), Some(spawn_http(&cfg, l, http::metrics_router(metrics), &stop))),
         None => (None, None),
     };
@@ -215,6 +242,7 @@ pub async fn bind(cfg: ServeConfig) -> anyhow::Result<Servers> {
         shared,
         drain_timeout: cfg.drain_timeout,
         health,
+        draining,
         stop,
         grpc_task,
         http_task,
@@ -288,6 +316,7 @@ impl Servers {
     /// Stops everything at once, without a drain.
     fn stop_now(&self) {
         self.shared.set_draining();
+        self.draining.cancel();
         self.stop.cancel();
         self.grpc_task.abort();
         self.http_task.abort();
@@ -297,42 +326,58 @@ impl Servers {
     }
 
     /// Drains and stops the servers (see the module docs for the order).
+    /// `Err` when the drain timeout passed with frames (or responses) left.
     pub async fn shutdown(mut self) -> anyhow::Result<()> {
         let drain_timeout = self.drain_timeout;
+        let started = tokio::time::Instant::now();
         self.shared.set_draining();
+        self.draining.cancel();
         set_health(&self.health, false).await;
-        tracing::info!(?drain_timeout, "draining: not ready, no new connections");
+        let in_flight = self.shared.in_flight();
+        tracing::info!(?drain_timeout, in_flight, "draining: not ready, no new connections or frames");
+        let abandoned = self.shared.wait_idle(drain_timeout).await;
+        if abandoned == 0 {
+            // A client answered just now may be sending its next frame:
+            // let it get DRAINING in-band rather than meet a closing connection.
+            tokio::time::sleep(DRAIN_LINGER.min(drain_timeout.saturating_sub(started.elapsed()))).await;
+        }
         self.stop.cancel();
+        let left = drain_timeout.saturating_sub(started.elapsed()).max(TRANSPORT_GRACE);
         let both = async { tokio::join!(&mut self.grpc_task, &mut self.http_task) };
-        let drained = tokio::time::timeout(drain_timeout, both).await;
+        let closed = tokio::time::timeout(left, both).await;
         if let Some(t) = self.metrics_task.take() {
-            // Scraping may go on while the API drains; it ends with the rest.
             t.abort();
         }
-        let core = self.shared.core().cloned();
-        let shutdown_core = || async {
-            if let Some(core) = core {
-                core.shutdown().await;
-            }
-        };
-        match drained {
+        let servers = match closed {
             Ok((g, h)) => {
                 let g = flatten(g.map(|r| r.map_err(anyhow::Error::from)));
                 let h = flatten(h.map(|r| r.map_err(anyhow::Error::from)));
-                shutdown_core().await;
-                g.context("the gRPC server failed while draining")?;
-                h.context("the HTTP server failed while draining")?;
-                tracing::info!("drained");
-                Ok(())
+                g.context("the gRPC server failed while draining")
+                    .and_then(|()| h.context("the HTTP server failed while draining"))
             }
             Err(_) => {
-                tracing::warn!(?drain_timeout, "drain timeout passed; abandoning the requests still in flight");
                 self.grpc_task.abort();
                 self.http_task.abort();
-                shutdown_core().await;
-                Ok(())
+                Err(anyhow::anyhow!("the servers did not close their connections in time"))
+            }
+        };
+        if let Some(core) = self.shared.core().cloned() {
+            if abandoned == 0 {
+                core.shutdown().await;
+            } else if tokio::time::timeout(TRANSPORT_GRACE, core.shutdown()).await.is_err() {
+                // The abandoned frames' batches are still running; the process ends anyway.
+                tracing::warn!("the model batchers did not stop in time");
             }
         }
+        if abandoned > 0 {
+            tracing::error!(?drain_timeout, abandoned, "drain timeout passed; abandoned the frames still in flight");
+            anyhow::bail!(
+                "drain timeout ({drain_timeout:?}) passed with {abandoned} frame(s) still in flight: abandoned"
+            );
+        }
+        servers?;
+        tracing::info!(took = ?started.elapsed(), "drained: every accepted frame was answered");
+        Ok(())
     }
 }
 

@@ -38,9 +38,24 @@
 //!   core refuses or degrades a frame that cannot finish by its deadline
 //!   before any of it is computed.
 //! - A model error fails only that batch. A panic in the model fails that
-//!   batch, drops the instance and builds a fresh one with `make_worker`; if
-//!   that fails the worker is gone, and with no worker left every waiting and
-//!   later item is answered UNAVAILABLE, so no caller hangs.
+//!   batch (INTERNAL), drops the instance and builds a fresh one with
+//!   `make_worker`; if that fails the worker is gone for good.
+//! - A hang is caught by a per-batch watchdog: a batch still running after
+//!   `batch_timeout` (or [`STALL_FACTOR`] x its predicted compute time, at
+//!   least [`STALL_FLOOR`]) has its items answered UNAVAILABLE
+//!   (`MODEL_STALLED`) at that moment, and the slot gets a fresh instance.
+//!   The stuck OS thread cannot be killed (Rust has no safe way to stop a
+//!   thread, and ONNX Runtime's run cannot be interrupted from here): it is
+//!   left running and its result, if it ever comes, is dropped. At most
+//!   `workers` such threads may pile up per model (each holds a model
+//!   instance and maybe a core); past that a stalled slot gets no new
+//!   instance and stays down until its stuck thread comes back, which then
+//!   serves again.
+//! - A slot being rebuilt, stalled or gone is not *live*: readiness needs
+//!   a live worker in each model ([`Batcher::alive_workers`]). Items wait
+//!   while a rebuild is under way; with no worker live or coming back
+//!   every waiting and later item is answered UNAVAILABLE, so no caller
+//!   hangs.
 //! - Shutdown (explicit, or the last handle dropped) refuses new items and
 //!   drains: every queued item is batched at once, in-flight batches finish.
 //!
@@ -55,7 +70,7 @@
 
 use super::estimate::ServiceRate;
 use super::warmup::WarmUpRun;
-use crate::config::BatchConfig;
+use crate::config::{BatchConfig, STALL_FACTOR, STALL_FLOOR};
 use crate::error::{Error, Result};
 use crate::metrics;
 use futures::stream::{FuturesUnordered, StreamExt};
@@ -136,7 +151,12 @@ struct Shared {
     running_units: AtomicUsize,
     rate: Mutex<ServiceRate>,
     closed: AtomicBool,
-    alive_workers: AtomicUsize,
+    /// Slots with an instance (idle or computing).
+    live_workers: AtomicUsize,
+    /// Slots whose fresh instance is being built (after a panic or a stall).
+    rebuilding: AtomicUsize,
+    /// Batches past the watchdog whose thread has not come back.
+    stuck: AtomicUsize,
     /// The last `submit_group` id handed out.
     groups: AtomicU64,
 }
@@ -155,6 +175,22 @@ impl Shared {
     fn observe(&self, items: usize, units: usize, compute: Duration) {
         self.rate.lock().unwrap_or_else(|p| p.into_inner()).observe(items, units, compute);
     }
+
+    /// A worker is live or on its way back: waiting items will be served.
+    fn can_serve(&self) -> bool {
+        self.live_workers.load(Ordering::SeqCst) + self.rebuilding.load(Ordering::SeqCst) > 0
+    }
+}
+
+/// What a batcher's workers are doing, for readiness and `/v1/info`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct WorkerCounts {
+    /// With an instance, idle or computing.
+    pub live: usize,
+    /// A fresh instance is being built.
+    pub rebuilding: usize,
+    /// Batches past the watchdog whose thread has not come back.
+    pub stuck: usize,
 }
 
 /// Handle to one model's batcher. Cheap to share behind an `Arc`; dropping
@@ -198,7 +234,9 @@ impl<M: BatchModel> Batcher<M> {
             running_units: AtomicUsize::new(0),
             rate: Mutex::new(ServiceRate::default()),
             closed: AtomicBool::new(false),
-            alive_workers: AtomicUsize::new(cfg.workers),
+            live_workers: AtomicUsize::new(cfg.workers),
+            rebuilding: AtomicUsize::new(0),
+            stuck: AtomicUsize::new(0),
             groups: AtomicU64::new(0),
         });
         let (tx, rx) = mpsc::unbounded_channel();
@@ -206,10 +244,13 @@ impl<M: BatchModel> Batcher<M> {
             name,
             max_batch_cost: cfg.max_batch_cost,
             max_delay: cfg.max_queue_delay,
+            batch_timeout: cfg.batch_timeout,
+            max_stuck: cfg.workers,
             buckets: buckets.to_vec(),
             queues: buckets.iter().map(|_| VecDeque::new()).collect(),
             slots,
             running: FuturesUnordered::new(),
+            stuck: FuturesUnordered::new(),
             make,
             shared: shared.clone(),
             draining: false,
@@ -292,9 +333,19 @@ impl<M: BatchModel> Batcher<M> {
         self.shared.rate().time_for(units, self.alive_workers())
     }
 
-    /// Workers still able to compute (readiness should require > 0).
+    /// Workers able to compute now (readiness requires > 0): not being
+    /// rebuilt, not stalled, not gone.
     pub fn alive_workers(&self) -> usize {
-        self.shared.alive_workers.load(Ordering::SeqCst)
+        self.shared.live_workers.load(Ordering::SeqCst)
+    }
+
+    /// Live, rebuilding and stuck workers.
+    pub fn worker_counts(&self) -> WorkerCounts {
+        WorkerCounts {
+            live: self.alive_workers(),
+            rebuilding: self.shared.rebuilding.load(Ordering::SeqCst),
+            stuck: self.shared.stuck.load(Ordering::SeqCst),
+        }
     }
 
     /// Queues one item and waits for its output. `deadline` is the latest
@@ -341,8 +392,8 @@ impl<M: BatchModel> Batcher<M> {
                 Error::unavailable(format!("{}: the batcher is shutting down", self.name)).with_reason("DRAINING")
             );
         }
-        if self.alive_workers() == 0 {
-            return Err(Error::unavailable(format!("{}: no model worker is left", self.name)));
+        if !self.shared.can_serve() {
+            return Err(no_worker(self.name));
         }
         let buckets = items.iter().map(|item| self.bucket_index(M::cost(item))).collect::<Result<Vec<_>>>()?;
         let now = Instant::now();
@@ -395,7 +446,19 @@ enum Slot<M> {
     Idle(M),
     /// Computing a batch of this `submit_group` (0: items of several, or alone).
     Busy(u64),
+    /// A fresh instance is being built.
+    Rebuilding,
+    /// Its batch stalled and too many threads are stuck already: no new
+    /// instance; it comes back if its stuck thread does.
+    Stalled,
+    /// Building a replacement failed; the worker is gone.
     Dead,
+}
+
+impl<M> Slot<M> {
+    fn live(&self) -> bool {
+        matches!(self, Slot::Idle(_) | Slot::Busy(_))
+    }
 }
 
 /// What a worker's blocking task hands back.
@@ -406,18 +469,49 @@ enum WorkerResult<M> {
     Lost,
     /// Building a replacement failed; the worker is gone.
     Failed,
+    /// The watchdog answered the batch's items; the thread is still running.
+    Stalled(StuckThread<M>),
 }
 
+/// The answers of a running batch, taken once: by its thread when the
+/// batch ends, or by the watchdog when it stalls (whoever comes first).
+struct Claim<T> {
+    replies: Vec<(Reply<T>, Duration)>,
+    /// Padded units counted in `running_units` until the claim is taken.
+    units: usize,
+}
+
+type SharedClaim<T> = Arc<Mutex<Option<Claim<T>>>>;
+
+fn take_claim<T>(claim: &SharedClaim<T>) -> Option<Claim<T>> {
+    claim.lock().unwrap_or_else(|p| p.into_inner()).take()
+}
+
+/// A stalled batch's thread: yields the instance back if it ever ends.
+type StuckThread<M> = tokio::task::JoinHandle<WorkerResult<M>>;
+
 type Running<M> = Pin<Box<dyn std::future::Future<Output = (usize, WorkerResult<M>)> + Send>>;
+type Stuck<M> = Pin<Box<dyn std::future::Future<Output = (usize, Option<M>)> + Send>>;
+
+/// UNAVAILABLE when no worker is live or coming back.
+fn no_worker(name: &str) -> Error {
+    Error::unavailable(format!("{name}: no model worker is left (it could not be rebuilt, or it is stuck)"))
+}
 
 struct Scheduler<M: BatchModel> {
     name: &'static str,
     max_batch_cost: usize,
     max_delay: Duration,
+    batch_timeout: Option<Duration>,
+    /// Most stalled threads left running before a stalled slot stays down.
+    max_stuck: usize,
     buckets: Vec<usize>,
     queues: Vec<VecDeque<Pending<M>>>,
     slots: Vec<Slot<M>>,
     running: FuturesUnordered<Running<M>>,
+    /// Stalled batches' threads, watched so a returning one counts out
+    /// (and revives its slot if that got no new instance).
+    stuck: FuturesUnordered<Stuck<M>>,
     make: MakeWorker<M>,
     shared: Arc<Shared>,
     draining: bool,
@@ -430,8 +524,8 @@ impl<M: BatchModel> Scheduler<M> {
         loop {
             let now = Instant::now();
             self.purge(now);
-            if self.shared.alive_workers.load(Ordering::SeqCst) == 0 {
-                self.fail_all(|name| Error::unavailable(format!("{name}: no model worker is left")));
+            if !self.shared.can_serve() {
+                self.fail_all(no_worker);
             }
             self.dispatch_ready(now);
             metrics::set_queue_depth(self.name, self.shared.depth.load(Ordering::SeqCst));
@@ -465,6 +559,9 @@ impl<M: BatchModel> Scheduler<M> {
                 },
                 Some((index, result)) = self.running.next(), if !self.running.is_empty() => {
                     self.worker_returned(index, result);
+                }
+                Some((index, model)) = self.stuck.next(), if !self.stuck.is_empty() => {
+                    self.stuck_returned(index, model);
                 }
                 _ = tokio::time::sleep_until(wake) => {}
             }
@@ -552,6 +649,14 @@ impl<M: BatchModel> Scheduler<M> {
         }
     }
 
+    /// How long a batch of `units` padded units may run before it counts as stalled.
+    fn stall_after(&self, units: usize) -> Duration {
+        self.batch_timeout.unwrap_or_else(|| {
+            let predicted = self.shared.rate().time_for(units, 1).unwrap_or_default();
+            predicted.mul_f64(STALL_FACTOR).max(STALL_FLOOR)
+        })
+    }
+
     fn start_batch(&mut self, worker: usize, bucket: usize, batch: Vec<Pending<M>>, now: Instant) {
         let Some(slot) = self.slots.get_mut(worker) else { return };
         let group = batch.first().map_or(0, |p| p.group);
@@ -561,7 +666,7 @@ impl<M: BatchModel> Scheduler<M> {
         let name = self.name;
         let units = bucket.saturating_mul(batch.len());
         self.shared.running_units.fetch_add(units, Ordering::SeqCst);
-        let shared = self.shared.clone();
+        let stall_after = self.stall_after(units);
         let mut items = Vec::with_capacity(batch.len());
         let mut replies = Vec::with_capacity(batch.len());
         for p in batch {
@@ -570,11 +675,20 @@ impl<M: BatchModel> Scheduler<M> {
             replies.push((p.reply, queue));
             items.push(p.item);
         }
-        let handle = tokio::task::spawn_blocking(move || {
+        let claim: SharedClaim<M::Output> = Arc::new(Mutex::new(Some(Claim { replies, units })));
+        let (shared, thread_claim) = (self.shared.clone(), claim.clone());
+        let mut handle = tokio::task::spawn_blocking(move || {
             let started = std::time::Instant::now();
-            let result = catch_unwind(AssertUnwindSafe(|| model.run(&items, bucket)));
+            let result = catch_unwind(AssertUnwindSafe(|| {
+                #[cfg(feature = "fault-injection")]
+                super::fault::before_batch(name);
+                model.run(&items, bucket)
+            }));
             let compute = started.elapsed();
             let batch_size = items.len();
+            let next = if result.is_ok() { WorkerResult::Ready(model) } else { WorkerResult::Lost };
+            // Too late: the watchdog has answered these items already.
+            let Some(Claim { replies, units }) = take_claim(&thread_claim) else { return next };
             shared.running_units.fetch_sub(units, Ordering::SeqCst);
             if matches!(result, Ok(Ok(_))) {
                 shared.observe(batch_size, units, compute);
@@ -589,7 +703,6 @@ impl<M: BatchModel> Scheduler<M> {
                     for ((reply, queue), output) in replies.into_iter().zip(outputs) {
                         let _ = reply.send(Ok(Done { output, queue, compute, batch_size }));
                     }
-                    WorkerResult::Ready(model)
                 }
                 Ok(Ok(outputs)) => {
                     let n = outputs.len();
@@ -597,23 +710,61 @@ impl<M: BatchModel> Scheduler<M> {
                         replies,
                         Error::internal(format!("{name}: the model gave {n} outputs for {batch_size} items")),
                     );
-                    WorkerResult::Ready(model)
                 }
-                Ok(Err(err)) => {
-                    fail(replies, err);
-                    WorkerResult::Ready(model)
-                }
-                Err(_) => {
-                    fail(replies, Error::internal(format!("{name}: the model worker panicked")));
-                    WorkerResult::Lost
-                }
+                Ok(Err(err)) => fail(replies, err),
+                Err(_) => fail(replies, Error::internal(format!("{name}: the model worker panicked"))),
             }
+            next
         });
+        let shared = self.shared.clone();
         self.running.push(Box::pin(async move {
             // A JoinError means the task died without answering; the replies
             // were dropped with it, so its callers already saw an error.
-            (worker, handle.await.unwrap_or(WorkerResult::Lost))
+            let Ok(done) = tokio::time::timeout(stall_after, &mut handle).await else {
+                let Some(Claim { replies, units }) = take_claim(&claim) else {
+                    // It finished as the watchdog fired: its answers are out.
+                    return (worker, handle.await.unwrap_or(WorkerResult::Lost));
+                };
+                shared.running_units.fetch_sub(units, Ordering::SeqCst);
+                metrics::record_refusal("MODEL_STALLED");
+                let err = Error::unavailable(format!(
+                    "{name}: the model stalled (a batch ran past {stall_after:?}); its worker is being replaced, \
+                     send the frame again"
+                ))
+                .with_reason("MODEL_STALLED");
+                for (reply, _) in replies {
+                    let _ = reply.send(Err(err.clone()));
+                }
+                return (worker, WorkerResult::Stalled(handle));
+            };
+            (worker, done.unwrap_or(WorkerResult::Lost))
         }));
+    }
+
+    /// Recounts the live and rebuilding slots after a change.
+    fn recount(&self) {
+        let live = self.slots.iter().filter(|s| s.live()).count();
+        let rebuilding = self.slots.iter().filter(|s| matches!(s, Slot::Rebuilding)).count();
+        self.shared.live_workers.store(live, Ordering::SeqCst);
+        self.shared.rebuilding.store(rebuilding, Ordering::SeqCst);
+    }
+
+    /// Builds a fresh instance for `worker` on a blocking thread.
+    fn rebuild(&mut self, worker: usize) {
+        if let Some(slot) = self.slots.get_mut(worker) {
+            *slot = Slot::Rebuilding;
+        }
+        let make = self.make.clone();
+        let name = self.name;
+        let handle = tokio::task::spawn_blocking(move || match catch_unwind(AssertUnwindSafe(|| make(worker))) {
+            Ok(Ok(model)) => WorkerResult::Ready(model),
+            Ok(Err(err)) => {
+                tracing::error!(model = name, worker, error = %err, "cannot rebuild the model worker");
+                WorkerResult::Failed
+            }
+            Err(_) => WorkerResult::Failed,
+        });
+        self.running.push(Box::pin(async move { (worker, handle.await.unwrap_or(WorkerResult::Failed)) }));
     }
 
     fn worker_returned(&mut self, worker: usize, result: WorkerResult<M>) {
@@ -622,25 +773,45 @@ impl<M: BatchModel> Scheduler<M> {
             WorkerResult::Ready(model) => *slot = Slot::Idle(model),
             WorkerResult::Lost => {
                 tracing::error!(model = self.name, worker, "model worker panicked; building a fresh instance");
-                let make = self.make.clone();
-                let name = self.name;
-                let handle =
-                    tokio::task::spawn_blocking(move || match catch_unwind(AssertUnwindSafe(|| make(worker))) {
-                        Ok(Ok(model)) => WorkerResult::Ready(model),
-                        Ok(Err(err)) => {
-                            tracing::error!(model = name, worker, error = %err, "cannot rebuild the model worker");
-                            WorkerResult::Failed
-                        }
-                        Err(_) => WorkerResult::Failed,
-                    });
-                self.running.push(Box::pin(async move { (worker, handle.await.unwrap_or(WorkerResult::Failed)) }));
+                self.rebuild(worker);
             }
-            WorkerResult::Failed => {
-                *slot = Slot::Dead;
-                let alive = self.slots.iter().filter(|s| !matches!(s, Slot::Dead)).count();
-                self.shared.alive_workers.store(alive, Ordering::SeqCst);
+            WorkerResult::Stalled(thread) => {
+                let stuck = self.shared.stuck.fetch_add(1, Ordering::SeqCst) + 1;
+                self.stuck.push(Box::pin(async move {
+                    match thread.await {
+                        Ok(WorkerResult::Ready(model)) => (worker, Some(model)),
+                        _ => (worker, None),
+                    }
+                }));
+                if stuck <= self.max_stuck {
+                    tracing::error!(model = self.name, worker, stuck, "model batch stalled; building a fresh instance");
+                    self.rebuild(worker);
+                } else {
+                    tracing::error!(
+                        model = self.name,
+                        worker,
+                        stuck,
+                        "model batch stalled and too many threads are stuck already; the worker stays down"
+                    );
+                    *slot = Slot::Stalled;
+                }
+            }
+            WorkerResult::Failed => *slot = Slot::Dead,
+        }
+        self.recount();
+    }
+
+    /// A stalled batch's thread ended after all: its instance serves again
+    /// if its slot got none.
+    fn stuck_returned(&mut self, worker: usize, model: Option<M>) {
+        self.shared.stuck.fetch_sub(1, Ordering::SeqCst);
+        if let (Some(slot), Some(model)) = (self.slots.get_mut(worker), model) {
+            if matches!(slot, Slot::Stalled) {
+                tracing::warn!(model = self.name, worker, "a stalled model batch ended; the worker serves again");
+                *slot = Slot::Idle(model);
             }
         }
+        self.recount();
     }
 
     /// When something must happen without a message: an item's deadline, or

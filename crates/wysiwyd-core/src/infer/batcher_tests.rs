@@ -48,6 +48,7 @@ fn cfg(max_batch_cost: usize, delay_ms: u64, capacity: usize) -> BatchConfig {
         queue_capacity: capacity,
         workers: 1,
         intra_threads: 1,
+        batch_timeout: None,
     }
 }
 
@@ -517,4 +518,171 @@ async fn a_group_is_queued_whole_or_refused_whole() {
     assert!(batches(&log).is_empty());
     assert!(b.submit_group(Vec::new(), None).await.unwrap().is_empty());
     assert_eq!(b.submit_group(vec![item(4, 10), item(5, 10)], None).await.unwrap().len(), 2);
+}
+
+/// A gate threads can wait on until the test opens it (for good).
+#[derive(Clone, Default)]
+struct Gate(Arc<(Mutex<bool>, std::sync::Condvar)>);
+
+impl Gate {
+    fn wait(&self) {
+        let (open, cv) = &*self.0;
+        let mut o = open.lock().unwrap();
+        while !*o {
+            o = cv.wait(o).unwrap();
+        }
+    }
+    fn open(&self) {
+        let (open, cv) = &*self.0;
+        *open.lock().unwrap() = true;
+        cv.notify_all();
+    }
+}
+
+/// A batch holding an id of `hangs` blocks until `gate` opens (a stuck
+/// ONNX Runtime call, as the batcher sees it); others run at once.
+struct Hanging {
+    log: Log,
+    hangs: Vec<u32>,
+    gate: Gate,
+}
+
+impl BatchModel for Hanging {
+    type Item = Item;
+    type Output = u32;
+    fn cost(item: &Item) -> usize {
+        item.cost
+    }
+    fn run(&mut self, items: &[Item], bucket: usize) -> Result<Vec<u32>> {
+        let ids: Vec<u32> = items.iter().map(|i| i.id).collect();
+        self.log.lock().unwrap().push((bucket, ids.clone()));
+        if ids.iter().any(|id| self.hangs.contains(id)) {
+            self.gate.wait();
+        }
+        Ok(ids.iter().map(|id| id * 10).collect())
+    }
+}
+
+fn with_timeout(ms: u64) -> BatchConfig {
+    BatchConfig { batch_timeout: Some(Duration::from_millis(ms)), ..cfg(8192, 2, 16) }
+}
+
+/// One item as a group of one, so it is batched at once on an idle batcher:
+/// these tests cannot let the paused clock run by itself, since a stuck
+/// blocking thread keeps tokio from auto-advancing it.
+async fn one<M: BatchModel<Item = Item>>(b: &Batcher<M>, id: u32) -> Result<M::Output> {
+    b.submit_group(vec![item(id, 10)], None).await.map(|mut d| d.remove(0).output)
+}
+
+/// Yields until `cond` holds (blocking threads finishing, the scheduler seeing it).
+async fn until(mut cond: impl FnMut() -> bool) {
+    while !cond() {
+        tokio::task::yield_now().await;
+    }
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_hanging_batch_is_answered_unavailable_and_its_worker_replaced() {
+    let (log, gate, builds) = (Log::default(), Gate::default(), Arc::new(AtomicUsize::new(0)));
+    // The rebuild itself waits for `rebuild` to open, so the test sees the slot down.
+    let rebuild = Gate::default();
+    let (l, g, n, r) = (log.clone(), gate.clone(), builds.clone(), rebuild.clone());
+    let b = Arc::new(
+        Batcher::new("fake", &with_timeout(100), &[128], move |_| {
+            if n.fetch_add(1, Ordering::SeqCst) > 0 {
+                r.wait();
+            }
+            Ok(Hanging { log: l.clone(), hangs: vec![1], gate: g.clone() })
+        })
+        .unwrap(),
+    );
+    let stuck = tokio::spawn({
+        let b = b.clone();
+        async move { one(&b, 1).await }
+    });
+    until(|| !batches(&log).is_empty()).await;
+    // Not before the watchdog's time...
+    tokio::time::advance(Duration::from_millis(99)).await;
+    assert!(!stuck.is_finished());
+    // ... and at it: UNAVAILABLE, MODEL_STALLED, though the thread is still stuck.
+    tokio::time::advance(Duration::from_millis(1)).await;
+    let err = stuck.await.unwrap().unwrap_err();
+    assert_eq!((err.kind, err.reason()), (ErrorKind::Unavailable, "MODEL_STALLED"), "{err}");
+    until(|| b.worker_counts().rebuilding == 1).await;
+    assert_eq!(b.worker_counts(), WorkerCounts { live: 0, rebuilding: 1, stuck: 1 });
+    assert_eq!(b.alive_workers(), 0, "a slot being rebuilt is not live (readiness false)");
+    // An item sent during the rebuild waits for the fresh instance.
+    let waiting = tokio::spawn({
+        let b = b.clone();
+        async move { one(&b, 2).await }
+    });
+    until(|| b.queue_depth() == 1).await;
+    rebuild.open();
+    assert_eq!(waiting.await.unwrap().unwrap(), 20);
+    assert_eq!(b.worker_counts(), WorkerCounts { live: 1, rebuilding: 0, stuck: 1 });
+    // The stuck thread ends after all: counted out, its late result dropped.
+    gate.open();
+    until(|| b.worker_counts().stuck == 0).await;
+    assert_eq!(builds.load(Ordering::SeqCst), 2);
+    assert_eq!(one(&b, 3).await.unwrap(), 30);
+}
+
+#[tokio::test(start_paused = true)]
+async fn stuck_threads_are_capped_and_a_returning_one_serves_again() {
+    let (log, gate, builds) = (Log::default(), Gate::default(), Arc::new(AtomicUsize::new(0)));
+    let (l, g, n) = (log.clone(), gate.clone(), builds.clone());
+    // One worker: at most one stuck thread before the slot stays down.
+    let b = Arc::new(
+        Batcher::new("fake", &with_timeout(50), &[128], move |_| {
+            n.fetch_add(1, Ordering::SeqCst);
+            Ok(Hanging { log: l.clone(), hangs: vec![1, 2], gate: g.clone() })
+        })
+        .unwrap(),
+    );
+    for id in [1, 2] {
+        let hung = tokio::spawn({
+            let b = b.clone();
+            async move { one(&b, id).await }
+        });
+        until(|| batches(&log).len() == id as usize).await;
+        tokio::time::advance(Duration::from_millis(50)).await;
+        assert_eq!(hung.await.unwrap().unwrap_err().reason(), "MODEL_STALLED");
+        until(|| b.worker_counts().stuck == id as usize).await;
+        until(|| b.worker_counts().rebuilding == 0).await;
+    }
+    // The first stall got a fresh instance, the second did not.
+    assert_eq!(builds.load(Ordering::SeqCst), 2);
+    assert_eq!(b.worker_counts(), WorkerCounts { live: 0, rebuilding: 0, stuck: 2 });
+    let err = one(&b, 3).await.unwrap_err();
+    assert_eq!(err.kind, ErrorKind::Unavailable, "no worker live or coming: refused at once, {err}");
+    // The stuck threads come back: the down slot serves again with its old instance.
+    gate.open();
+    until(|| b.worker_counts().stuck == 0).await;
+    assert_eq!(b.alive_workers(), 1);
+    assert_eq!(one(&b, 4).await.unwrap(), 40);
+    assert_eq!(builds.load(Ordering::SeqCst), 2);
+}
+
+#[tokio::test(start_paused = true)]
+async fn the_automatic_watchdog_waits_a_multiple_of_the_predicted_time() {
+    let (log, gate) = (Log::default(), Gate::default());
+    let (l, g) = (log.clone(), gate.clone());
+    let b = Arc::new(
+        Batcher::new("fake", &cfg(8192, 2, 16), &[128], move |_| {
+            Ok(Hanging { log: l.clone(), hangs: vec![1], gate: g.clone() })
+        })
+        .unwrap(),
+    );
+    // 1 ms per 128-unit item: 50 x 1 ms is below the floor, so the floor holds.
+    b.seed(&[WarmUpRun { bucket: 128, batch_size: 1, elapsed: Duration::from_millis(1) }]);
+    let hung = tokio::spawn({
+        let b = b.clone();
+        async move { one(&b, 1).await }
+    });
+    until(|| !batches(&log).is_empty()).await;
+    tokio::time::advance(STALL_FLOOR - Duration::from_millis(1)).await;
+    assert!(!hung.is_finished(), "stalled before the floor");
+    tokio::time::advance(Duration::from_millis(1)).await;
+    assert_eq!(hung.await.unwrap().unwrap_err().reason(), "MODEL_STALLED");
+    gate.open();
 }

@@ -10,6 +10,8 @@
 pub mod admission;
 pub mod batcher;
 pub mod estimate;
+#[cfg(feature = "fault-injection")]
+pub mod fault;
 pub mod ifst;
 pub mod mdcnet;
 pub mod pad;
@@ -18,7 +20,7 @@ pub mod session;
 pub mod start;
 pub mod warmup;
 
-pub use batcher::{batch_cap, bucket_index, BatchModel, Batcher, Done};
+pub use batcher::{batch_cap, bucket_index, BatchModel, Batcher, Done, WorkerCounts};
 pub use ifst::IfstModel;
 pub use mdcnet::{MdcnetModel, MdcnetOutput};
 pub use runtime::{environment, init_runtime};
