@@ -19,6 +19,8 @@ use wysiwyd_proto as proto;
 use wysiwyd_proto::densifier_client::DensifierClient;
 use wysiwyd_server::Servers;
 
+pub mod serve_process;
+
 pub const KITTI_ROOT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/kitti/training");
 pub const KITTI_IDS: [&str; 3] = ["000000", "000001", "000008"];
 
