@@ -182,3 +182,41 @@ fn two_shards_write_what_one_run_writes() {
     );
     assert!(!ok && text.contains("below the count"), "{text}");
 }
+
+/// A full disk while a frame is written: writes into `/dev/full` fail
+/// with ENOSPC, so a frame's temp file made a link to it is a full disk
+/// for that frame alone. The frame fails with a plain error, leaves no
+/// finished `.bin` and no temp file; the other frame is written; the run
+/// exits non-zero.
+#[cfg(target_os = "linux")]
+#[test]
+fn a_full_disk_fails_the_frame_plainly_and_leaves_no_bin() {
+    if !Path::new("/dev/full").exists() {
+        println!("SKIP: no /dev/full");
+        return;
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("synth");
+    write_dataset(&data, &SynthConfig { frames: 2, seed: 6, split: Split::Val, images: false, jobs: 0 }).unwrap();
+    let out = tmp.path().join("out");
+    let clouds = out.join("velodyne");
+    std::fs::create_dir_all(&clouds).unwrap();
+    std::os::unix::fs::symlink("/dev/full", clouds.join(".000000.bin.tmp")).unwrap();
+    let (ok, text) = wysiwyd(&[
+        "densify-dataset",
+        "--kitti",
+        data.to_str().unwrap(),
+        "--masks",
+        data.join("masks").to_str().unwrap(),
+        "--method",
+        "nearest",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(!ok, "a frame that could not be written must fail the run:\n{text}");
+    assert!(text.contains("1 done, 0 skipped, 1 failed") && text.contains("failed 000000"), "{text}");
+    assert!(text.contains("No space left on device") && text.contains("the disk is full"), "{text}");
+    assert!(!clouds.join("000000.bin").exists(), "a .bin was left for the frame that failed to write");
+    assert!(std::fs::symlink_metadata(clouds.join(".000000.bin.tmp")).is_err(), "the temp file was left");
+    assert!(check_outputs(&data, &out, &["000001"], 4, 0.0) > 0);
+}

@@ -1,6 +1,7 @@
 //! SIGTERM under load loses no frame. The real `wysiwyd serve` binary is
-//! loaded by gRPC unary, gRPC stream (two frames in flight per stream) and
-//! HTTP clients, and terminated at several moments. Every frame a client
+//! loaded by 6 gRPC unary clients and 3 gRPC streams (two frames in flight
+//! each) sharing one HTTP/2 connection, and 2 HTTP clients, and terminated
+//! at several moments. Every frame a client
 //! sent must end one of two ways: answered (the right frame id, a result),
 //! or refused before the server took it: UNAVAILABLE with reason
 //! `DRAINING` (in-band, a stream's trailer for its unread frames, or
@@ -65,8 +66,7 @@ async fn channel(url: &str) -> DensifierClient<Channel> {
     DensifierClient::new(ch).max_decoding_message_size(proto::MAX_MESSAGE_BYTES)
 }
 
-async fn unary_client(url: String, name: String, tally: Shared) {
-    let mut client = channel(&url).await;
+async fn unary_client(mut client: DensifierClient<Channel>, name: String, tally: Shared) {
     for k in 0.. {
         let id = format!("{name}-{k}");
         match client.densify(synthetic_frame(&id).request).await {
@@ -78,9 +78,8 @@ async fn unary_client(url: String, name: String, tally: Shared) {
     }
 }
 
-async fn stream_client(url: String, name: String, tally: Shared) {
+async fn stream_client(mut client: DensifierClient<Channel>, name: String, tally: Shared) {
     const IN_FLIGHT: usize = 2;
-    let mut client = channel(&url).await;
     let (tx, rx) = tokio::sync::mpsc::channel(IN_FLIGHT + 1);
     let mut outstanding = std::collections::VecDeque::new();
     let mut next = 0usize;
@@ -164,10 +163,16 @@ async fn run_once(answers: usize) -> (Tally, String) {
     .unwrap();
     let tally: Shared = Arc::default();
     let mut clients = tokio::task::JoinSet::new();
-    for i in 0..3 {
-        clients.spawn(unary_client(server.grpc_url(), format!("u{i}"), tally.clone()));
-        clients.spawn(stream_client(server.grpc_url(), format!("s{i}"), tally.clone()));
+    // As the bench does: every gRPC client on one HTTP/2 connection, so a
+    // GOAWAY meets requests of several of them at once.
+    let grpc = channel(&server.grpc_url()).await;
+    for i in 0..6 {
+        clients.spawn(unary_client(grpc.clone(), format!("u{i}"), tally.clone()));
     }
+    for i in 0..3 {
+        clients.spawn(stream_client(grpc.clone(), format!("s{i}"), tally.clone()));
+    }
+    drop(grpc);
     for i in 0..2 {
         clients.spawn(http_client(server.http_url("/v1/densify"), format!("h{i}"), tally.clone()));
     }

@@ -155,5 +155,8 @@ pub struct BenchArgs {
     pub connect_timeout_s: f64,
 
     #[command(flatten)]
+    pub soak: crate::soak::SoakArgs,
+
+    #[command(flatten)]
     pub core: CoreArgs,
 }

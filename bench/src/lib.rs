@@ -18,6 +18,8 @@ pub mod plot;
 pub mod profile;
 pub mod report;
 pub mod schedule;
+pub mod soak;
+pub mod soak_check;
 pub mod spawn;
 pub mod target;
 pub mod window;

@@ -92,6 +92,11 @@ pub struct CoreArgs {
     #[arg(long, env = "WYSIWYD_MDCNET_THREADS", default_value_t = BatchConfig::default().intra_threads)]
     pub mdcnet_threads: usize,
 
+    /// A model batch running longer than this (ms) has stalled: its frames get UNAVAILABLE
+    /// (MODEL_STALLED) and the worker is replaced; 0 = 50x the batch's predicted time, at least 5 s.
+    #[arg(long, env = "WYSIWYD_BATCH_TIMEOUT_MS", default_value_t = 0.0)]
+    pub batch_timeout_ms: f64,
+
     /// Intensity written on virtual points.
     #[arg(long, env = "WYSIWYD_VIRTUAL_INTENSITY", default_value_t = CoreConfig::default().virtual_intensity)]
     pub virtual_intensity: f32,
@@ -141,6 +146,7 @@ fn millis(ms: f64) -> Duration {
 impl CoreArgs {
     pub fn to_config(&self) -> CoreConfig {
         let d = CoreConfig::default();
+        let batch_timeout = (self.batch_timeout_ms > 0.0).then(|| millis(self.batch_timeout_ms));
         CoreConfig {
             models_dir: self.models.clone().unwrap_or(d.models_dir),
             ort_lib: self.ort_lib.clone(),
@@ -161,6 +167,7 @@ impl CoreArgs {
                 queue_capacity: self.ifst_queue,
                 workers: self.ifst_workers.max(1),
                 intra_threads: self.ifst_threads.max(1),
+                batch_timeout,
             },
             mdcnet: BatchConfig {
                 max_batch_cost: self.mdcnet_max_batch_cost,
@@ -168,6 +175,7 @@ impl CoreArgs {
                 queue_capacity: self.mdcnet_queue,
                 workers: self.mdcnet_workers.max(1),
                 intra_threads: self.mdcnet_threads.max(1),
+                batch_timeout,
             },
             virtual_intensity: self.virtual_intensity,
             min_kept_points: self.min_kept_points,

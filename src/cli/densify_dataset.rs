@@ -177,10 +177,25 @@ fn source_for(args: &DensifyDatasetArgs, id: &str) -> SourceArgs {
     }
 }
 
-/// Writes `bytes` to `path` through a temp file and a rename, so `path` is never partial.
+/// Writes `bytes` to `path` through a temp file, synced, and a rename, so
+/// `path` is never partial (not even after a power cut). A write that
+/// fails (a full disk: ENOSPC) removes its temp file and says so plainly.
 fn write_atomic(dir: &Path, id: &str, path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
+    use std::io::Write as _;
     let tmp = temp_path(dir, id);
-    std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
+    let written = std::fs::File::create(&tmp).and_then(|mut f| {
+        f.write_all(bytes)?;
+        f.sync_all()
+    });
+    if let Err(e) = written {
+        let _ = std::fs::remove_file(&tmp);
+        let hint = if e.kind() == std::io::ErrorKind::StorageFull {
+            " (the disk is full: free space and rerun; finished frames are skipped)"
+        } else {
+            ""
+        };
+        bail!("writing {} ({} bytes): {e}{hint}; no {} was written", tmp.display(), bytes.len(), path.display());
+    }
     std::fs::rename(&tmp, path).with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))
 }
 
