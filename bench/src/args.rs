@@ -159,5 +159,8 @@ pub struct BenchArgs {
     pub credentials: wysiwyd::client::CredentialArgs,
 
     #[command(flatten)]
+    pub soak: crate::soak::SoakArgs,
+
+    #[command(flatten)]
     pub core: CoreArgs,
 }

@@ -61,7 +61,7 @@ pub fn router(
     body_limit: usize,
     auth: Option<&Auth>,
 ) -> Router {
-    let state = Arc::new(HttpState { shared, body_limit });
+    let state = Arc::new(HttpState { shared: shared.clone(), body_limit });
     let api = Router::new()
         .route("/v1/densify", post(densify))
         .route("/v1/info", get(info))
@@ -70,7 +70,22 @@ pub fn router(
     let api = if metrics_here { api.merge(scrape_router(metrics)) } else { api };
     let health = Router::new().route("/health/live", get(live)).route("/health/ready", get(ready)).with_state(state);
     let health = guarded(health, auth.filter(|a| a.covers_health()));
-    guarded(api, auth).merge(health).layer(axum::middleware::from_fn(with_request_id))
+    guarded(api, auth)
+        .merge(health)
+        .layer(axum::middleware::from_fn(with_request_id))
+        .layer(axum::middleware::from_fn_with_state(shared, close_when_draining))
+}
+
+/// While draining, every response closes its HTTP/1 connection: the
+/// client's next request then opens a new one, which the closed listener
+/// refuses before anything is sent, instead of racing the server's close
+/// of an idle keep-alive connection (a request lost in flight).
+async fn close_when_draining(State(shared): State<Arc<Shared>>, req: Request, next: Next) -> Response {
+    let mut resp = next.run(req).await;
+    if shared.is_draining() {
+        resp.headers_mut().insert(header::CONNECTION, HeaderValue::from_static("close"));
+    }
+    resp
 }
 
 /// `GET /metrics` alone, for `--metrics-addr` (the same token rule as the API).

@@ -11,6 +11,7 @@
 
 pub mod auth;
 pub mod decode;
+pub mod drain;
 pub mod encode;
 pub mod exporter;
 pub mod fuzzing;
