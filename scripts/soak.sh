@@ -10,8 +10,8 @@
 #   scripts/soak.sh [DURATION] [-- extra `wysiwyd serve` flags]
 #
 # Environment: WYSIWYD_BIN, WYSIWYD_BENCH_BIN (default target/release/...;
-# build them with `cargo build --release -p wysiwyd --bin wysiwyd -p
-# wysiwyd-bench`), OUT (default /tmp/soak), LOAD_PCT (80), FRAMES (the bench's
+# build them with `cargo build --release -p wysiwyd --bin wysiwyd` and `cargo build --release -p
+# wysiwyd-bench --bin wysiwyd-bench`), OUT (default /tmp/soak), LOAD_PCT (80), FRAMES (the bench's
 # input flags, default `--synthetic 4`).
 set -euo pipefail
 cd "$(dirname "$0")/.."
