@@ -3,9 +3,10 @@
 use super::core_args::CoreArgs;
 use super::output_args::OutputArgs;
 use super::report::{print_instances, print_timings};
-use crate::client::SourceArgs;
+use crate::client::{SourceArgs, SourceFrame};
 use clap::Args;
 use std::path::PathBuf;
+use wysiwyd_core::frame::{Frame, InstanceResult, Method};
 use wysiwyd_core::{Core, RequestTiming};
 
 #[derive(Args, Debug)]
@@ -19,6 +20,12 @@ pub struct DensifyArgs {
 
     #[command(flatten)]
     pub output: OutputArgs,
+
+    /// Also draw the frame as PNG: the camera image (image_2/, or a blank canvas) with the real and
+    /// virtual points coloured by depth and the masks outlined, and a bird's-eye view with the
+    /// labelled 3D boxes.
+    #[arg(long, env = "WYSIWYD_PLOT")]
+    pub plot: Option<PathBuf>,
 
     /// Run the frame this many times and print median stage timings (the first
     /// result is written).
@@ -52,6 +59,9 @@ pub async fn run(args: DensifyArgs) -> anyhow::Result<()> {
     let result = first.ok_or_else(|| anyhow::anyhow!("no run"))?;
     print_instances(&result.instances);
     print_timings(&runs);
+    if let Some(path) = &args.plot {
+        plot(path, &source, &frame, &result.instances, method)?;
+    }
     let merged = result.merged.unwrap_or_default();
     std::fs::write(&args.out, args.output.cloud_bytes(&merged))?;
     let virtual_count = merged.len().saturating_sub(frame.points.len());
@@ -63,5 +73,39 @@ pub async fn run(args: DensifyArgs) -> anyhow::Result<()> {
         if args.output.flag_channel { ", 5 channels" } else { "" }
     );
     core.shutdown().await;
+    Ok(())
+}
+
+/// `--plot`: the frame as it went in, with what came out.
+fn plot(
+    path: &std::path::Path,
+    source: &SourceFrame,
+    frame: &Frame,
+    results: &[InstanceResult],
+    method: Method,
+) -> anyhow::Result<()> {
+    let virtual_points: Vec<_> = results.iter().flat_map(|r| r.virtual_points.iter().copied()).collect();
+    let fallbacks = results.iter().filter(|r| r.method != method).count();
+    let scene = wysiwyd_data::plot::Scene {
+        title: format!(
+            "frame {}  |  {}: {} real, {} virtual points, {} masks ({} fell back)",
+            frame.frame_id,
+            method.name(),
+            frame.points.len(),
+            virtual_points.len(),
+            frame.instances.len(),
+            fallbacks
+        ),
+        calib: &frame.calib,
+        image_width: frame.image_width,
+        image_height: frame.image_height,
+        image: source.image.as_deref(),
+        real: &frame.points,
+        virtual_points: &virtual_points,
+        masks: frame.instances.iter().map(|i| (i.id, &i.mask)).collect(),
+        labels: &source.labels,
+    };
+    wysiwyd_data::plot::plot_scene(path, &scene)?;
+    println!("wrote {}", path.display());
     Ok(())
 }

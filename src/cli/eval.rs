@@ -9,14 +9,16 @@ use serde_json::json;
 use std::path::{Path, PathBuf};
 use wysiwyd_core::frame::Method;
 use wysiwyd_core::Core;
+use wysiwyd_data::eval::breakdown::{KEPT_BACKGROUND_PRECISION, LOST_FOREGROUND_RECALL};
 use wysiwyd_data::eval::dataset::frame_ids;
 use wysiwyd_data::eval::leave_out::{LeaveOutMetrics, MATCH_PX};
 use wysiwyd_data::eval::metrics::LEAK_M;
-use wysiwyd_data::eval::plot::{plot_by_distance, Series};
 use wysiwyd_data::eval::score::{DenseMetrics, BOX_MARGIN_M};
+use wysiwyd_data::eval::worst::{worst, worst_table, InstanceScore, WORST_MIN_POINTS};
 use wysiwyd_data::eval::{
     band, groups, load_kitti_frame, load_synth_frame, EvalFrame, MaskChoice, Record, Report, Run,
 };
+use wysiwyd_data::plot::bars::{plot_by_distance, Series};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum MasksArg {
@@ -63,6 +65,16 @@ pub struct EvalArgs {
     /// Draw depth MAE by distance bin, one bar per (method, masks), as PNG.
     #[arg(long, env = "WYSIWYD_EVAL_PLOT")]
     pub plot: Option<PathBuf>,
+
+    /// List the N instances with the largest depth MAE (at least 10 virtual points with truth) per
+    /// record, with their error bucket, precision, recall and kept points (also in --json).
+    #[arg(long, conflicts_with = "leave_out")]
+    pub worst: Option<usize>,
+
+    /// Groups whose worst instances --worst lists, as the table's rows name them: all, a class,
+    /// 0-20m, 20-40m, 40m+, "occl 2"; repeated or comma-separated (default all).
+    #[arg(long = "worst-in", value_delimiter = ',', requires = "worst")]
+    pub worst_in: Vec<String>,
 
     /// Use only the first N frames.
     #[arg(long)]
@@ -191,15 +203,17 @@ async fn dense_eval(
             methods.iter().map(move |&m| (c, Run::new(m, c.name()).with_pixel_stride(args.stride.pixel_stride)))
         })
         .collect();
+    let mut scores: Vec<Vec<InstanceScore>> = vec![Vec::new(); runs.len()];
     for (i, id) in source.ids.iter().enumerate() {
         progress(i, source.ids.len(), id);
         let frame = source.load(id)?;
-        for (choice, run) in &mut runs {
-            wysiwyd_data::eval::dense_frame(core, &frame, *choice, run).await?;
+        for ((choice, run), s) in runs.iter_mut().zip(&mut scores) {
+            s.extend(wysiwyd_data::eval::dense_frame(core, &frame, *choice, run).await?);
         }
     }
     let records: Vec<Record<DenseMetrics>> = runs.iter().map(|(_, r)| r.dense_record(served_by)).collect();
     print!("{}", wysiwyd_data::eval::report::dense_tables(&records));
+    let worst = args.worst.map(|n| worst_lists(&records, &scores, &args.worst_in, n));
     let settings = json!({
         "frames": source.ids.len(),
         "leak_threshold_m": LEAK_M,
@@ -209,8 +223,35 @@ async fn dense_eval(
         "distance_by": "label camera depth (z of the 3D box's bottom centre)",
         "max_vertices_per_instance": wysiwyd_core::contract::MDC_MAX_VERTICES,
         "pixel_stride": args.stride.pixel_stride,
+        "kept_background_below_precision": KEPT_BACKGROUND_PRECISION,
+        "lost_foreground_below_recall": LOST_FOREGROUND_RECALL,
+        "worst_min_points": WORST_MIN_POINTS,
     });
-    write_outputs(args, "dense", &source.root, settings, &records, |m: &DenseMetrics| m.depth.with_truth.mae_m)
+    write_outputs(args, "dense", &source.root, settings, &records, worst, |m: &DenseMetrics| m.depth.with_truth.mae_m)
+}
+
+/// `--worst`: prints the lists and returns them for the JSON report,
+/// `{"wysiwyd/noisy": {"40m+": [...]}}`.
+fn worst_lists(
+    records: &[Record<DenseMetrics>],
+    scores: &[Vec<InstanceScore>],
+    groups: &[String],
+    n: usize,
+) -> serde_json::Value {
+    let groups: Vec<String> = if groups.is_empty() { vec!["all".to_string()] } else { groups.to_vec() };
+    let mut out = serde_json::Map::new();
+    for (r, s) in records.iter().zip(scores) {
+        let name = format!("{}/{}", r.method, r.masks);
+        let mut by_group = serde_json::Map::new();
+        for g in &groups {
+            let rows = worst(s, g, n);
+            println!("== worst {n} by MAE: {name}, group {g}");
+            print!("{}", worst_table(&rows));
+            by_group.insert(g.clone(), json!(rows));
+        }
+        out.insert(name, serde_json::Value::Object(by_group));
+    }
+    serde_json::Value::Object(out)
 }
 
 async fn leave_out_eval(
@@ -251,7 +292,7 @@ async fn leave_out_eval(
         "max_vertices_per_instance": wysiwyd_core::contract::MDC_MAX_VERTICES,
         "pixel_stride": args.stride.pixel_stride,
     });
-    write_outputs(args, "leave_out", &source.root, settings, &records, |m: &LeaveOutMetrics| m.mae_m)
+    write_outputs(args, "leave_out", &source.root, settings, &records, None, |m: &LeaveOutMetrics| m.mae_m)
 }
 
 fn write_outputs<M: Serialize + Clone>(
@@ -260,10 +301,11 @@ fn write_outputs<M: Serialize + Clone>(
     root: &Path,
     settings: serde_json::Value,
     records: &[Record<M>],
+    worst: Option<serde_json::Value>,
     mae: impl Fn(&M) -> Option<f64>,
 ) -> anyhow::Result<()> {
     if let Some(path) = &args.json {
-        let report = Report { kind, source: root.display().to_string(), settings, records: records.to_vec() };
+        let report = Report { kind, source: root.display().to_string(), settings, records: records.to_vec(), worst };
         let text = serde_json::to_string_pretty(&report).context("encoding the report")?;
         std::fs::write(path, text + "\n").with_context(|| format!("writing {}", path.display()))?;
         println!("wrote {}", path.display());

@@ -8,7 +8,7 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 use wysiwyd_core::error::Result;
 use wysiwyd_core::frame::{Frame, Instance, Options, Point};
-use wysiwyd_core::geometry::kitti::{points_to_bytes, KittiCalib, KittiFrame};
+use wysiwyd_core::geometry::kitti::{points_to_bytes, KittiCalib, KittiFrame, Label};
 use wysiwyd_core::masks::encode_compressed;
 use wysiwyd_core::sources::{coco, from_boxes};
 use wysiwyd_proto as proto;
@@ -56,7 +56,8 @@ pub async fn connect_grpc(
     }
 }
 
-/// A frame as a client has it: points, KITTI calibration, image size, masks.
+/// A frame as a client has it: points, KITTI calibration, image size, masks,
+/// and for pictures (`densify --plot`) the labelled boxes and the image file.
 #[derive(Clone, Debug)]
 pub struct SourceFrame {
     pub id: String,
@@ -65,6 +66,10 @@ pub struct SourceFrame {
     pub image_width: u32,
     pub image_height: u32,
     pub instances: Vec<Instance>,
+    /// The `label_2` boxes (the synthetic frame's own labels); empty when there are none.
+    pub labels: Vec<Label>,
+    /// `image_2/<id>.png` when it exists.
+    pub image: Option<PathBuf>,
 }
 
 /// Where frames come from: a KITTI folder with masks, or the synthetic generator.
@@ -122,6 +127,7 @@ impl SourceArgs {
         } else {
             anyhow::bail!("--kitti needs --masks <coco.json> or --masks-from-boxes");
         };
+        let image = Some(root.join("image_2").join(format!("{id}.png"))).filter(|p| p.is_file());
         Ok(SourceFrame {
             id: kf.id,
             points: kf.points,
@@ -129,6 +135,8 @@ impl SourceArgs {
             image_width: kf.image_width,
             image_height: kf.image_height,
             instances,
+            labels: kf.labels,
+            image,
         })
     }
 }
@@ -138,7 +146,8 @@ pub fn reference() -> SourceFrame {
     from_synth(wysiwyd_data::synth::reference_frame())
 }
 
-/// A synthetic frame as a client sees it: noisy masks, no ground truth.
+/// A synthetic frame as a client sees it: noisy masks and labels, no dense
+/// truth; an in-memory rendering is not kept (only image files are drawn).
 pub fn from_synth(f: wysiwyd_data::synth::SynthFrame) -> SourceFrame {
     let instances = f
         .instances
@@ -157,6 +166,8 @@ pub fn from_synth(f: wysiwyd_data::synth::SynthFrame) -> SourceFrame {
         image_width: f.image_w,
         image_height: f.image_h,
         instances,
+        labels: f.labels,
+        image: None,
     }
 }
 

@@ -13,7 +13,10 @@
 //!   with no truth at their pixel (the mask bleeding past the object) counted
 //!   apart, and the share inside the label's 3D box (+0.2 m);
 //! - everything overall and split by class, distance (label camera depth
-//!   0-20, 20-40, 40+ m) and occlusion level, per method and per mask kind.
+//!   0-20, 20-40, 40+ m) and occlusion level, per method and per mask kind;
+//! - each group's depth error split into fallbacks, IFST mistakes (kept
+//!   background, lost foreground) and the depth error of well-segmented
+//!   instances ([`breakdown`]), and the worst instances by MAE ([`worst`]).
 //!
 //! On frames without dense truth (KITTI with box-derived masks), the
 //! leave-out test ([`leave_out`]).
@@ -22,14 +25,15 @@
 //! pooled values (all points of the group), not means of per-instance means.
 
 pub mod band;
+pub mod breakdown;
 pub mod dataset;
 pub mod groups;
 pub mod leave_out;
 pub mod metrics;
-pub mod plot;
 pub mod report;
 pub mod run;
 pub mod score;
+pub mod worst;
 
 pub use dataset::{from_synth, load_kitti_frame, load_synth_frame, EvalFrame, EvalInstance, MaskChoice};
 pub use report::Report;

@@ -1,5 +1,6 @@
 //! Compact text tables for people and the JSON report for scripts.
 
+use super::breakdown::{Bucket, COUNT_BINS};
 use super::leave_out::LeaveOutMetrics;
 use super::run::Record;
 use super::score::DenseMetrics;
@@ -15,6 +16,9 @@ pub struct Report<M> {
     /// What the figures depend on: thresholds, seeds, shares.
     pub settings: serde_json::Value,
     pub records: Vec<Record<M>>,
+    /// `eval --worst N`: per record (`method/masks`) and group, the worst instances.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub worst: Option<serde_json::Value>,
 }
 
 pub fn num(v: Option<f64>, digits: usize) -> String {
@@ -105,6 +109,7 @@ pub fn dense_tables(records: &[Record<DenseMetrics>]) -> String {
         );
         let rows: Vec<Vec<String>> = r.groups.rows().into_iter().map(|(n, m)| dense_row(&n, m)).collect();
         out += &table(&DENSE_HEADER, &rows);
+        out += &split_table(r);
         out.push('\n');
     }
     if records.len() > 1 {
@@ -115,6 +120,50 @@ pub fn dense_tables(records: &[Record<DenseMetrics>]) -> String {
             records.iter().map(|r| dense_row(&format!("{}/{}", r.method, r.masks), &r.groups.overall)).collect();
         out += &table(&header, &rows);
     }
+    out
+}
+
+/// The error split of one record: per group, each bucket's instances and
+/// its part of the MAE (`+m`, the parts add up to the MAE), then why the
+/// fallbacks happened.
+fn split_table(r: &Record<DenseMetrics>) -> String {
+    let mut header = vec!["error split".to_string(), "MAE m".to_string()];
+    for b in Bucket::ALL {
+        header.push(format!("{} n", b.short()));
+        header.push(format!("{} +m", b.short()));
+    }
+    header.push("well MAE".to_string());
+    let rows: Vec<Vec<String>> = r
+        .groups
+        .rows()
+        .into_iter()
+        .map(|(name, m)| {
+            let mut row = vec![name, num(m.depth.with_truth.mae_m, 3)];
+            for b in Bucket::ALL {
+                let t = m.error_split.buckets.get(b.name());
+                row.push(t.map_or_else(|| "-".to_string(), |t| t.instances.to_string()));
+                row.push(num(t.and_then(|t| t.mae_contribution_m), 3));
+            }
+            row.push(num(m.error_split.buckets.get(Bucket::WellSegmented.name()).and_then(|t| t.mae_m), 3));
+            row
+        })
+        .collect();
+    let header: Vec<&str> = header.iter().map(String::as_str).collect();
+    let mut out = String::from("\n");
+    out += &table(&header, &rows);
+    let s = &r.groups.overall.error_split;
+    let hist = |h: &std::collections::BTreeMap<String, u64>| {
+        COUNT_BINS.iter().map(|k| h.get(*k).copied().unwrap_or(0).to_string()).collect::<Vec<_>>().join("/")
+    };
+    let _ = writeln!(
+        out,
+        "fallbacks: {} ({} with an empty frustum); by points kept {}: {}; by frustum points on the object: {}",
+        r.groups.overall.fallbacks,
+        s.fallback_empty_frustum,
+        COUNT_BINS.join("/"),
+        hist(&s.fallback_kept_points),
+        hist(&s.fallback_foreground_points)
+    );
     out
 }
 

@@ -5,6 +5,7 @@ use super::dataset::{EvalFrame, MaskChoice};
 use super::groups::Grouped;
 use super::leave_out::{leave_out, score_hidden, LeaveOutMetrics, LeaveOutTally, Target};
 use super::score::{score_instance, DenseMetrics, DenseTally, FrameInput, InstanceInput};
+use super::worst::InstanceScore;
 use anyhow::Context;
 use serde::Serialize;
 use wysiwyd_core::frame::{Frame, FrameResult, Instance, Method, Options, Point};
@@ -116,13 +117,13 @@ fn masks_of(f: &EvalFrame, choice: MaskChoice) -> anyhow::Result<Vec<&Mask>> {
 }
 
 /// Densifies `f` with `run.method` on its `choice` masks and scores every
-/// instance against the frame's dense truth.
+/// instance against the frame's dense truth; returns each instance's score.
 pub async fn dense_frame(
     core: &Core,
     f: &EvalFrame,
     choice: MaskChoice,
     run: &mut Run<DenseTally>,
-) -> anyhow::Result<()> {
+) -> anyhow::Result<Vec<InstanceScore>> {
     let truth = f.truth.as_ref().with_context(|| format!("frame {} has no dense truth", f.id))?;
     let masks = masks_of(f, choice)?;
     let result = densify(core, pipeline_frame(f, f.points.clone(), &masks, run.method, run.pixel_stride)).await?;
@@ -135,14 +136,16 @@ pub async fn dense_frame(
         image_height: f.image_height,
         truth,
     };
+    let mut scores = Vec::with_capacity(f.instances.len());
     for (((inst, mask), fr), res) in f.instances.iter().zip(&masks).zip(&frustums).zip(&result.instances) {
         let input = InstanceInput { id: inst.id, label: &inst.label, mask, frustum: fr };
         let t = score_instance(&frame, &input, res, run.method).with_context(|| format!("frame {}", f.id))?;
         run.tally.add(&inst.label, &t);
+        scores.push(InstanceScore::new(&f.id, inst.id, &inst.label, &t));
     }
     run.frames += 1;
     run.total_ms += result.timings.total_us as f64 / 1000.0;
-    Ok(())
+    Ok(scores)
 }
 
 /// The leave-out test on `f`: hide `share` of each object's points (seeded),

@@ -2,6 +2,7 @@
 //! segmentation of its frustum points and the depth of its virtual points.
 
 use super::band::{boundary_band, BAND_PX};
+use super::breakdown::{Breakdown, Bucket, ErrorSplit};
 use super::dataset::DenseTruth;
 use super::groups::Tally;
 use super::metrics::{ratio, Confusion, ErrorStats, ErrorSummary};
@@ -38,6 +39,11 @@ pub struct DenseTally {
     pub no_truth_on_other: u64,
     /// Virtual points inside the label's 3D box (grown by `BOX_MARGIN_M`).
     pub in_box: u64,
+    /// Points IFST kept (the whole frustum for the geometric methods),
+    /// counted also where the instance then fell back.
+    pub kept: u64,
+    /// The depth error split by what went wrong ([`super::breakdown`]).
+    pub breakdown: Breakdown,
 }
 
 impl Tally for DenseTally {
@@ -52,6 +58,8 @@ impl Tally for DenseTally {
         self.no_truth += o.no_truth;
         self.no_truth_on_other += o.no_truth_on_other;
         self.in_box += o.in_box;
+        self.kept += o.kept;
+        self.breakdown.merge(&o.breakdown);
     }
 }
 
@@ -153,6 +161,11 @@ pub fn score_instance(
             }
         }
     }
+    let c = &t.confusion;
+    // IFST's count, which a fallback's result still carries (its kept points are not returned).
+    let kept = if requested == Method::Wysiwyd { result.kept_count as u64 } else { c.total() };
+    let bucket = Bucket::of(t.fallbacks > 0, c);
+    t.breakdown = Breakdown::instance(bucket, &t.depth, c.total(), kept, c.tp + c.fn_);
     Ok(t)
 }
 
@@ -164,6 +177,8 @@ pub struct DenseMetrics {
     pub empty_instances: u64,
     pub segmentation: SegmentationMetrics,
     pub depth: DepthMetrics,
+    /// The depth error split into fallbacks, IFST mistakes and the rest.
+    pub error_split: ErrorSplit,
 }
 
 #[derive(Clone, Debug, Serialize, PartialEq)]
@@ -223,6 +238,7 @@ impl DenseTally {
                 in_box_share: ratio(self.in_box, self.virtual_points),
                 box_margin_m: BOX_MARGIN_M,
             },
+            error_split: self.breakdown.metrics(),
         }
     }
 }

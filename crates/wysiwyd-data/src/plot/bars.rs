@@ -1,16 +1,13 @@
-//! `--plot`: depth MAE by distance bin, one bar per series (method and
-//! masks) side by side in each bin, drawn with plotters into an RGB buffer
-//! and saved as PNG. Text uses DejaVu Sans from the `dejavu` crate through
-//! plotters' `ab_glyph` backend, so no system font is needed.
+//! `wysiwyd eval --plot`: depth MAE by distance bin, one bar per series
+//! (method and masks) side by side in each bin.
 
-use super::groups::DISTANCE_BINS;
-use anyhow::Context;
+use super::{register_font, save_png, FONT};
+use crate::eval::groups::DISTANCE_BINS;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 use std::path::Path;
 
 const SIZE: (u32, u32) = (900, 560);
-const FONT: &str = "sans-serif";
 
 /// One bar per distance bin; `None` where the series has no measurement there.
 #[derive(Clone, Debug)]
@@ -19,19 +16,13 @@ pub struct Series {
     pub values: [Option<f64>; 3],
 }
 
-fn register_font() -> anyhow::Result<()> {
-    plotters::style::register_font(FONT, FontStyle::Normal, dejavu::sans::regular())
-        .map_err(|_| anyhow::anyhow!("the bundled DejaVu Sans font did not load"))
-}
-
 /// Draws the grouped bar chart into `path` (PNG).
 pub fn plot_by_distance(path: &Path, title: &str, y_label: &str, series: &[Series]) -> anyhow::Result<()> {
     register_font()?;
     let (w, h) = SIZE;
     let mut buf = vec![0u8; w as usize * h as usize * 3];
     draw(&mut buf, title, y_label, series).map_err(|e| anyhow::anyhow!("drawing {}: {e}", path.display()))?;
-    let img = image::RgbImage::from_raw(w, h, buf).context("plot buffer size")?;
-    img.save_with_format(path, image::ImageFormat::Png).with_context(|| format!("writing {}", path.display()))
+    save_png(path, w, h, buf)
 }
 
 fn draw(buf: &mut [u8], title: &str, y_label: &str, series: &[Series]) -> Result<(), Box<dyn std::error::Error>> {
