@@ -6,7 +6,7 @@
 use super::camera::{BLANK, OUTLINE, REAL_ALPHA, RING};
 use super::canvas::Canvas;
 use super::colormap::{blend, depth_color};
-use super::scene::{rgb, text, Area, DrawResult, Layout, Scene, BEV_HALF_Y_M, BEV_X_M};
+use super::scene::{rgb, text, Area, DrawResult, Layout, Scene, BEV_HALF_Y_M, BEV_X_M, LEGEND_MARK_X};
 use plotters::prelude::*;
 use wysiwyd_core::geometry::kitti::Label;
 use wysiwyd_core::geometry::Calibration;
@@ -31,7 +31,7 @@ pub fn footprint(calib: &Calibration, label: &Label) -> ([[f64; 2]; 4], [f64; 2]
     (corners, front)
 }
 
-/// Background, grid and points.
+/// Background, grid, points and boxes.
 pub fn draw_pixels(canvas: &mut Canvas, layout: &Layout, scene: &Scene<'_>) {
     let (x0, y0) = (i64::from(layout.bev_origin.0), i64::from(layout.bev_origin.1));
     let (w, h) = (i64::from(layout.bev_size.0), i64::from(layout.bev_size.1));
@@ -53,6 +53,20 @@ pub fn draw_pixels(canvas: &mut Canvas, layout: &Layout, scene: &Scene<'_>) {
             canvas.put(x, y, REAL);
         }
     }
+    // Boxes under the virtual points: those lie on the boxes' visible faces.
+    let inside = |x: i64, y: i64| layout.bev_pixel_inside(x, y);
+    for label in scene.labels.iter().filter(|l| !l.is_dont_care()) {
+        let (corners, front) = footprint(scene.calib, label);
+        let px = |p: [f64; 2]| {
+            let (x, y) = layout.bev_point(p[0], p[1]);
+            (f64::from(x), f64::from(y))
+        };
+        for k in 0..4 {
+            canvas.line(px(corners[k]), px(corners[(k + 1) % 4]), 2, BOX, inside);
+        }
+        let centre = [(corners[0][0] + corners[2][0]) / 2.0, (corners[0][1] + corners[2][1]) / 2.0];
+        canvas.line(px(centre), px(front), 2, BOX, inside);
+    }
     for p in scene.virtual_points {
         let z = scene.calib.lidar_to_camera([p[0], p[1], p[2]])[2];
         if let Some((x, y)) = layout.bev_pixel(f64::from(p[0]), f64::from(p[1])) {
@@ -68,7 +82,7 @@ pub fn draw_pixels(canvas: &mut Canvas, layout: &Layout, scene: &Scene<'_>) {
 /// The legend's markers, right of the colour bar; returns each entry's
 /// centre row and text for [`super::scene`] to write.
 pub fn legend_pixels(canvas: &mut Canvas, layout: &Layout) -> Vec<(i32, &'static str)> {
-    let x = i64::from(layout.bar_origin.0) + 90;
+    let x = i64::from(layout.bar_origin.0) + i64::from(LEGEND_MARK_X);
     let mut y = i64::from(layout.bar_origin.1) + 30;
     let mut rows = Vec::new();
     let sample = depth_color(25.0);
@@ -115,25 +129,11 @@ impl Layout {
     }
 }
 
-/// Boxes, tick labels, caption.
+/// The area's border, tick labels, caption.
 pub fn annotate(root: &Area<'_>, layout: &Layout, scene: &Scene<'_>) -> DrawResult {
     let (x0, y0) = (layout.bev_origin.0 as i32, layout.bev_origin.1 as i32);
     let (w, h) = (layout.bev_size.0 as i32, layout.bev_size.1 as i32);
-    // Boxes drawn only inside the area: a clipped sub-area keeps far or wide ones off the legend.
     let area = root.clone().shrink((x0, y0), (w as u32, h as u32));
-    let style = ShapeStyle::from(rgb(BOX)).stroke_width(2);
-    for label in scene.labels.iter().filter(|l| !l.is_dont_care()) {
-        let (corners, front) = footprint(scene.calib, label);
-        let local = |p: [f64; 2]| {
-            let (x, y) = layout.bev_point(p[0], p[1]);
-            (x - x0, y - y0)
-        };
-        let mut ring: Vec<(i32, i32)> = corners.iter().map(|c| local(*c)).collect();
-        ring.push(local(corners[0]));
-        area.draw(&PathElement::new(ring, style))?;
-        let centre = [corners.iter().map(|c| c[0]).sum::<f64>() / 4.0, corners.iter().map(|c| c[1]).sum::<f64>() / 4.0];
-        area.draw(&PathElement::new(vec![local(centre), local(front)], style))?;
-    }
     area.draw(&Rectangle::new([(0, 0), (w - 1, h - 1)], ShapeStyle::from(rgb(GRID))))?;
     let mut m = BEV_X_M.0;
     while m <= BEV_X_M.1 {

@@ -51,6 +51,25 @@ impl Canvas {
     }
 }
 
+impl Canvas {
+    /// A line from `a` to `b`, `width` pixels wide (squares stepped along it),
+    /// only where `keep` says so (a panel's clip).
+    pub fn line(&mut self, a: (f64, f64), b: (f64, f64), width: i64, c: [u8; 3], keep: impl Fn(i64, i64) -> bool) {
+        let steps = (b.0 - a.0).abs().max((b.1 - a.1).abs()).ceil().max(1.0) as i64;
+        for k in 0..=steps {
+            let t = k as f64 / steps as f64;
+            let (x, y) = ((a.0 + (b.0 - a.0) * t).floor() as i64, (a.1 + (b.1 - a.1) * t).floor() as i64);
+            for dy in 0..width {
+                for dx in 0..width {
+                    if keep(x + dx, y + dy) {
+                        self.put(x + dx, y + dy, c);
+                    }
+                }
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -71,5 +90,11 @@ mod tests {
         c.rect((1, 1), (3, 3), [6, 6, 6]);
         assert_eq!(c.get(2, 2), Some([6, 6, 6]));
         assert_eq!(c.get(1, 0), Some([5, 5, 5]));
+        // A diagonal line touches every row once, and the clip holds.
+        let mut c = Canvas::new(5, 5, [0, 0, 0]);
+        c.line((0.5, 0.5), (4.5, 4.5), 1, [1, 1, 1], |x, _| x < 4);
+        let lit: Vec<bool> = (0..5).map(|i| c.get(i, i) == Some([1, 1, 1])).collect();
+        assert_eq!(lit, [true, true, true, true, false]);
+        assert_eq!(c.rgb.chunks(3).filter(|p| *p == [1, 1, 1]).count(), 4);
     }
 }

@@ -26,8 +26,15 @@ pub fn register_font() -> anyhow::Result<()> {
         .map_err(|_| anyhow::anyhow!("the bundled DejaVu Sans font did not load"))
 }
 
-/// Writes a `w` x `h` RGB buffer as PNG.
+/// Writes a `w` x `h` RGB buffer as PNG, compressed hard (the pictures go
+/// in the repository: the frame pictures shrink by about a third).
 pub fn save_png(path: &Path, w: u32, h: u32, rgb: Vec<u8>) -> anyhow::Result<()> {
-    let img = image::RgbImage::from_raw(w, h, rgb).context("plot buffer size")?;
-    img.save_with_format(path, image::ImageFormat::Png).with_context(|| format!("writing {}", path.display()))
+    use image::codecs::png::{CompressionType, FilterType, PngEncoder};
+    use image::ImageEncoder;
+    if rgb.len() != w as usize * h as usize * 3 {
+        anyhow::bail!("plot buffer size: {} bytes for {w}x{h}", rgb.len());
+    }
+    let file = std::fs::File::create(path).with_context(|| format!("writing {}", path.display()))?;
+    let encoder = PngEncoder::new_with_quality(std::io::BufWriter::new(file), CompressionType::Best, FilterType::Adaptive);
+    encoder.write_image(&rgb, w, h, image::ExtendedColorType::Rgb8).with_context(|| format!("writing {}", path.display()))
 }

@@ -57,6 +57,9 @@ const BAR_GAP: u32 = 34;
 const BAR_W: u32 = 18;
 /// Right of the colour bar: its labels, then the legend.
 const LEGEND_W: u32 = 360;
+/// The legend's markers and their text, right of the colour bar's left edge.
+pub const LEGEND_MARK_X: i32 = 90;
+const LEGEND_TEXT_X: i32 = 106;
 
 /// Where each part of the picture lands.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -162,7 +165,7 @@ fn annotate(root: &Area<'_>, layout: &Layout, scene: &Scene<'_>, legend: &[(i32,
     }
     text(root, "depth (m)", (bx - 8, by - 22), 14)?;
     for (y, line) in legend {
-        text(root, line, (bx + BAR_W as i32 + 70, *y - 8), 14)?;
+        text(root, line, (bx + LEGEND_TEXT_X, *y - 8), 14)?;
     }
     root.present()?;
     Ok(())
