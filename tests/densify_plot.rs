@@ -11,6 +11,7 @@ use wysiwyd_core::geometry::Calibration;
 use wysiwyd_data::plot::bev::{BOX, GRID, GROUND, REAL};
 use wysiwyd_data::plot::camera::{project, BLANK};
 use wysiwyd_data::plot::colormap::depth_color;
+use wysiwyd_data::plot::scene::FOCUS;
 use wysiwyd_data::plot::Layout;
 mod common;
 use common::{kitti_dir, unpack};
@@ -30,6 +31,8 @@ fn near_depth_color(px: [u8; 3], z: f64) -> bool {
 }
 
 struct Expect<'a> {
+    /// `--focus <id>`: that instance's outline must show in the focus colour.
+    focus: Option<&'a str>,
     calib: &'a Calibration,
     image_size: (u32, u32),
     /// The camera image the panel starts from; `None` = the blank canvas.
@@ -48,6 +51,9 @@ fn check_plot(source: &[&str], e: &Expect<'_>, dir: &Path, name: &str) {
         "--plot",
         png.to_str().unwrap_or_default(),
     ]);
+    if let Some(id) = e.focus {
+        args.extend(["--focus", id]);
+    }
     let stdout = wysiwyd(&args);
     assert!(stdout.contains("wrote") && stdout.contains(".png"), "{stdout}");
 
@@ -93,6 +99,16 @@ fn check_plot(source: &[&str], e: &Expect<'_>, dir: &Path, name: &str) {
         (by..by + bh).flat_map(|y| (bx..bx + bw).map(move |x| (x, y))).filter(|&(x, y)| img.get_pixel(x, y).0 == BOX);
     let n = box_px.count();
     assert!(n > 100, "{name}: {n} box pixels");
+    let (cx, cy) = layout.camera_origin;
+    let (cw, ch) = layout.camera_size;
+    let focus =
+        (cy..cy + ch).flat_map(|y| (cx..cx + cw).map(move |x| (x, y))).filter(|&(x, y)| img.get_pixel(x, y).0 == FOCUS);
+    let n = focus.count();
+    if e.focus.is_some() {
+        assert!(n > 20, "{name}: the focused mask's outline has {n} pixels");
+    } else {
+        assert_eq!(n, 0, "{name}: focus colour without --focus");
+    }
 }
 
 #[test]
@@ -107,9 +123,19 @@ fn densify_plots_a_synthetic_frame_with_and_without_its_image() {
     let size = image::image_dimensions(&image).unwrap_or_else(|e| panic!("{e}"));
     let masks = data.join("masks/000000.json");
     let source = ["--kitti", d, "--frame", "000000", "--masks", masks.to_str().unwrap_or_default()];
-    check_plot(&source, &Expect { calib: &calib, image_size: size, image: Some(&image) }, tmp.path(), "image");
+    check_plot(
+        &source,
+        &Expect { focus: Some("1"), calib: &calib, image_size: size, image: Some(&image) },
+        tmp.path(),
+        "image",
+    );
     // The same frame from memory has no image file: a blank canvas of the frame's size.
-    check_plot(&["--reference"], &Expect { calib: &calib, image_size: size, image: None }, tmp.path(), "blank");
+    check_plot(
+        &["--reference"],
+        &Expect { focus: None, calib: &calib, image_size: size, image: None },
+        tmp.path(),
+        "blank",
+    );
 }
 
 #[test]
@@ -126,5 +152,10 @@ fn densify_plots_a_real_kitti_frame() {
     }
     let size = image::image_dimensions(&image).unwrap_or_else(|e| panic!("{e}"));
     let source = ["--kitti", k, "--frame", "000001", "--masks-from-boxes"];
-    check_plot(&source, &Expect { calib: &calib, image_size: size, image: Some(&image) }, tmp.path(), "kitti");
+    check_plot(
+        &source,
+        &Expect { focus: None, calib: &calib, image_size: size, image: Some(&image) },
+        tmp.path(),
+        "kitti",
+    );
 }

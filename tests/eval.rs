@@ -98,6 +98,28 @@ fn check_dense_record(r: &Value) {
         // Lidar-derived depth on the object is not wildly off (the models may be untrained; the baselines are not).
         assert!(mae < 3.0, "{method}/{masks}: MAE {mae}");
     }
+    check_error_split(o, method, masks, mae, with);
+}
+
+/// Every instance is in one bucket, the buckets' points are the group's, and
+/// their contributions add up to its MAE; only the learned path falls back.
+fn check_error_split(o: &Value, method: &str, masks: &str, mae: f64, with_truth: u64) {
+    let buckets = o["error_split"]["buckets"].as_object().unwrap();
+    let names: Vec<&str> = buckets.keys().map(String::as_str).collect();
+    assert_eq!(names, ["fallback", "kept_background", "lost_foreground", "well_segmented"]);
+    let sum = |k: &str| buckets.values().map(|b| b[k].as_u64().unwrap()).sum::<u64>();
+    assert_eq!(sum("instances"), o["instances"].as_u64().unwrap(), "{method}/{masks}");
+    assert_eq!(sum("points"), with_truth, "{method}/{masks}");
+    let parts: f64 = buckets.values().filter_map(|b| b["mae_contribution_m"].as_f64()).sum();
+    assert!((parts - mae).abs() < 1e-9, "{method}/{masks}: contributions {parts} != MAE {mae}");
+    let fallbacks = o["fallbacks"].as_u64().unwrap();
+    assert_eq!(buckets["fallback"]["instances"].as_u64().unwrap(), fallbacks);
+    let hist: u64 =
+        o["error_split"]["fallback_kept_points"].as_object().unwrap().values().filter_map(Value::as_u64).sum();
+    assert_eq!(hist, fallbacks, "{method}/{masks}: kept-points histogram");
+    if method != "wysiwyd" {
+        assert_eq!(fallbacks, 0, "{method}/{masks}");
+    }
 }
 
 #[test]
@@ -168,9 +190,27 @@ fn synthetic_dataset_end_to_end() {
         json.to_str().unwrap(),
         "--plot",
         png.to_str().unwrap(),
+        "--worst",
+        "2",
+        "--worst-in",
+        "all,0-20m",
     ]);
     assert!(out.contains("== summary") && out.contains("nearest/clean") && out.contains("mIoU"));
+    assert!(out.contains("error split") && out.contains("== worst 2 by MAE: wysiwyd/noisy, group 0-20m"), "{out}");
     let report = read_json(&json);
+    // The worst lists: per record and group, at most 2, worst first, in their group.
+    let worst = &report["worst"]["ipbasic/clean"];
+    for g in ["all", "0-20m"] {
+        let list = worst[g].as_array().unwrap();
+        assert!(list.len() <= 2);
+        let maes: Vec<f64> = list.iter().map(|x| x["mae_m"].as_f64().unwrap()).collect();
+        assert!(maes.windows(2).all(|w| w[0] >= w[1]), "{g}: {maes:?}");
+        assert!(list.iter().all(|x| x["points"].as_u64().unwrap() >= 10));
+        if g == "0-20m" {
+            assert!(list.iter().all(|x| x["distance"] == "0-20m"));
+        }
+    }
+    assert!(!report["worst"]["wysiwyd/noisy"]["all"].as_array().unwrap().is_empty());
     assert_eq!(report["kind"], "dense");
     assert_eq!(report["settings"]["boundary_band_px"], 3);
     let records = report["records"].as_array().unwrap();

@@ -4,6 +4,7 @@ use super::core_args::CoreArgs;
 use super::output_args::OutputArgs;
 use super::report::{print_instances, print_timings};
 use crate::client::{SourceArgs, SourceFrame};
+use anyhow::Context;
 use clap::Args;
 use std::path::PathBuf;
 use wysiwyd_core::frame::{Frame, InstanceResult, Method};
@@ -26,6 +27,11 @@ pub struct DensifyArgs {
     /// labelled 3D boxes.
     #[arg(long, env = "WYSIWYD_PLOT")]
     pub plot: Option<PathBuf>,
+
+    /// With --plot: point at this instance (its mask outlined in magenta, its virtual points ringed
+    /// in the bird's-eye view), e.g. one that `wysiwyd eval --worst` names.
+    #[arg(long, requires = "plot")]
+    pub focus: Option<u64>,
 
     /// Run the frame this many times and print median stage timings (the first
     /// result is written).
@@ -60,7 +66,7 @@ pub async fn run(args: DensifyArgs) -> anyhow::Result<()> {
     print_instances(&result.instances);
     print_timings(&runs);
     if let Some(path) = &args.plot {
-        plot(path, &source, &frame, &result.instances, method)?;
+        plot(path, &source, &frame, &result.instances, method, args.focus)?;
     }
     let merged = result.merged.unwrap_or_default();
     std::fs::write(&args.out, args.output.cloud_bytes(&merged))?;
@@ -83,19 +89,41 @@ fn plot(
     frame: &Frame,
     results: &[InstanceResult],
     method: Method,
+    focus: Option<u64>,
 ) -> anyhow::Result<()> {
+    let focused = match focus {
+        Some(id) => {
+            Some(results.iter().find(|r| r.id == id).with_context(|| format!("--focus {id}: no such instance"))?)
+        }
+        None => None,
+    };
     let virtual_points: Vec<_> = results.iter().flat_map(|r| r.virtual_points.iter().copied()).collect();
     let fallbacks = results.iter().filter(|r| r.method != method).count();
+    let mut title = format!(
+        "frame {}  |  {}: {} real, {} virtual points, {} masks ({} fell back)",
+        frame.frame_id,
+        method.name(),
+        frame.points.len(),
+        virtual_points.len(),
+        frame.instances.len(),
+        fallbacks
+    );
+    if let Some(r) = focused {
+        let mut z: Vec<f64> =
+            r.virtual_points.iter().map(|p| frame.calib.lidar_to_camera([p[0], p[1], p[2]])[2]).collect();
+        z.sort_by(f64::total_cmp);
+        let median = z.get(z.len() / 2).map_or_else(|| "-".to_string(), |d| format!("{d:.1} m"));
+        title += &format!(
+            "  |  focus: {} {} ({}, kept {} of {}, virtual depth median {median})",
+            r.class_name,
+            r.id,
+            r.method.name(),
+            r.kept_count,
+            r.frustum_count
+        );
+    }
     let scene = wysiwyd_data::plot::Scene {
-        title: format!(
-            "frame {}  |  {}: {} real, {} virtual points, {} masks ({} fell back)",
-            frame.frame_id,
-            method.name(),
-            frame.points.len(),
-            virtual_points.len(),
-            frame.instances.len(),
-            fallbacks
-        ),
+        title,
         calib: &frame.calib,
         image_width: frame.image_width,
         image_height: frame.image_height,
@@ -104,6 +132,7 @@ fn plot(
         virtual_points: &virtual_points,
         masks: frame.instances.iter().map(|i| (i.id, &i.mask)).collect(),
         labels: &source.labels,
+        focus: focused.map(|r| wysiwyd_data::plot::Focus { id: r.id, virtual_points: &r.virtual_points }),
     };
     wysiwyd_data::plot::plot_scene(path, &scene)?;
     println!("wrote {}", path.display());

@@ -161,11 +161,11 @@ pub fn score_instance(
             }
         }
     }
-    let c = &t.confusion;
+    let c = t.confusion;
     // IFST's count, which a fallback's result still carries (its kept points are not returned).
-    let kept = if requested == Method::Wysiwyd { result.kept_count as u64 } else { c.total() };
-    let bucket = Bucket::of(t.fallbacks > 0, c);
-    t.breakdown = Breakdown::instance(bucket, &t.depth, c.total(), kept, c.tp + c.fn_);
+    t.kept = if requested == Method::Wysiwyd { result.kept_count as u64 } else { c.total() };
+    let bucket = Bucket::of(t.fallbacks > 0, &c);
+    t.breakdown = Breakdown::instance(bucket, &t.depth, c.total(), t.kept, c.tp + c.fn_);
     Ok(t)
 }
 
@@ -321,6 +321,7 @@ mod tests {
             method: Method::Wysiwyd,
             virtual_points: vec![at(10.5, 10.5, 10.5), at(11.5, 12.5, 8.0), at(12.5, 11.5, 30.0), at(13.5, 13.5, 10.0)],
             kept_points: vec![points[0], points[1]],
+            kept_count: 2,
             ..InstanceResult::default()
         };
         let l = label([0.0, 0.0, 10.0], [100.0, 100.0, 100.0]);
@@ -335,10 +336,16 @@ mod tests {
         // A 4x4 mask is all boundary band.
         assert_eq!(t.band.count, 2);
         assert_eq!(t.in_box, 4);
+        // Precision 0.5: IFST kept background, and the instance's errors sit in that bucket.
+        assert_eq!(t.breakdown.bucket(Bucket::KeptBackground).instances, 1);
+        assert_eq!(t.breakdown.bucket(Bucket::KeptBackground).depth, t.depth);
+        assert_eq!(t.breakdown.bucket(Bucket::WellSegmented).instances, 0);
+        assert_eq!(t.kept, 2, "the result's kept_count");
         // The same result scored as a geometric method keeps every frustum point.
         let g = InstanceResult { method: Method::Nearest, ..result };
         let t = score_instance(&frame, &inst, &g, Method::Nearest).unwrap();
         assert_eq!(t.confusion, Confusion { tp: 2, fp: 1, fn_: 0, tn: 0 });
+        assert_eq!(t.kept, 3, "a geometric method keeps the whole frustum");
         let m = t.metrics();
         assert_eq!(m.segmentation.frustum_points, 3);
         assert_eq!(m.depth.no_truth_share, Some(0.5));

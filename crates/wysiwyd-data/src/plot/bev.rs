@@ -6,7 +6,7 @@
 use super::camera::{BLANK, OUTLINE, REAL_ALPHA, RING};
 use super::canvas::Canvas;
 use super::colormap::{blend, depth_color};
-use super::scene::{rgb, text, Area, DrawResult, Layout, Scene, BEV_HALF_Y_M, BEV_X_M, LEGEND_MARK_X};
+use super::scene::{rgb, text, Area, DrawResult, Layout, Scene, BEV_HALF_Y_M, BEV_X_M, FOCUS, LEGEND_MARK_X};
 use plotters::prelude::*;
 use wysiwyd_core::geometry::kitti::Label;
 use wysiwyd_core::geometry::Calibration;
@@ -61,11 +61,21 @@ pub fn draw_pixels(canvas: &mut Canvas, layout: &Layout, scene: &Scene<'_>) {
             let (x, y) = layout.bev_point(p[0], p[1]);
             (f64::from(x), f64::from(y))
         };
-        for k in 0..4 {
-            canvas.line(px(corners[k]), px(corners[(k + 1) % 4]), 2, BOX, inside);
+        for (k, c) in corners.iter().enumerate() {
+            canvas.line(px(*c), px(corners[(k + 1) % 4]), 2, BOX, inside);
         }
         let centre = [(corners[0][0] + corners[2][0]) / 2.0, (corners[0][1] + corners[2][1]) / 2.0];
         canvas.line(px(centre), px(front), 2, BOX, inside);
+    }
+    // The focused instance's virtual points get a ring under their colour.
+    for p in scene.focus.iter().flat_map(|f| f.virtual_points) {
+        if let Some((x, y)) = layout.bev_pixel(f64::from(p[0]), f64::from(p[1])) {
+            for (dx, dy) in (-2..=3).flat_map(|dy| (-2..=3).map(move |dx| (dx, dy))) {
+                if layout.bev_pixel_inside(x + dx, y + dy) {
+                    canvas.put(x + dx, y + dy, FOCUS);
+                }
+            }
+        }
     }
     for p in scene.virtual_points {
         let z = scene.calib.lidar_to_camera([p[0], p[1], p[2]])[2];
@@ -81,7 +91,7 @@ pub fn draw_pixels(canvas: &mut Canvas, layout: &Layout, scene: &Scene<'_>) {
 
 /// The legend's markers, right of the colour bar; returns each entry's
 /// centre row and text for [`super::scene`] to write.
-pub fn legend_pixels(canvas: &mut Canvas, layout: &Layout) -> Vec<(i32, &'static str)> {
+pub fn legend_pixels(canvas: &mut Canvas, layout: &Layout, focus: bool) -> Vec<(i32, &'static str)> {
     let x = i64::from(layout.bar_origin.0) + i64::from(LEGEND_MARK_X);
     let mut y = i64::from(layout.bar_origin.1) + 30;
     let mut rows = Vec::new();
@@ -119,6 +129,13 @@ pub fn legend_pixels(canvas: &mut Canvas, layout: &Layout) -> Vec<(i32, &'static
         c.rect((x - 5, y - 3), (x + 5, y - 2), BOX);
         c.rect((x - 5, y + 2), (x + 5, y + 3), BOX);
     });
+    if focus {
+        row(canvas, &mut y, "the instance in focus (--focus)", &|c, x, y| {
+            c.rect((x - 6, y - 6), (x + 6, y + 6), GROUND);
+            c.rect((x - 3, y - 3), (x + 3, y + 3), FOCUS);
+            c.rect((x - 1, y - 1), (x + 1, y + 1), sample);
+        });
+    }
     rows
 }
 

@@ -3,7 +3,7 @@
 
 use super::canvas::Canvas;
 use super::colormap::{blend, depth_color};
-use super::scene::{text, Area, DrawResult, Layout, Scene};
+use super::scene::{text, Area, DrawResult, Layout, Scene, FOCUS};
 use anyhow::Context;
 use wysiwyd_core::frame::Point;
 use wysiwyd_core::geometry::Calibration;
@@ -15,6 +15,8 @@ pub const BLANK: [u8; 3] = [58, 58, 64];
 pub const REAL_ALPHA: f64 = 0.5;
 /// Mask outlines.
 pub const OUTLINE: [u8; 3] = [255, 255, 255];
+/// The frame around the focused mask, this many pixels outside its box.
+const FOCUS_MARGIN: i64 = 8;
 /// The ring around each virtual point.
 pub const RING: [u8; 3] = [0, 0, 0];
 
@@ -102,6 +104,24 @@ pub fn draw_pixels(canvas: &mut Canvas, layout: &Layout, scene: &Scene<'_>) -> a
                 if in_panel(x + dx, y + dy) {
                     canvas.put(x + dx, y + dy, depth_color(*z));
                 }
+            }
+        }
+    }
+    // The focused mask on top of everything, and a frame around it: far objects are small.
+    let focused = scene.focus.as_ref().and_then(|f| scene.masks.iter().find(|(id, _)| *id == f.id));
+    if let Some((_, mask)) = focused {
+        for (x, y) in outline(mask) {
+            if let Some((px, py)) = layout.camera_pixel(f64::from(x), f64::from(y)) {
+                canvas.put(px, py, FOCUS);
+            }
+        }
+        if let Some(b) = mask.bbox() {
+            let m = FOCUS_MARGIN;
+            let (x0, y0) = (ox + i64::from(b.x_min) - m, oy + i64::from(b.y_min) - m);
+            let (x1, y1) = (ox + i64::from(b.x_max) + m, oy + i64::from(b.y_max) + m);
+            for (a, c) in [((x0, y0), (x1, y0)), ((x0, y1), (x1, y1)), ((x0, y0), (x0, y1)), ((x1, y0), (x1, y1))] {
+                let (a, c) = ((a.0 as f64, a.1 as f64), (c.0 as f64, c.1 as f64));
+                canvas.line(a, c, 2, FOCUS, in_panel);
             }
         }
     }

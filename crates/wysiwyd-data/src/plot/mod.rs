@@ -11,7 +11,7 @@ pub mod canvas;
 pub mod colormap;
 pub mod scene;
 
-pub use scene::{plot_scene, Layout, Scene};
+pub use scene::{plot_scene, Focus, Layout, Scene};
 
 use anyhow::Context;
 use plotters::style::FontStyle;
@@ -35,6 +35,9 @@ pub fn save_png(path: &Path, w: u32, h: u32, rgb: Vec<u8>) -> anyhow::Result<()>
         anyhow::bail!("plot buffer size: {} bytes for {w}x{h}", rgb.len());
     }
     let file = std::fs::File::create(path).with_context(|| format!("writing {}", path.display()))?;
-    let encoder = PngEncoder::new_with_quality(std::io::BufWriter::new(file), CompressionType::Best, FilterType::Adaptive);
-    encoder.write_image(&rgb, w, h, image::ExtendedColorType::Rgb8).with_context(|| format!("writing {}", path.display()))
+    let encoder =
+        PngEncoder::new_with_quality(std::io::BufWriter::new(file), CompressionType::Best, FilterType::Adaptive);
+    encoder
+        .write_image(&rgb, w, h, image::ExtendedColorType::Rgb8)
+        .with_context(|| format!("writing {}", path.display()))
 }

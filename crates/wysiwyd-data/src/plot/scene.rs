@@ -35,7 +35,20 @@ pub struct Scene<'a> {
     pub masks: Vec<(u64, &'a Mask)>,
     /// Boxes to draw in the bird's-eye view (`DontCare` is skipped).
     pub labels: &'a [Label],
+    /// One instance to point at (`densify --focus`): its mask outlined in
+    /// [`FOCUS`], its virtual points ringed in [`FOCUS`] in the bird's-eye view.
+    pub focus: Option<Focus<'a>>,
 }
+
+/// The instance a picture points at.
+pub struct Focus<'a> {
+    pub id: u64,
+    /// Its virtual points (lidar frame).
+    pub virtual_points: &'a [Point],
+}
+
+/// The focused instance's colour.
+pub const FOCUS: [u8; 3] = [255, 0, 255];
 
 /// The page's background and the text colour on it.
 pub const PAGE: [u8; 3] = [22, 22, 26];
@@ -125,7 +138,7 @@ pub fn plot_scene(path: &Path, scene: &Scene<'_>) -> anyhow::Result<()> {
     camera::draw_pixels(&mut canvas, &layout, scene)?;
     bev::draw_pixels(&mut canvas, &layout, scene);
     draw_bar_pixels(&mut canvas, &layout);
-    let legend = bev::legend_pixels(&mut canvas, &layout);
+    let legend = bev::legend_pixels(&mut canvas, &layout, scene.focus.is_some());
     let (w, h) = layout.size;
     {
         let root = BitMapBackend::with_buffer(&mut canvas.rgb, (w, h)).into_drawing_area();
