@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 use tonic::transport::Channel;
 use wysiwyd_core::error::Result;
 use wysiwyd_core::frame::{Frame, Instance, Options, Point};
-use wysiwyd_core::geometry::kitti::{points_to_bytes, KittiCalib, KittiFrame};
+use wysiwyd_core::geometry::kitti::{points_to_bytes, KittiCalib, KittiFrame, Label};
 use wysiwyd_core::masks::encode_compressed;
 use wysiwyd_core::sources::{coco, from_boxes};
 use wysiwyd_proto as proto;
@@ -80,7 +80,8 @@ pub fn error_chain(e: &dyn std::error::Error) -> String {
     parts.join(": ")
 }
 
-/// A frame as a client has it: points, KITTI calibration, image size, masks.
+/// A frame as a client has it: points, KITTI calibration, image size, masks,
+/// and for pictures (`densify --plot`) the labelled boxes and the image file.
 #[derive(Clone, Debug)]
 pub struct SourceFrame {
     pub id: String,
@@ -89,6 +90,10 @@ pub struct SourceFrame {
     pub image_width: u32,
     pub image_height: u32,
     pub instances: Vec<Instance>,
+    /// The `label_2` boxes (the synthetic frame's own labels); empty when there are none.
+    pub labels: Vec<Label>,
+    /// `image_2/<id>.png` when it exists.
+    pub image: Option<PathBuf>,
 }
 
 /// Where frames come from: a KITTI folder with masks, or the synthetic generator.
@@ -146,6 +151,7 @@ impl SourceArgs {
         } else {
             anyhow::bail!("--kitti needs --masks <coco.json> or --masks-from-boxes");
         };
+        let image = Some(root.join("image_2").join(format!("{id}.png"))).filter(|p| p.is_file());
         Ok(SourceFrame {
             id: kf.id,
             points: kf.points,
@@ -153,6 +159,8 @@ impl SourceArgs {
             image_width: kf.image_width,
             image_height: kf.image_height,
             instances,
+            labels: kf.labels,
+            image,
         })
     }
 }
@@ -162,7 +170,8 @@ pub fn reference() -> SourceFrame {
     from_synth(wysiwyd_data::synth::reference_frame())
 }
 
-/// A synthetic frame as a client sees it: noisy masks, no ground truth.
+/// A synthetic frame as a client sees it: noisy masks and labels, no dense
+/// truth; an in-memory rendering is not kept (only image files are drawn).
 pub fn from_synth(f: wysiwyd_data::synth::SynthFrame) -> SourceFrame {
     let instances = f
         .instances
@@ -181,6 +190,8 @@ pub fn from_synth(f: wysiwyd_data::synth::SynthFrame) -> SourceFrame {
         image_width: f.image_w,
         image_height: f.image_h,
         instances,
+        labels: f.labels,
+        image: None,
     }
 }
 

@@ -2,6 +2,7 @@
 //! segmentation of its frustum points and the depth of its virtual points.
 
 use super::band::{boundary_band, BAND_PX};
+use super::breakdown::{Breakdown, Bucket, ErrorSplit};
 use super::dataset::DenseTruth;
 use super::groups::Tally;
 use super::metrics::{ratio, Confusion, ErrorStats, ErrorSummary};
@@ -38,6 +39,11 @@ pub struct DenseTally {
     pub no_truth_on_other: u64,
     /// Virtual points inside the label's 3D box (grown by `BOX_MARGIN_M`).
     pub in_box: u64,
+    /// Points IFST kept (the whole frustum for the geometric methods),
+    /// counted also where the instance then fell back.
+    pub kept: u64,
+    /// The depth error split by what went wrong ([`super::breakdown`]).
+    pub breakdown: Breakdown,
 }
 
 impl Tally for DenseTally {
@@ -52,6 +58,8 @@ impl Tally for DenseTally {
         self.no_truth += o.no_truth;
         self.no_truth_on_other += o.no_truth_on_other;
         self.in_box += o.in_box;
+        self.kept += o.kept;
+        self.breakdown.merge(&o.breakdown);
     }
 }
 
@@ -153,6 +161,11 @@ pub fn score_instance(
             }
         }
     }
+    let c = t.confusion;
+    // IFST's count, which a fallback's result still carries (its kept points are not returned).
+    t.kept = if requested == Method::Wysiwyd { result.kept_count as u64 } else { c.total() };
+    let bucket = Bucket::of(t.fallbacks > 0, &c);
+    t.breakdown = Breakdown::instance(bucket, &t.depth, c.total(), t.kept, c.tp + c.fn_);
     Ok(t)
 }
 
@@ -164,6 +177,8 @@ pub struct DenseMetrics {
     pub empty_instances: u64,
     pub segmentation: SegmentationMetrics,
     pub depth: DepthMetrics,
+    /// The depth error split into fallbacks, IFST mistakes and the rest.
+    pub error_split: ErrorSplit,
 }
 
 #[derive(Clone, Debug, Serialize, PartialEq)]
@@ -223,6 +238,7 @@ impl DenseTally {
                 in_box_share: ratio(self.in_box, self.virtual_points),
                 box_margin_m: BOX_MARGIN_M,
             },
+            error_split: self.breakdown.metrics(),
         }
     }
 }
@@ -305,6 +321,7 @@ mod tests {
             method: Method::Wysiwyd,
             virtual_points: vec![at(10.5, 10.5, 10.5), at(11.5, 12.5, 8.0), at(12.5, 11.5, 30.0), at(13.5, 13.5, 10.0)],
             kept_points: vec![points[0], points[1]],
+            kept_count: 2,
             ..InstanceResult::default()
         };
         let l = label([0.0, 0.0, 10.0], [100.0, 100.0, 100.0]);
@@ -319,10 +336,16 @@ mod tests {
         // A 4x4 mask is all boundary band.
         assert_eq!(t.band.count, 2);
         assert_eq!(t.in_box, 4);
+        // Precision 0.5: IFST kept background, and the instance's errors sit in that bucket.
+        assert_eq!(t.breakdown.bucket(Bucket::KeptBackground).instances, 1);
+        assert_eq!(t.breakdown.bucket(Bucket::KeptBackground).depth, t.depth);
+        assert_eq!(t.breakdown.bucket(Bucket::WellSegmented).instances, 0);
+        assert_eq!(t.kept, 2, "the result's kept_count");
         // The same result scored as a geometric method keeps every frustum point.
         let g = InstanceResult { method: Method::Nearest, ..result };
         let t = score_instance(&frame, &inst, &g, Method::Nearest).unwrap();
         assert_eq!(t.confusion, Confusion { tp: 2, fp: 1, fn_: 0, tn: 0 });
+        assert_eq!(t.kept, 3, "a geometric method keeps the whole frustum");
         let m = t.metrics();
         assert_eq!(m.segmentation.frustum_points, 3);
         assert_eq!(m.depth.no_truth_share, Some(0.5));
