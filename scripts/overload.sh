@@ -21,7 +21,8 @@ DEADLINE_MS=${DEADLINE_MS:-0}
 [[ "${1:-}" == "--" ]] && shift
 mkdir -p "$OUT"
 
-free_port() { python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])'; }
+# shellcheck source=scripts/lib/serve.sh
+. scripts/lib/serve.sh
 GRPC=$(free_port)
 HTTP=$(free_port)
 "$BIN" serve --grpc-addr "127.0.0.1:$GRPC" --http-addr "127.0.0.1:$HTTP" "$@" >"$OUT/server.log" 2>&1 &
@@ -33,11 +34,7 @@ cleanup() {
   wait "$PID" 2>/dev/null || true
 }
 trap cleanup EXIT
-for _ in $(seq 1 240); do
-  curl -sf "http://127.0.0.1:$HTTP/health/ready" >/dev/null && break
-  kill -0 "$PID" 2>/dev/null || { cat "$OUT/server.log"; exit 1; }
-  sleep 0.5
-done
+wait_ready "$PID" "$HTTP" "$OUT/server.log"
 
 # One line a second: unix time (ms) and VmRSS (kB).
 (while kill -0 "$PID" 2>/dev/null; do
