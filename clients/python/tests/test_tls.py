@@ -40,7 +40,8 @@ def densify(client: Client):
 
 def test_the_right_ca_and_token_densify(tls_server, pki):
     with Client(tls_server.target, root_certificates=pki.read("ca.pem"), token=TOKEN) as c:
-        assert c.ready()
+        # The fixture waited for HTTP readiness; gRPC health follows it a poll later.
+        c.wait_ready(timeout=30)
         r = densify(c)
         assert len(r.instances) == 1
 
@@ -98,7 +99,7 @@ def test_an_expired_certificate_and_a_missing_client_certificate(binary, ort_lib
             assert not c.ready(timeout=5)
         with Client(mutual.target, root_certificates=ca, private_key=pki.read("client.key"),
                     certificate_chain=pki.read("client.pem")) as c:
-            assert c.ready()
+            c.wait_ready(timeout=30)
     finally:
         mutual.stop()
 
