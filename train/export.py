@@ -2,12 +2,15 @@
 
 Usage (from the repo root):
     /root/.venvs/torch/bin/python train/export.py [--weights-ifst ckpt.pt] [--weights-mdcnet ckpt.pt] [--out models]
+    /root/.venvs/torch/bin/python train/export.py --from-onnx models/ifst.onnx --from-onnx models/mdcnet.onnx
 
 Without checkpoints the models are a fixed-seed random init of the default
 configs and the files say `wysiwyd.weights = untrained`. A checkpoint written by
 `train.py` is a dict {"config", "state_dict", "facts"}: the model is built from
 its config, and `wysiwyd.hparams` carries the config plus the training facts
-(under "training").
+(under "training"). `--from-onnx FILE` rebuilds a model from an exported file
+instead (config, training facts and weights; `onnx_weights.py`): the shipped
+weights stay reproducible without the checkpoints.
 """
 
 from __future__ import annotations
@@ -65,7 +68,27 @@ def load_ckpt(path: str | None) -> dict | None:
     return ck
 
 
-def build(seed: int = SEED, ifst_ckpt: str | None = None, mdc_ckpt: str | None = None):
+def from_onnx(paths: list[str] | None) -> dict:
+    """{"ifst": model, "mdcnet": model} rebuilt from exported files (kind from their metadata)."""
+    import onnx_weights  # noqa: PLC0415
+
+    out = {}
+    for p in paths or []:
+        m = onnx_weights.load_from_onnx(p)
+        kind = "ifst" if isinstance(m, IFST) else "mdcnet"
+        if kind in out:
+            raise SystemExit(f"--from-onnx: two {kind} files")
+        print(f"{kind}: weights from {p} ({m.weight_source})")
+        out[kind] = m
+    return out
+
+
+def build(seed: int = SEED, ifst_ckpt: str | None = None, mdc_ckpt: str | None = None, onnx_paths=None):
+    """The two models: from checkpoints, from exported .onnx files (`onnx_paths`), else the
+    fixed-seed init. Each model's `weights` says "trained" or "untrained" (metadata value)."""
+    src = from_onnx(onnx_paths)
+    if ifst_ckpt and "ifst" in src or mdc_ckpt and "mdcnet" in src:
+        raise SystemExit("give a model's weights as a checkpoint or as an .onnx file, not both")
     ci, cm = load_ckpt(ifst_ckpt), load_ckpt(mdc_ckpt)
     torch.manual_seed(seed)
     ifst = IFST(IFSTConfig(**ci["config"]) if ci and ci["config"] else IFSTConfig())
@@ -77,6 +100,9 @@ def build(seed: int = SEED, ifst_ckpt: str | None = None, mdc_ckpt: str | None =
     if cm:
         mdc.load_state_dict(cm["state_dict"])
         mdc.facts = cm.get("facts")
+    ifst.weights = "trained" if ci else "untrained"
+    mdc.weights = "trained" if cm else "untrained"
+    ifst, mdc = src.get("ifst", ifst), src.get("mdcnet", mdc)
     return ifst.eval(), mdc.eval()
 
 
@@ -105,7 +131,10 @@ def stamp(path: str, model: str, weights: str, hparams: str):
     onnx.save(m, path)
 
 
-def export_one(model, example: dict, order, outputs, axes, path):
+def export_one(model, example: dict, order, outputs, axes, path, fold: bool = False):
+    """TorchScript export. `fold=False` (the default) keeps every parameter as an
+    initializer under its state_dict name, which `onnx_weights.load_from_onnx`
+    reads back; ORT folds the transposes/concatenations of weights at load."""
     args = tuple(torch.from_numpy(example[n]) for n in order)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -117,7 +146,7 @@ def export_one(model, example: dict, order, outputs, axes, path):
             output_names=outputs,
             dynamic_axes=axes,
             opset_version=OPSET,
-            do_constant_folding=True,
+            do_constant_folding=fold,
             dynamo=False,
         )
 
@@ -169,21 +198,23 @@ def main():
     ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "..", "models"))
     ap.add_argument("--weights-ifst")
     ap.add_argument("--weights-mdcnet")
+    ap.add_argument("--from-onnx", action="append", metavar="FILE.onnx",
+                    help="take a model's config and weights from an exported file (repeat for both)")  # fmt: skip
     a = ap.parse_args()
     os.makedirs(a.out, exist_ok=True)
-    ifst, mdc = build(SEED, a.weights_ifst, a.weights_mdcnet)
+    ifst, mdc = build(SEED, a.weights_ifst, a.weights_mdcnet, a.from_onnx)
     rng = np.random.default_rng(SEED)
 
     p_ifst = os.path.join(a.out, "ifst.onnx")
     export_one(ifst, ifst_inputs([100, 60], 128, rng), IFST_INPUT_ORDER, IFST_OUTPUTS, ifst_dynamic_axes(), p_ifst)
-    stamp(p_ifst, "ifst", "trained" if a.weights_ifst else "untrained", hparams(ifst))
+    stamp(p_ifst, "ifst", ifst.weights, hparams(ifst))
     err = verify(p_ifst, ifst, ifst_cases(rng), IFST_INPUT_ORDER, IFST_OUTPUTS)
     print(f"ifst.onnx: {os.path.getsize(p_ifst)} bytes, max |torch - ort| = {err:.2e}")
     assert err < 1e-4
 
     p_mdc = os.path.join(a.out, "mdcnet.onnx")
     export_one(mdc, mdcnet_inputs([120, 50], [40, 10], rng), MDC_INPUT_ORDER, MDC_OUTPUTS, mdc_dynamic_axes(), p_mdc)
-    stamp(p_mdc, "mdcnet", "trained" if a.weights_mdcnet else "untrained", hparams(mdc))
+    stamp(p_mdc, "mdcnet", mdc.weights, hparams(mdc))
     err = verify(p_mdc, mdc, mdc_cases(rng), MDC_INPUT_ORDER, MDC_OUTPUTS)
     print(f"mdcnet.onnx: {os.path.getsize(p_mdc)} bytes, max |torch - ort| = {err:.2e}")
     assert err < 1e-4

@@ -5,6 +5,7 @@ trained checkpoints when given, else the fixed-seed init), on contract-valid
 inputs (B = 2, different real lengths per row, padding rows as the contract
 describes). Run after export.py, with the same checkpoints:
     /root/.venvs/torch/bin/python train/make_golden.py [--weights-ifst ckpt.pt --weights-mdcnet ckpt.pt]
+    /root/.venvs/torch/bin/python train/make_golden.py --from-onnx models/ifst.onnx --from-onnx models/mdcnet.onnx
 """
 
 from __future__ import annotations
@@ -61,9 +62,11 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--weights-ifst")
     ap.add_argument("--weights-mdcnet")
+    ap.add_argument("--from-onnx", action="append", metavar="FILE.onnx",
+                    help="take a model's weights from an exported file (as export.py)")  # fmt: skip
     ap.add_argument("--models", default=os.path.join(ROOT, "models"), help="folder with the exported .onnx files")
     a = ap.parse_args()
-    ifst, mdc = export.build(export.SEED, a.weights_ifst, a.weights_mdcnet)
+    ifst, mdc = export.build(export.SEED, a.weights_ifst, a.weights_mdcnet, a.from_onnx)
     rng = np.random.default_rng(7)
     write("ifst", ifst, ifst_inputs([100, 37], 128, rng), IFST_INPUT_ORDER, export.IFST_OUTPUTS, a.models)
     write("mdcnet", mdc, mdcnet_inputs([64, 41], [30, 9], rng), MDC_INPUT_ORDER, export.MDC_OUTPUTS, a.models)
