@@ -2,10 +2,25 @@
 
 Everything here is plain tensor maths (Gather, MatMul, masked reductions), so the
 ONNX graph has dynamic batch / length axes and no data-dependent control flow.
-The formulations are chosen for ONNX Runtime on 2 CPU cores: masks are folded
-into small tensors (values, or an extra key column) instead of the big score
-tensors, gathers are row gathers (ONNX `Gather`) rather than `GatherElements`
-with an expanded index, and single-head attention has no head transposes.
+The formulations are chosen for ONNX Runtime on 2 CPU cores, where both graphs
+are bound by memory traffic and per-node overhead, not by arithmetic:
+
+- Per-row work runs on 2-D `[rows, C]` tensors (rows = batch x length): a
+  Linear is then one `Gemm` (bias included, ReLU fused by ORT) instead of a
+  MatMul + Add pair, and every reshape between `[rows, C]` and `[rows, k, C]`
+  has a constant shape (`-1` plus widths from the config), so the graph
+  carries no Shape/Gather/Unsqueeze/Concat chains. Only attention views rows
+  as `[B, L, C]` (`as_items`).
+- Row gathers are ONNX `Gather`s on the flat `[rows, C]` view with per-item
+  offsets added to the index once (`item_offsets`), with a 2-D index so the
+  result is `[rows, k, C]` without a reshape.
+- Masks are folded into small tensors (values, or an extra key column)
+  instead of the big score tensors.
+- Where a module's parameters serve several inputs, the forward code slices
+  or concatenates the *parameters* (constant-folded by ORT when it loads the
+  file) rather than the activations: e.g. attention projects keys and values
+  only on the key rows. The state_dict layout is the one the models were
+  trained with.
 """
 
 from __future__ import annotations
@@ -18,41 +33,55 @@ from torch import nn
 NEG = -1.0e4  # fill value for masked max-pools / logits; finite so padded rows stay finite
 
 
+def block_diag(*ws: torch.Tensor) -> torch.Tensor:
+    """torch.block_diag for 2-D blocks, written with cat (the ONNX exporter lacks block_diag)."""
+    cols = sum(int(w.shape[1]) for w in ws)
+    rows, at = [], 0
+    for w in ws:
+        r, c = int(w.shape[0]), int(w.shape[1])
+        rows.append(torch.cat([w.new_zeros(r, at), w, w.new_zeros(r, cols - at - c)], 1))
+        at += c
+    return torch.cat(rows, 0)
+
+
+def freq_matrix(d: int, n_freq: int, dtype=torch.float32) -> torch.Tensor:
+    """[d, d * n_freq]: x @ F = the angles 2^l pi x_i at column i * n_freq + l (eq. 6's order).
+
+    Each column has one non-zero entry, so the matmul is exact (one product, the
+    other terms add zeros): one MatMul instead of Unsqueeze + Mul + Reshape.
+    """
+    freqs = (2.0 ** torch.arange(n_freq, dtype=dtype)) * math.pi
+    return block_diag(*([freqs.unsqueeze(0)] * d))
+
+
 def sinusoidal(x: torch.Tensor, n_freq: int) -> torch.Tensor:
     """Eq. 6: [sin(2^l pi x), cos(2^l pi x)] for l < n_freq, for every input dim.
 
-    x: [..., D] -> [..., D * 2 * n_freq].
+    x: [..., D] -> [..., D * 2 * n_freq]; D must be a constant (the last axis).
     """
-    freqs = (2.0 ** torch.arange(n_freq, dtype=x.dtype)) * math.pi  # constant-folded
-    ang = (x.unsqueeze(-1) * freqs).flatten(-2)  # [..., D*L]
+    d = int(x.shape[-1])  # a constant width: int() keeps the traced graph free of shape ops
+    if d == 1:
+        ang = x * ((2.0 ** torch.arange(n_freq, dtype=x.dtype)) * math.pi)
+    else:
+        ang = torch.matmul(x, freq_matrix(d, n_freq, x.dtype))
     return torch.cat([torch.sin(ang), torch.cos(ang)], dim=-1)
 
 
-def flat_index(idx: torch.Tensor, n: int) -> torch.Tensor:
-    """idx [B, M, K] into rows of a [B, N, C] tensor -> indices into its [B*N, C] view."""
-    b = idx.shape[0]
-    offs = (torch.arange(b, dtype=idx.dtype) * n).reshape(b, 1, 1)
-    return (idx + offs).reshape(-1)
+def item_offsets(like: torch.Tensor) -> torch.Tensor:
+    """[B, 1]: b * L for a [B, L, ...] tensor, added to per-item row indices to index its
+    flat [B*L, C] row view."""
+    b, n = like.shape[0], like.shape[1]
+    return (torch.arange(b, dtype=torch.int64) * n).unsqueeze(1)
 
 
-def gather_rows(feat: torch.Tensor, idx: torch.Tensor, flat: torch.Tensor | None = None) -> torch.Tensor:
-    """Per-batch row gather: feat [B, N, C], idx [B, M, K] (values < N) -> [B, M, K, C].
-
-    `flat` (from `flat_index`) may be passed to reuse the offset indices.
-    """
-    b, m, k = idx.shape
-    n, c = feat.shape[1], feat.shape[2]
-    if flat is None:
-        flat = flat_index(idx, n)
-    return feat.reshape(b * n, c).index_select(0, flat).reshape(b, m, k, c)
+def flat_rows(idx: torch.Tensor, offs: torch.Tensor, k: int) -> torch.Tensor:
+    """idx [B, M, k] (row indices within each item) -> [B*M, k] indices into the flat rows."""
+    return (idx + offs.unsqueeze(-1)).reshape(-1, k)
 
 
-def masked_max(x: torch.Tensor, mask: torch.Tensor, dim: int) -> torch.Tensor:
-    """Max over `dim` of x where mask == 1; all-masked slices give 0 (not -inf)."""
-    filled = x + (1.0 - mask) * NEG
-    out = filled.amax(dim=dim)
-    any_valid = mask.amax(dim=dim)
-    return out * any_valid
+def as_items(x2: torch.Tensor, like: torch.Tensor, c: int) -> torch.Tensor:
+    """Rows [B*L, c] -> [B, L, c], B taken from `like` ([B, ...])."""
+    return x2.reshape(like.shape[0], -1, c)
 
 
 def key_rows(valid: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -71,13 +100,6 @@ def key_rows(valid: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor]:
     idx = torch.where(n > k, spread, dense).to(torch.int64)
     mask = (j < n).to(valid.dtype)
     return idx, mask
-
-
-def take_rows(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
-    """x [B, N, C], idx [B, K] -> [B, K, C]. A GatherElements on a small [B, K, C]
-    index: it reads no shape in Python, so N stays dynamic in the traced graph
-    (a flattened row gather froze N after ConvLN's unbind)."""
-    return x.gather(1, idx.unsqueeze(-1).expand(-1, -1, x.shape[-1]))
 
 
 class LLR(nn.Sequential):
@@ -101,9 +123,11 @@ class ConvLN(nn.Module):
 
     A kernel-1 Conv1d over the point axis is exactly a per-point linear map, so the
     `n` projections are one Linear (cin -> n*cout) on channel-last tensors,
-    followed by a LayerNorm per projection (one LayerNormalization op over
-    [..., n, cout] plus each projection's own gain and bias). The maths is that
-    of `n` separate Conv1d + LayerNorm pairs.
+    followed by a LayerNorm per projection with that projection's own gain and
+    bias. The maths is that of `n` separate Conv1d + LayerNorm pairs, and
+    `proj(i, x)` runs projection i alone (a Gemm on the slice of the weight,
+    then one LayerNormalization with its gain and bias), so each projection
+    can run on the rows it is needed for.
     """
 
     def __init__(self, cin: int, cout: int, n: int = 3):
@@ -113,10 +137,13 @@ class ConvLN(nn.Module):
         self.weight = nn.Parameter(torch.ones(n, cout))
         self.bias = nn.Parameter(torch.zeros(n, cout))
 
+    def proj(self, i: int, x: torch.Tensor) -> torch.Tensor:
+        c = self.cout
+        y = nn.functional.linear(x, self.conv.weight[i * c : (i + 1) * c], self.conv.bias[i * c : (i + 1) * c])
+        return nn.functional.layer_norm(y, (c,), self.weight[i], self.bias[i])
+
     def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
-        y = self.conv(x).unflatten(-1, (self.n, self.cout))
-        y = nn.functional.layer_norm(y, (self.cout,)) * self.weight + self.bias
-        return list(y.unbind(-2))
+        return [self.proj(i, x) for i in range(self.n)]
 
 
 def _split_heads(x: torch.Tensor, heads: int) -> torch.Tensor:
@@ -139,14 +166,21 @@ class SigmoidSelfAttention(nn.Module):
     number of keys; the output is divided by the count of valid keys, so one model
     serves frusta of 100 and of 2000 points alike. Padded keys contribute
     nothing because their values are zeroed (sum_j s_ij m_j v_j = s @ (m * v)),
-    which keeps the mask off the [N, N] score tensor.
-    x [..., N, C], key_mask [..., N] or None.
+    which keeps the mask off the [N, N] score tensor; the 1 / count rides on
+    the values too.
+
+    `forward(x2, like, ...)`: x2 [B*L, C] rows, `like` [B, L] (gives B); with
+    `keys` = (flat row indices [B*K], mask [B, K]) the keys and values are the
+    projections of those rows only (per-row maths, so projecting after the
+    gather is the same as gathering after the projection). `forward_groups(x3)`
+    attends within each group of a [G, S, C] tensor, all keys valid.
     """
 
     def __init__(self, dim: int, heads: int, ffn_mult: int = 2, att_dim: int | None = None):
         super().__init__()
         att_dim = att_dim or dim
         self.heads = heads
+        self.dim, self.att_dim = dim, att_dim
         self.qkv = ConvLN(dim, att_dim, 3)
         self.out = nn.Linear(att_dim, dim)
         self.norm1 = nn.LayerNorm(dim)
@@ -154,44 +188,60 @@ class SigmoidSelfAttention(nn.Module):
         self.norm2 = nn.LayerNorm(dim) if ffn_mult > 0 else None
         self.scale = 1.0 / math.sqrt(att_dim // heads)
 
-    def forward(
-        self, x: torch.Tensor, key_mask: torch.Tensor | None = None, keys: tuple | None = None
-    ) -> torch.Tensor:
-        """`keys` = (row idx [B, K], mask [B, K]) from `key_rows`: attend to those rows only."""
-        q, k, v = self.qkv(x)
+    def _attend(self, q3, k3, v3):
+        q3 = _split_heads(q3 * self.scale, self.heads)
+        att = torch.sigmoid(torch.matmul(q3, _split_heads(k3, self.heads).transpose(-1, -2)))
+        return _merge_heads(torch.matmul(att, _split_heads(v3, self.heads)), self.heads)
+
+    def _post(self, x2, y2):
+        x2 = self.norm1(x2 + self.out(y2))
+        if self.ffn is not None:
+            x2 = self.norm2(x2 + self.ffn(x2))
+        return x2
+
+    def forward(self, x2: torch.Tensor, like: torch.Tensor, key_mask: torch.Tensor | None = None,
+                keys: tuple | None = None) -> torch.Tensor:  # fmt: skip
+        """x2 [B*L, C]; key_mask [B, L] (all rows are keys) or `keys` (see the class doc)."""
+        a = self.att_dim
+        q3 = as_items(self.qkv.proj(0, x2), like, a)
+        xk = x2 if keys is None else x2[keys[0]]
         if keys is not None:
-            k, v = take_rows(k, keys[0]), take_rows(v, keys[0])
             key_mask = keys[1]
+        k3 = as_items(self.qkv.proj(1, xk), like, a)
+        v3 = as_items(self.qkv.proj(2, xk), like, a)
         if key_mask is None:
-            inv_n = 1.0 / x.shape[-2]
+            v3 = v3 * (1.0 / v3.shape[-2])
         else:
             m = key_mask.unsqueeze(-1)
-            v = v * m
-            inv_n = 1.0 / key_mask.sum(-1, keepdim=True).clamp(min=1.0).unsqueeze(-1)
-        q = _split_heads(q * self.scale, self.heads)
-        k = _split_heads(k, self.heads)
-        v = _split_heads(v, self.heads)
-        att = torch.sigmoid(torch.matmul(q, k.transpose(-1, -2)))
-        y = _merge_heads(torch.matmul(att, v), self.heads) * inv_n
-        x = self.norm1(x + self.out(y))
-        if self.ffn is not None:
-            x = self.norm2(x + self.ffn(x))
-        return x
+            v3 = v3 * (m / key_mask.sum(-1, keepdim=True).clamp(min=1.0).unsqueeze(-1))
+        y2 = self._attend(q3, k3, v3).reshape(-1, a)
+        return self._post(x2, y2)
+
+    def forward_groups(self, x3: torch.Tensor) -> torch.Tensor:
+        """x3 [G, S, C] with a constant group size S: attention within each group."""
+        s, c, a = int(x3.shape[1]), self.dim, self.att_dim
+        x2 = x3.reshape(-1, c)
+        q3, k3, v3 = (self.qkv.proj(i, x2).reshape(-1, s, a) for i in range(3))
+        y2 = self._attend(q3, k3, v3 * (1.0 / s)).reshape(-1, a)
+        return self._post(x2, y2).reshape(-1, s, c)
 
 
 class SoftmaxCrossAttention(nn.Module):
     """Cross-attention with softmax scores (the paper keeps softmax here).
 
-    q_in [B, Nq, Cq], kv_in [B, Nk, Ck], key_mask [B, Nk]. The padding bias rides
-    in one extra channel (q gets a 1, k gets 0 or NEG) so the mask costs nothing
-    on the [Nq, Nk] logits; an all-padding row still gives a finite uniform
-    softmax, so padded outputs stay finite.
+    Rows: q_in [B*Lq, Cq], kv_in [B*Lk, Ck], key_mask [B, Lk], `like` [B, Lq].
+    The padding bias rides in one extra channel (q gets a 1, k gets 0 or NEG) so
+    the mask costs nothing on the [Lq, Lk] logits; an all-padding row still
+    gives a finite uniform softmax, so padded outputs stay finite. With `keys`
+    (flat row indices [B*K], mask [B, K]) only those rows of kv_in are
+    projected and attended to.
     """
 
     def __init__(self, dim: int, kv_dim: int, heads: int, ffn_mult: int = 2, att_dim: int | None = None):
         super().__init__()
         att_dim = att_dim or dim
         self.heads = heads
+        self.att_dim = att_dim
         self.q = ConvLN(dim, att_dim, 1)
         self.kv = ConvLN(kv_dim, att_dim, 2)
         self.out = nn.Linear(att_dim, dim)
@@ -200,23 +250,21 @@ class SoftmaxCrossAttention(nn.Module):
         self.norm2 = nn.LayerNorm(dim) if ffn_mult > 0 else None
         self.scale = 1.0 / math.sqrt(att_dim // heads)
 
-    def forward(self, q_in: torch.Tensor, kv_in: torch.Tensor, key_mask: torch.Tensor, keys: tuple | None = None):
-        """`keys` = (row idx [B, K], mask [B, K]): attend to those rows of kv_in only."""
-        (q,) = self.q(q_in)
+    def forward(self, q_in, kv_in, key_mask, like, keys: tuple | None = None):
+        a = self.att_dim
         if keys is not None:
-            kv_in, key_mask = take_rows(kv_in, keys[0]), keys[1]
-        k, v = self.kv(kv_in)
-        q = _split_heads(q * self.scale, self.heads)
-        k = _split_heads(k, self.heads)
-        v = _split_heads(v, self.heads)
+            kv_in, key_mask = kv_in[keys[0]], keys[1]
+        q3 = _split_heads(as_items(self.q.proj(0, q_in) * self.scale, like, a), self.heads)
+        k3 = _split_heads(as_items(self.kv.proj(0, kv_in), like, a), self.heads)
+        v3 = _split_heads(as_items(self.kv.proj(1, kv_in), like, a), self.heads)
         bias = ((1.0 - key_mask) * NEG).unsqueeze(-1)  # [B, Nk, 1]
         if self.heads > 1:
             bias = bias.unsqueeze(1).expand(-1, self.heads, -1, -1)
-        q = nn.functional.pad(q, (0, 1), value=1.0)
-        k = torch.cat([k, bias], dim=-1)
-        att = torch.softmax(torch.matmul(q, k.transpose(-1, -2)), dim=-1)
-        y = _merge_heads(torch.matmul(att, v), self.heads)
-        x = self.norm1(q_in + self.out(y))
+        q3 = nn.functional.pad(q3, (0, 1), value=1.0)
+        k3 = torch.cat([k3, bias], dim=-1)
+        att = torch.softmax(torch.matmul(q3, k3.transpose(-1, -2)), dim=-1)
+        y2 = _merge_heads(torch.matmul(att, v3), self.heads).reshape(-1, a)
+        x2 = self.norm1(q_in + self.out(y2))
         if self.ffn is not None:
-            x = self.norm2(x + self.ffn(x))
-        return x
+            x2 = self.norm2(x2 + self.ffn(x2))
+        return x2

@@ -18,9 +18,10 @@ from .common import (
     NEG,
     SigmoidSelfAttention,
     SoftmaxCrossAttention,
-    gather_rows,
+    as_items,
+    flat_rows,
+    item_offsets,
     key_rows,
-    masked_max,
     mlp,
     sinusoidal,
 )
@@ -64,18 +65,24 @@ class BinEncoder(nn.Module):
         self.point_mlp = mlp([cin, cfg.bin_width, cfg.bin_width], last_act=True)
         self.head = mlp([cfg.bin_width + PRIOR_DIM + 1, cfg.bin_width, 1])
 
-    def forward(self, emb: torch.Tensor, bin_id: torch.Tensor, valid: torch.Tensor, prior: torch.Tensor):
-        b = emb.shape[0]
-        f = self.point_mlp(emb)  # [B,P,W]
-        ids = torch.arange(self.bins, dtype=bin_id.dtype)
-        member = (bin_id.unsqueeze(-1) == ids).to(emb.dtype) * valid.unsqueeze(-1)  # [B,P,H]
-        pooled = masked_max(f.unsqueeze(2), member.unsqueeze(-1), dim=1)  # [B,H,W]
+    def forward(self, emb2: torch.Tensor, bin2: torch.Tensor, valid2: torch.Tensor, valid: torch.Tensor,
+                prior: torch.Tensor):  # fmt: skip
+        """Rows: emb2 [B*P, E], bin2 [B*P, 1] int64, valid2 [B*P, 1]; valid [B, P], prior [B, 4].
+        -> (own bin's probability [B*P, 1], K vector [B, H])."""
+        h, w = self.bins, self.point_mlp[-2].out_features
+        f = self.point_mlp(emb2)  # [B*P, W], >= 0 (ends in a ReLU)
+        ids = torch.arange(self.bins, dtype=bin2.dtype)
+        member = (bin2 == ids).to(emb2.dtype) * valid2  # [B*P, H]
+        # masked max over each bin's points: f >= 0, so max_p(member * f) is the max over
+        # the members, and 0 for an empty bin (what the fill-and-zero max gave)
+        pooled = as_items((member.unsqueeze(-1) * f.unsqueeze(1)).reshape(-1, h * w), valid, h * w).amax(1)
+        member3 = as_items(member, valid, h)  # [B, P, H]
         n_valid = valid.sum(1, keepdim=True).clamp(min=1.0)  # [B,1]
-        share = (member.sum(1) / n_valid).unsqueeze(-1)  # [B,H,1]
-        pri = prior.unsqueeze(1).expand(b, self.bins, PRIOR_DIM)
-        k_logit = self.head(torch.cat([pooled, pri, share], dim=-1)).squeeze(-1)  # [B,H]
-        k_prob = torch.sigmoid(k_logit)
-        own = (member * k_prob.unsqueeze(1)).sum(-1, keepdim=True)  # [B,P,1] prob of own bin
+        share = (member3.sum(1) / n_valid).unsqueeze(-1)  # [B,H,1]
+        pri = prior.unsqueeze(1).expand(-1, h, PRIOR_DIM)
+        k_in = torch.cat([pooled.reshape(-1, h, w), pri, share], dim=-1).reshape(-1, w + PRIOR_DIM + 1)
+        k_prob = torch.sigmoid(self.head(k_in)).reshape(-1, h)  # [B,H]
+        own = (member3 * k_prob.unsqueeze(1)).sum(-1).reshape(-1, 1)  # [B*P,1] prob of own bin
         return own, k_prob
 
 
@@ -99,11 +106,12 @@ class SALayer(nn.Module):
         self.post = nn.Sequential(nn.Linear(dim, dim), nn.LayerNorm(dim), nn.ReLU())
         self.skip = nn.Linear(cin, dim)
 
-    def forward(self, f: torch.Tensor, xyz: torch.Tensor, nbr: torch.Tensor):
-        hx = self.lin_x(xyz)
-        g = self.lin_f(f) + hx  # [B,P,D]
-        pooled = torch.relu(gather_rows(g, nbr).amax(2) - hx)  # [B,P,D]
-        return self.post(pooled) + self.skip(f)
+    def forward(self, f2: torch.Tensor, xyz2: torch.Tensor, nbr_flat: torch.Tensor):
+        """Rows: f2 [B*P, C], xyz2 [B*P, 3], nbr_flat [B*P, 16] (flat row indices) -> [B*P, D]."""
+        hx = self.lin_x(xyz2)
+        g = self.lin_f(f2) + hx  # [B*P, D]
+        pooled = torch.relu(g[nbr_flat].amax(1) - hx)  # Gather [B*P, 16, D] -> max
+        return self.post(pooled) + self.skip(f2)
 
 
 class IFST(nn.Module):
@@ -121,15 +129,24 @@ class IFST(nn.Module):
         self.head = mlp([cfg.dim + cfg.dim_2d, cfg.dim, 1])
 
     def forward(self, xyz, uv, bin, nbr, valid, prior):  # noqa: A002 - names are the contract's
-        b, p, _ = xyz.shape
-        emb3 = sinusoidal(xyz, self.cfg.n_freq_3d)  # [B,P,6L]
-        own, k_prob = self.bin_enc(emb3, bin, valid, prior)
-        kx = torch.cat([own, k_prob.unsqueeze(1).expand(b, p, self.cfg.bins)], dim=-1)
-        f3 = self.sa(torch.cat([emb3, kx], dim=-1), xyz, nbr)
-        keys = key_rows(valid, self.cfg.max_keys) if self.cfg.max_keys > 0 else None
-        f3 = self.self_att(f3, valid, keys)
-        f2 = self.stream_2d(sinusoidal(uv, self.cfg.n_freq_2d))
-        f3 = self.cross(f3, f2, valid, keys)
-        logit = self.head(torch.cat([f3, f2], dim=-1)).squeeze(-1)
+        cfg = self.cfg
+        # every per-point step runs on [B*P, C] rows (see common.py)
+        valid2 = valid.reshape(-1, 1)
+        xyz2 = xyz.reshape(-1, 3)
+        offs = item_offsets(valid)  # [B,1]: b * P
+        emb3 = sinusoidal(xyz2, cfg.n_freq_3d)  # [B*P, 6L]
+        own, k_prob = self.bin_enc(emb3, bin.reshape(-1, 1), valid2, valid, prior)
+        k_rows = k_prob.unsqueeze(1).expand(-1, valid.shape[1], -1).reshape(-1, cfg.bins)  # [B*P,H]
+        kx = torch.cat([own, k_rows], dim=-1)
+        f3 = self.sa(torch.cat([emb3, kx], dim=-1), xyz2, flat_rows(nbr, offs, IFST_NEIGHBOURS))
+        keys = None
+        if cfg.max_keys > 0:
+            idx, kmask = key_rows(valid, cfg.max_keys)
+            keys = ((idx + offs).reshape(-1), kmask)
+        f3 = self.self_att(f3, valid, valid, keys)
+        f2 = self.stream_2d(sinusoidal(uv.reshape(-1, 2), cfg.n_freq_2d))
+        f3 = self.cross(f3, f2, valid, valid, keys)
+        logit = self.head(torch.cat([f3, f2], dim=-1))  # [B*P, 1]
         # Padded points: a fixed, finite, very negative logit (never kept).
-        return logit * valid + (1.0 - valid) * NEG * 1e-3
+        logit = logit * valid2 + (1.0 - valid2) * (NEG * 1e-3)
+        return logit.reshape_as(valid)

@@ -16,8 +16,9 @@ from torch import nn
 from .common import (
     SigmoidSelfAttention,
     SoftmaxCrossAttention,
-    flat_index,
-    gather_rows,
+    block_diag,
+    flat_rows,
+    item_offsets,
     mlp,
     sinusoidal,
 )
@@ -64,12 +65,10 @@ class MDCNetConfig:
         return json.dumps(asdict(self), sort_keys=True)
 
 
-def neighbour_index(nbr, nbr_valid):
-    """Flat row indices for eq. 9's neighbour sum; a missing neighbour points at an
-    appended zero row, so the sum needs no mask multiply over [V, 8, D]."""
-    b, v, _ = nbr.shape
-    flat = flat_index(nbr, v)
-    return torch.where(nbr_valid.reshape(-1) > 0.5, flat, torch.zeros_like(flat) + b * v)
+def neighbour_index(nbr, nbr_valid, offs):
+    """[B*V, 8] indices for eq. 9's neighbour sum into a row table with one zero row in front
+    (row 0): a missing neighbour points at it, so the sum needs no mask multiply over [V, 8, D]."""
+    return (flat_rows(nbr, offs, MDC_NBR) + 1) * (nbr_valid.reshape(-1, MDC_NBR) > 0.5).to(torch.int64)
 
 
 class GraphConv(nn.Module):
@@ -80,11 +79,10 @@ class GraphConv(nn.Module):
         self.w0 = nn.Linear(dim, dim)
         self.w1 = nn.Linear(dim, dim)
 
-    def forward(self, f, flat, inv_deg):
-        b, v, d = f.shape
-        table = torch.cat([self.w1(f).reshape(b * v, d), torch.zeros_like(f[0, :1])], dim=0)
-        nb = table.index_select(0, flat).reshape(b, v, -1, d).sum(2)
-        return (self.w0(f) + nb) * inv_deg
+    def forward(self, f, idx, inv_deg):
+        """Rows: f [B*V, D], idx from `neighbour_index`, inv_deg [B*V, 1]."""
+        table = torch.cat([f.new_zeros(1, self.w1.out_features), self.w1(f)], dim=0)
+        return (self.w0(f) + table[idx].sum(1)) * inv_deg
 
 
 class GResBlock(nn.Module):
@@ -95,9 +93,9 @@ class GResBlock(nn.Module):
         self.g1 = GraphConv(dim)
         self.g2 = GraphConv(dim)
 
-    def forward(self, f, flat, inv_deg):
-        h = torch.relu(self.g1(f, flat, inv_deg))
-        h = self.g2(h, flat, inv_deg)
+    def forward(self, f, idx, inv_deg):
+        h = torch.relu(self.g1(f, idx, inv_deg))
+        h = self.g2(h, idx, inv_deg)
         return torch.relu(f + h)
 
 
@@ -107,11 +105,14 @@ class LidarAggregation(nn.Module):
 
     Cost shaping (see models/README.md): every per-lidar quantity a vertex needs
     (depth MLP output with padding zeroed, the lidar-pixel half of the distance
-    MLP's first layer, the two KDE projections) is computed once per lidar point
-    and fetched with one row gather; the per-(vertex, neighbour) work is then a
-    handful of small ops. No mask is needed per neighbour: the contract's knn
-    only names real lidar points whenever the instance has any, and an instance
-    without lidar has all-zero depth features (finite output).
+    MLP's first layer, the lidar pixel, the two KDE projections) is computed once
+    per lidar point, for all three stages together (`MDCNet.lidar_tables`), and
+    fetched with one row gather; the per-vertex terms (the vertex half of the
+    distance layer, minus the vertex pixel) are one small Gemm added to the
+    gathered rows in one Add, and one Split cuts the parts. No mask is needed
+    per neighbour: the contract's knn only names real lidar points whenever the
+    instance has any, and an instance without lidar has all-zero depth features
+    (finite output).
     """
 
     def __init__(self, cfg: MDCNetConfig, k: int):
@@ -138,54 +139,53 @@ class LidarAggregation(nn.Module):
         self.kde_scale = cfg.kde_dim**-0.5
         self.out = mlp([self.eta * c, cfg.dims[k], cfg.dims[k]], last_act=True)
 
-    def lidar_table(self, lidar_uv, lidar_depth, lidar_kde, lidar_valid):
-        """Per lidar point: [depth feat (c) | W_uv uv (c) | uv (2) | kde_a (m) | kde_b (m)]."""
-        cfg = self.cfg
-        d = lidar_depth.unsqueeze(-1)
-        demb = torch.cat([d, sinusoidal(d * 0.25, cfg.n_freq_depth)], dim=-1)
-        k = lidar_kde.unsqueeze(-1)
-        mu = torch.cat([k, sinusoidal(k, cfg.n_freq_kde)], dim=-1)
-        parts = [self.depth_mlp(demb) * lidar_valid.unsqueeze(-1)]
-        if self.dist_uv is not None:
-            parts.append(self.dist_uv(lidar_uv))
-        parts.append(lidar_uv)
-        if self.use_kde:
-            parts += [self.kde_a(mu) * self.kde_scale, self.kde_b(mu)]
-        return torch.cat(parts, dim=-1)
+    def widths(self) -> list[int]:
+        """Column widths of this stage's lidar table: [depth feat | W_uv uv | uv | kde_a | kde_b]."""
+        c, m = self.cfg.c, self.cfg.kde_dim
+        return [c] + ([c] if self.dist_uv is not None else []) + [2] + ([m, m] if self.use_kde else [])
 
-    def forward(self, table, v_uv, knn):
-        cfg = self.cfg
-        c, m, ch = cfg.c, cfg.kde_dim, cfg.chunk
-        if knn.shape[-1] != self.n_used:
-            knn = knn[:, :, : self.n_used]
-        b, v, t = knn.shape
-        g = gather_rows(table, knn)  # [B,V,t,C]
-        fd = g[..., :c]
-        o = c
-        bias = self.dist_b
+    def vertex_terms(self, v_uv2):
+        """[B*V, C_table]: what each gathered row gets added: 0 | b - W_uv uv_v | -uv_v | 0 | 0."""
+        c, w = self.cfg.c, self.widths()
+        eye = -torch.eye(2, dtype=v_uv2.dtype)
+        blocks = [torch.zeros(c, 2)]
+        bias = [torch.zeros(c)]
         if self.dist_uv is not None:
-            bias = (bias - self.dist_uv(v_uv)).unsqueeze(2)  # per vertex
-            h = g[..., o : o + c] + bias
-            o += c
-        else:
-            h = bias
-        rel = g[..., o : o + 2] - v_uv.unsqueeze(2)
-        o += 2
+            blocks.append(-self.dist_uv.weight)
+            bias.append(self.dist_b)
+        blocks.append(eye)
+        bias.append(torch.zeros(2))
+        if self.use_kde:
+            blocks.append(torch.zeros(2 * self.cfg.kde_dim, 2))
+            bias.append(torch.zeros(2 * self.cfg.kde_dim))
+        weight, b = torch.cat(blocks, 0), torch.cat(bias, 0)
+        assert weight.shape[0] == sum(w)
+        return nn.functional.linear(v_uv2, weight, b)
+
+    def forward(self, table, v_uv2, knn_flat):
+        """table [B*T, C_table] (this stage's, from `MDCNet.lidar_tables`), v_uv2 [B*V, 2],
+        knn_flat [B*V, n_used] flat lidar rows -> [B*V, dim]."""
+        cfg = self.cfg
+        c, m, ch, n = cfg.c, cfg.kde_dim, cfg.chunk, self.n_used
+        s = table[knn_flat] + self.vertex_terms(v_uv2).unsqueeze(1)  # [B*V, n, C_table]
+        parts = list(s.split(self.widths(), dim=-1))
+        fd = parts.pop(0)
+        h = parts.pop(0) if self.dist_uv is not None else self.dist_b
+        rel = parts.pop(0)
         dist = torch.sqrt((rel * rel).sum(-1, keepdim=True) + 1e-12)
         h = torch.relu(h + dist * self.dist_w)
-        fb = fd * self.dist_l2(h)  # eq. 7
+        fb = fd.reshape(-1, c) * self.dist_l2(h.reshape(-1, c))  # eq. 7, [B*V*n, c]
         # eta chunks of consecutive neighbours: knn is sorted by distance, so
         # chunk i is the i-th distance ring
-        fb = fb.reshape(b * v * self.eta, ch, c)
+        fb = fb.reshape(-1, ch, c)
         for layer in self.intra:
-            fb = layer(fb)
+            fb = layer.forward_groups(fb)
         if self.use_kde:
-            ka = g[..., o : o + m].reshape(b * v * self.eta, ch, m)
-            kb = g[..., o + m : o + 2 * m].reshape(b * v * self.eta, ch, m)
+            ka, kb = parts[0].reshape(-1, ch, m), parts[1].reshape(-1, ch, m)
             att = torch.sigmoid(torch.matmul(ka, kb.transpose(-1, -2)))  # eq. 8, [.., ch, ch]
-            fb = self.norm(fb + torch.matmul(att, fb) * (1.0 / ch))  # kept residual
+            fb = self.norm((fb + torch.matmul(att, fb) * (1.0 / ch)).reshape(-1, c)).reshape(-1, ch, c)  # kept residual
         pooled = fb.amax(1)  # max-pool within each chunk -> [B*V*eta, c]
-        return self.out(pooled.reshape(b, v, self.eta * c))  # flatten + MLP -> [B,V,dim]
+        return self.out(pooled.reshape(-1, self.eta * c))  # flatten + MLP -> [B*V, dim]
 
 
 class Stage(nn.Module):
@@ -217,37 +217,47 @@ class Stage(nn.Module):
         nn.init.zeros_(self.head[-1].weight)
         nn.init.zeros_(self.head[-1].bias)
 
-    def forward(self, table, lidar_depth, v_uv, v_valid, knn, nbr, nbr_valid, prev=None, up=None, up_w=None, coarse=None):
-        agg = self.agg(table, v_uv, knn)
-        parts = [agg, sinusoidal(v_uv, self.cfg.n_freq_uv)]
+    def forward(self, table, depth_rows, offs_t, v_uv, v_valid, knn, nbr, nbr_valid,
+                prev=None, up=None, up_w=None, coarse=None):  # fmt: skip
+        """Rows in, rows out: table [B*T, C], depth_rows [B*T] (masked lidar depth),
+        offs_t [B,1] = b*T; the contract's per-stage tensors; prev = (features
+        [B*V', D'], depth [B*V', 1], offsets [B,1] = b*V') of the coarser stage.
+        -> (features [B*V, D], depth [B*V, 1])."""
+        cfg = self.cfg
+        n = self.agg.n_used
+        v_uv2 = v_uv.reshape(-1, 2)
+        v_valid2 = v_valid.reshape(-1, 1)
+        knn_flat = flat_rows(knn[:, :, :n] if n != MDC_KNN else knn, offs_t, n)  # [B*V, n]
+        agg = self.agg(table, v_uv2, knn_flat)
+        # the nearest kept lidar point's depth (the MVP-style baseline)
+        nearest = depth_rows[knn_flat[:, 0]].unsqueeze(-1)  # [B*V, 1]
+        parts = [agg, sinusoidal(v_uv2, cfg.n_freq_uv)]
+        base = nearest
         if prev is not None:
             # graph up-sampling: weighted average of the coarser stage's features and depth
-            pf, pdepth = prev
-            up_all = (gather_rows(torch.cat([pf, pdepth.unsqueeze(-1)], dim=-1), up) * up_w.unsqueeze(-1)).sum(2)
-            dp = self.cfg.dims[self.k - 1]
-            if self.cfg.base == "upsampled":
-                base = up_all[..., dp : dp + 1]
+            pf, pdepth, poffs = prev
+            dp = cfg.dims[self.k - 1]
+            up_all = (torch.cat([pf, pdepth], dim=-1)[flat_rows(up, poffs, 4)] * up_w.reshape(-1, 4, 1)).sum(1)
+            if cfg.base == "upsampled":
+                base = up_all[:, dp:]
             else:
-                base = gather_rows(lidar_depth.unsqueeze(-1), knn[:, :, :1])[:, :, 0]
-                # the coarser depth enters relative to this baseline
-                up_all = torch.cat([up_all[..., :dp], up_all[..., dp : dp + 1] - base], dim=-1)
+                # the coarser depth enters relative to this baseline: subtract it from the last column
+                last = torch.cat([torch.zeros(dp), torch.ones(1)])
+                up_all = up_all - nearest * last
             parts.append(up_all)
-        else:
-            # stage 0 starts from the nearest kept lidar point's depth (the MVP-style
-            # baseline); the network learns the correction
-            base = gather_rows(lidar_depth.unsqueeze(-1), knn[:, :, :1])[:, :, 0]
         f = self.fuse(torch.cat(parts, dim=-1))
         if self.global_mode == "self":
-            f = self.glob(f, v_valid)
+            f = self.glob(f, v_valid, v_valid)
         elif self.global_mode == "coarse":
             cf, cvalid = coarse
-            f = self.glob(f, cf, cvalid)
-        flat = neighbour_index(nbr, nbr_valid)
-        inv_deg = 1.0 / (1.0 + nbr_valid.sum(-1, keepdim=True))
+            f = self.glob(f, cf, cvalid, v_valid)
+        offs_v = item_offsets(v_valid)
+        idx = neighbour_index(nbr, nbr_valid, offs_v)
+        inv_deg = 1.0 / (1.0 + nbr_valid.reshape(-1, MDC_NBR).sum(-1, keepdim=True))
         for blk in self.gnn:
-            f = blk(f, flat, inv_deg)
-        depth = (base + self.head(f))[..., 0] * v_valid
-        return f, depth
+            f = blk(f, idx, inv_deg)
+        depth = (base + self.head(f)) * v_valid2
+        return f, depth, offs_v
 
 
 class MDCNet(nn.Module):
@@ -255,6 +265,49 @@ class MDCNet(nn.Module):
         super().__init__()
         self.cfg = cfg = cfg or MDCNetConfig()
         self.stages = nn.ModuleList([Stage(cfg, k) for k in range(N_STAGES)])
+
+    def lidar_tables(self, lidar_uv2, depth2, kde2, valid2) -> list[torch.Tensor]:
+        """Every stage's per-lidar table [B*T, C_k] (`LidarAggregation.widths`), from one pair of
+        Gemms for all stages: layer 1 of the three depth MLPs and both KDE MLPs side by side
+        (block-diagonal on [depth embedding | KDE embedding]), layer 2 block-diagonal, the three
+        W_uv in one matmul. Block-diagonal weights add exact zeros, so this is the stage-wise
+        maths; the KDE scale is folded into kde_a's last layer."""
+        cfg = self.cfg
+        aggs = [st.agg for st in self.stages]
+        kdes = [a for a in aggs if a.use_kde]
+        demb = torch.cat([depth2, sinusoidal(depth2 * 0.25, cfg.n_freq_depth)], dim=-1)
+        x = demb
+        w1 = torch.cat([a.depth_mlp[0].weight for a in aggs], 0)
+        b1 = [a.depth_mlp[0].bias for a in aggs]
+        w2 = [a.depth_mlp[2].weight for a in aggs]
+        b2 = [a.depth_mlp[2].bias for a in aggs]
+        if kdes:
+            mu = torch.cat([kde2, sinusoidal(kde2, cfg.n_freq_kde)], dim=-1)
+            x = torch.cat([demb, mu], dim=-1)
+            kw1 = torch.cat([w for a in kdes for w in (a.kde_a[0].weight, a.kde_b[0].weight)], 0)
+            w1 = block_diag(w1, kw1)
+            b1 += [b for a in kdes for b in (a.kde_a[0].bias, a.kde_b[0].bias)]
+            for a in kdes:
+                w2 += [a.kde_a[2].weight * a.kde_scale, a.kde_b[2].weight]
+                b2 += [a.kde_a[2].bias * a.kde_scale, a.kde_b[2].bias]
+        h = torch.relu(nn.functional.linear(x, w1, torch.cat(b1)))
+        y = nn.functional.linear(h, block_diag(*w2), torch.cat(b2))
+        ys = list(y.split([w.shape[0] for w in w2], dim=-1))
+        uvs = [None] * len(aggs)
+        if cfg.rel_dir:
+            uvw = nn.functional.linear(lidar_uv2, torch.cat([a.dist_uv.weight for a in aggs], 0))
+            uvs = list(uvw.split([cfg.c] * len(aggs), dim=-1))
+        tables = []
+        kde_parts = ys[len(aggs) :]
+        for k, a in enumerate(aggs):
+            cols = [ys[k] * valid2]
+            if uvs[k] is not None:
+                cols.append(uvs[k])
+            cols.append(lidar_uv2)
+            if a.use_kde:
+                cols += [kde_parts.pop(0), kde_parts.pop(0)]
+            tables.append(torch.cat(cols, dim=-1))
+        return tables
 
     def forward(
         self,
@@ -269,15 +322,19 @@ class MDCNet(nn.Module):
             (v1_uv, v1_valid, v1_knn, v1_nbr, v1_nbr_valid),
             (v2_uv, v2_valid, v2_knn, v2_nbr, v2_nbr_valid),
         ]
-        lidar_depth = lidar_depth * lidar_valid
+        # all per-row work on [B*L, C] rows (see common.py)
+        lvalid2 = lidar_valid.reshape(-1, 1)
+        depth2 = lidar_depth.reshape(-1, 1) * lvalid2
+        tables = self.lidar_tables(lidar_uv.reshape(-1, 2), depth2, lidar_kde.reshape(-1, 1), lvalid2)
+        offs_t = item_offsets(lidar_valid)
+        depth_rows = depth2.reshape(-1)
         outs = []
         prev = None
         coarse = None
         for k, stage in enumerate(self.stages):
-            table = stage.agg.lidar_table(lidar_uv, lidar_depth, lidar_kde, lidar_valid)
-            f, depth = stage(table, lidar_depth, *vs[k], prev, *ups[k], coarse)
+            f, depth, offs_v = stage(tables[k], depth_rows, offs_t, *vs[k], prev, *ups[k], coarse)
             if k == 0:
                 coarse = (f, v0_valid)
-            prev = (f, depth)
-            outs.append(depth)
+            prev = (f, depth, offs_v)
+            outs.append(depth.reshape_as(vs[k][1]))
         return tuple(outs)
