@@ -84,6 +84,34 @@ def as_items(x2: torch.Tensor, like: torch.Tensor, c: int) -> torch.Tensor:
     return x2.reshape(like.shape[0], -1, c)
 
 
+def sum_slots(g: torch.Tensor) -> torch.Tensor:
+    """g [K, N, C] -> [N, C], the sum over the K slots, as ones[1, K] @ g.reshape(K, N*C).
+
+    ORT's ReduceSum over a small middle axis of [N, K, C] costs about twice the
+    gather that made the tensor (measured 0.45 ms for [2816, 8, 24]); the same sum
+    as one matrix-vector product over the slot-major layout is ~10x cheaper.
+    Callers gather with a transposed [K, N] index to get this layout.
+    """
+    k, c = int(g.shape[0]), int(g.shape[-1])
+    return torch.matmul(g.new_ones(1, k), g.reshape(k, -1)).reshape(-1, c)
+
+
+def slot_mix(qa: torch.Tensor, kb: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """Sigmoid attention inside groups of S slots, slot-major: qa, kb [S, M, a], v [S, M, c]
+    -> y [S, M, c], y[i] = sum_j sigmoid(qa[i] . kb[j]) v[j] for each of the M groups.
+
+    The groups are tiny (S = 4), and ORT runs a batched MatMul over M 4x4 matrices
+    at ~0.3 ms per node for M ~ 1300 (per-matrix overhead); the same sums as
+    broadcast products over the [S, S, M, .] slot pairs, reduced with `sum_slots`'
+    matrix-vector product, cost a fraction of that.
+    """
+    s, a, c = int(qa.shape[0]), int(qa.shape[-1]), int(v.shape[-1])
+    prod = kb.unsqueeze(1) * qa.unsqueeze(0)  # [S_j, S_i, M, a]
+    att = torch.sigmoid(torch.matmul(prod.reshape(-1, a), qa.new_ones(a, 1)))  # [S_j*S_i*M, 1]
+    mixed = att.reshape(s, s, -1, 1) * v.unsqueeze(1)  # [S_j, S_i, M, c]
+    return sum_slots(mixed.reshape(s, -1, c)).reshape(s, -1, c)
+
+
 def key_rows(valid: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor]:
     """At most `k` key rows per item, spread evenly over its real rows: [B, k] int64 and their mask.
 
@@ -217,13 +245,15 @@ class SigmoidSelfAttention(nn.Module):
         y2 = self._attend(q3, k3, v3).reshape(-1, a)
         return self._post(x2, y2)
 
-    def forward_groups(self, x3: torch.Tensor) -> torch.Tensor:
-        """x3 [G, S, C] with a constant group size S: attention within each group."""
-        s, c, a = int(x3.shape[1]), self.dim, self.att_dim
+    def forward_slots(self, x3: torch.Tensor) -> torch.Tensor:
+        """x3 [S, M, C], slot-major groups of a constant size S (`slot_mix`): attention within
+        each group, all keys valid. Heads > 1 are not supported here."""
+        assert self.heads == 1, "slot attention runs one head"
+        s, c, a = int(x3.shape[0]), self.dim, self.att_dim
         x2 = x3.reshape(-1, c)
-        q3, k3, v3 = (self.qkv.proj(i, x2).reshape(-1, s, a) for i in range(3))
-        y2 = self._attend(q3, k3, v3 * (1.0 / s)).reshape(-1, a)
-        return self._post(x2, y2).reshape(-1, s, c)
+        q3, k3, v3 = (self.qkv.proj(i, x2).reshape(s, -1, a) for i in range(3))
+        y2 = slot_mix(q3 * self.scale, k3, v3 * (1.0 / s)).reshape(-1, a)
+        return self._post(x2, y2).reshape(s, -1, c)
 
 
 class SoftmaxCrossAttention(nn.Module):

@@ -19,6 +19,8 @@ from .common import (
     block_diag,
     flat_rows,
     item_offsets,
+    slot_mix,
+    sum_slots,
     mlp,
     sinusoidal,
 )
@@ -66,9 +68,11 @@ class MDCNetConfig:
 
 
 def neighbour_index(nbr, nbr_valid, offs):
-    """[B*V, 8] indices for eq. 9's neighbour sum into a row table with one zero row in front
-    (row 0): a missing neighbour points at it, so the sum needs no mask multiply over [V, 8, D]."""
-    return (flat_rows(nbr, offs, MDC_NBR) + 1) * (nbr_valid.reshape(-1, MDC_NBR) > 0.5).to(torch.int64)
+    """[8, B*V] (slot-major, for `sum_slots`) indices for eq. 9's neighbour sum into a row
+    table with one zero row in front (row 0): a missing neighbour points at it, so the sum
+    needs no mask multiply over [8, V, D]."""
+    idx = (flat_rows(nbr, offs, MDC_NBR) + 1) * (nbr_valid.reshape(-1, MDC_NBR) > 0.5).to(torch.int64)
+    return idx.t()
 
 
 class GraphConv(nn.Module):
@@ -82,7 +86,7 @@ class GraphConv(nn.Module):
     def forward(self, f, idx, inv_deg):
         """Rows: f [B*V, D], idx from `neighbour_index`, inv_deg [B*V, 1]."""
         table = torch.cat([f.new_zeros(1, self.w1.out_features), self.w1(f)], dim=0)
-        return (self.w0(f) + table[idx].sum(1)) * inv_deg
+        return (self.w0(f) + sum_slots(table[idx])) * inv_deg
 
 
 class GResBlock(nn.Module):
@@ -166,26 +170,32 @@ class LidarAggregation(nn.Module):
         """table [B*T, C_table] (this stage's, from `MDCNet.lidar_tables`), v_uv2 [B*V, 2],
         knn_flat [B*V, n_used] flat lidar rows -> [B*V, dim]."""
         cfg = self.cfg
-        c, m, ch, n = cfg.c, cfg.kde_dim, cfg.chunk, self.n_used
-        s = table[knn_flat] + self.vertex_terms(v_uv2).unsqueeze(1)  # [B*V, n, C_table]
-        parts = list(s.split(self.widths(), dim=-1))
+        c, m, ch, eta = cfg.c, cfg.kde_dim, cfg.chunk, self.eta
+        ct = sum(self.widths())
+        # eta chunks of consecutive neighbours: knn is sorted by distance, so chunk e
+        # is the e-th distance ring. Slot-major layout [ch, (vertex, chunk), C]: the
+        # within-chunk attention and the max-pool then work on whole slot planes.
+        idx = knn_flat.reshape(-1, eta, ch).permute(2, 0, 1).reshape(ch, -1)  # [ch, B*V*eta]
+        s = table[idx].reshape(ch, -1, eta, ct) + self.vertex_terms(v_uv2).reshape(1, -1, 1, ct)
+        parts = list(s.reshape(ch, -1, ct).split(self.widths(), dim=-1))
         fd = parts.pop(0)
         h = parts.pop(0) if self.dist_uv is not None else self.dist_b
         rel = parts.pop(0)
         dist = torch.sqrt((rel * rel).sum(-1, keepdim=True) + 1e-12)
         h = torch.relu(h + dist * self.dist_w)
-        fb = fd.reshape(-1, c) * self.dist_l2(h.reshape(-1, c))  # eq. 7, [B*V*n, c]
-        # eta chunks of consecutive neighbours: knn is sorted by distance, so
-        # chunk i is the i-th distance ring
-        fb = fb.reshape(-1, ch, c)
+        fb = (fd.reshape(-1, c) * self.dist_l2(h.reshape(-1, c))).reshape(ch, -1, c)  # eq. 7, [ch, M, c]
         for layer in self.intra:
-            fb = layer.forward_groups(fb)
+            fb = layer.forward_slots(fb)
         if self.use_kde:
-            ka, kb = parts[0].reshape(-1, ch, m), parts[1].reshape(-1, ch, m)
-            att = torch.sigmoid(torch.matmul(ka, kb.transpose(-1, -2)))  # eq. 8, [.., ch, ch]
-            fb = self.norm((fb + torch.matmul(att, fb) * (1.0 / ch)).reshape(-1, c)).reshape(-1, ch, c)  # kept residual
-        pooled = fb.amax(1)  # max-pool within each chunk -> [B*V*eta, c]
-        return self.out(pooled.reshape(-1, self.eta * c))  # flatten + MLP -> [B*V, dim]
+            mix = slot_mix(parts[0], parts[1], fb)  # eq. 8: sigmoid(ka . kb) within each chunk
+            fb = self.norm((fb + mix * (1.0 / ch)).reshape(-1, c)).reshape(ch, -1, c)  # kept residual
+        # max-pool within each chunk -> [B*V*eta, c]; elementwise Max of the slot planes (ORT's
+        # ReduceMax over the leading axis of [4, 2816, 8] took 0.5 ms)
+        slots = fb.unbind(0)
+        pooled = slots[0]
+        for x in slots[1:]:
+            pooled = torch.maximum(pooled, x)
+        return self.out(pooled.reshape(-1, eta * c))  # flatten + MLP -> [B*V, dim]
 
 
 class Stage(nn.Module):
@@ -237,7 +247,8 @@ class Stage(nn.Module):
             # graph up-sampling: weighted average of the coarser stage's features and depth
             pf, pdepth, poffs = prev
             dp = cfg.dims[self.k - 1]
-            up_all = (torch.cat([pf, pdepth], dim=-1)[flat_rows(up, poffs, 4)] * up_w.reshape(-1, 4, 1)).sum(1)
+            g = torch.cat([pf, pdepth], dim=-1)[flat_rows(up, poffs, 4).t()]  # [4, B*V, D'+1]
+            up_all = sum_slots(g * up_w.reshape(-1, 4).t().unsqueeze(-1))
             if cfg.base == "upsampled":
                 base = up_all[:, dp:]
             else:
