@@ -30,8 +30,8 @@ from samples import IFST_INPUTS, MDC_INPUTS, Samples  # noqa: E402
 
 
 def optimised_nodes(path: str, level=ort.GraphOptimizationLevel.ORT_ENABLE_ALL) -> collections.Counter:
-    """Op-type counts of the graph ORT actually runs (saved with ORT_ENABLE_EXTENDED's layout
-    when `level` is ALL, since the NCHWc layout pass does not apply to these graphs)."""
+    """Op-type counts of the graph ORT runs at `level` (the service's is ALL), from the
+    optimised model ORT writes out at session creation."""
     with tempfile.TemporaryDirectory() as tmp:
         so = ort.SessionOptions()
         so.graph_optimization_level = level
