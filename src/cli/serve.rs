@@ -12,7 +12,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 use wysiwyd_core::config::CoreConfig;
 use wysiwyd_core::Core;
-use wysiwyd_server::{ServeConfig, TlsPaths};
+use wysiwyd_server::{FrameLimits, ServeConfig, TlsPaths, TransportConfig};
 
 #[derive(Args, Debug)]
 pub struct ServeArgs {
@@ -53,19 +53,119 @@ pub struct ServeArgs {
     #[arg(long, env = "WYSIWYD_AUTH_EXEMPT_HEALTH", requires = "auth_token_file")]
     pub auth_exempt_health: bool,
 
+    /// Most frames in flight over every transport together; over it a frame is refused at once
+    /// (RESOURCE_EXHAUSTED / 429, reason TOO_MANY_FRAMES, with a retry hint).
+    #[arg(long, env = "WYSIWYD_MAX_IN_FLIGHT_FRAMES", value_parser = at_least_one(),
+          default_value_t = FrameLimits::default().max_in_flight as u64)]
+    pub max_in_flight_frames: u64,
+
+    /// Most frames in flight from one client connection (HTTP/2: all its calls and streams); over it a
+    /// frame is refused at once (RESOURCE_EXHAUSTED / 429, reason TOO_MANY_FRAMES_ON_CONNECTION).
+    #[arg(long, env = "WYSIWYD_MAX_FRAMES_PER_CONNECTION", value_parser = at_least_one(),
+          default_value_t = FrameLimits::default().per_connection as u64)]
+    pub max_frames_per_connection: u64,
+
+    /// Frames of one DensifyStream processed at once; the stream reads no more until one is answered
+    /// (backpressure, not an error).
+    #[arg(long, env = "WYSIWYD_MAX_FRAMES_PER_STREAM", value_parser = at_least_one(),
+          default_value_t = FrameLimits::default().per_stream as u64)]
+    pub max_frames_per_stream: u64,
+
+    /// HTTP/1: ms a client has to send a request's head (also: a new connection's first bytes, an idle
+    /// keep-alive connection's next request) before its connection is closed; 0 = no limit.
+    #[arg(long, env = "WYSIWYD_HTTP_HEADER_TIMEOUT_MS", default_value_t = millis(TransportConfig::default().header_read_timeout))]
+    pub http_header_timeout_ms: u64,
+
+    /// HTTP: ms a request's body may take to arrive after its head, else 408 (BODY_READ_TIMEOUT); 0 = no limit.
+    #[arg(long, env = "WYSIWYD_HTTP_BODY_TIMEOUT_MS", default_value_t = millis(TransportConfig::default().body_read_timeout))]
+    pub http_body_timeout_ms: u64,
+
+    /// HTTP/2 (gRPC and HTTP ports): most concurrent streams (calls) per connection.
+    #[arg(long, env = "WYSIWYD_HTTP2_MAX_CONCURRENT_STREAMS",
+          default_value_t = TransportConfig::default().http2_max_concurrent_streams)]
+    pub http2_max_concurrent_streams: u32,
+
+    /// HTTP/2: seconds between keepalive PINGs on a connection; 0 = none.
+    #[arg(long, env = "WYSIWYD_HTTP2_KEEPALIVE_INTERVAL_S",
+          default_value_t = secs(TransportConfig::default().http2_keepalive_interval))]
+    pub http2_keepalive_interval_s: f64,
+
+    /// HTTP/2: seconds a keepalive PING may go unanswered before the connection is closed.
+    #[arg(long, env = "WYSIWYD_HTTP2_KEEPALIVE_TIMEOUT_S",
+          default_value_t = TransportConfig::default().http2_keepalive_timeout.as_secs_f64())]
+    pub http2_keepalive_timeout_s: f64,
+
+    /// TCP keepalive: seconds idle before the first probe, on every accepted connection; 0 = off.
+    #[arg(long, env = "WYSIWYD_TCP_KEEPALIVE_S", default_value_t = secs(TransportConfig::default().tcp_keepalive))]
+    pub tcp_keepalive_s: f64,
+
+    /// Seconds after which a connection is closed gracefully (HTTP/2 GOAWAY: calls in progress finish),
+    /// so clients reconnect and spread over replicas; 0 = no maximum.
+    #[arg(long, env = "WYSIWYD_MAX_CONNECTION_AGE_S", default_value_t = secs(TransportConfig::default().max_connection_age))]
+    pub max_connection_age_s: f64,
+
     #[command(flatten)]
     pub core: CoreArgs,
+}
+
+fn at_least_one() -> clap::builder::RangedU64ValueParser<u64> {
+    clap::value_parser!(u64).range(1..)
+}
+
+fn millis(d: Option<Duration>) -> u64 {
+    d.map_or(0, |d| u64::try_from(d.as_millis()).unwrap_or(u64::MAX))
+}
+
+fn secs(d: Option<Duration>) -> f64 {
+    d.map_or(0.0, |d| d.as_secs_f64())
+}
+
+/// A flag's "0 = none" duration.
+fn positive_ms(ms: u64) -> Option<Duration> {
+    (ms > 0).then(|| Duration::from_millis(ms))
+}
+
+/// (An absurd value, too large for a Duration, is no limit either.)
+fn positive_s(s: f64) -> Option<Duration> {
+    Duration::try_from_secs_f64(s).ok().filter(|d| !d.is_zero())
+}
+
+impl ServeArgs {
+    fn frames(&self) -> FrameLimits {
+        let n = |v: u64| usize::try_from(v).unwrap_or(usize::MAX);
+        FrameLimits {
+            max_in_flight: n(self.max_in_flight_frames),
+            per_connection: n(self.max_frames_per_connection),
+            per_stream: n(self.max_frames_per_stream),
+        }
+    }
+
+    fn transport(&self) -> TransportConfig {
+        TransportConfig {
+            header_read_timeout: positive_ms(self.http_header_timeout_ms),
+            body_read_timeout: positive_ms(self.http_body_timeout_ms),
+            http2_max_concurrent_streams: self.http2_max_concurrent_streams.max(1),
+            http2_keepalive_interval: positive_s(self.http2_keepalive_interval_s),
+            http2_keepalive_timeout: Duration::try_from_secs_f64(self.http2_keepalive_timeout_s)
+                .unwrap_or(TransportConfig::default().http2_keepalive_timeout),
+            tcp_keepalive: positive_s(self.tcp_keepalive_s),
+            max_connection_age: positive_s(self.max_connection_age_s),
+        }
+    }
 }
 
 pub async fn run(args: ServeArgs) -> anyhow::Result<()> {
     let mut config = args.core.to_config();
     config.drain_timeout = Duration::from_secs_f64(args.drain_timeout_s.max(0.0));
+    let (frames, transport) = (args.frames(), args.transport());
     let tls = match (args.tls_cert, args.tls_key) {
         (Some(cert), Some(key)) => Some(TlsPaths { cert, key, client_ca: args.tls_client_ca }),
         _ => None,
     };
     let serve = ServeConfig {
         metrics_addr: args.metrics_addr,
+        frames,
+        transport,
         tls,
         auth_token_file: args.auth_token_file,
         auth_exempt_health: args.auth_exempt_health,

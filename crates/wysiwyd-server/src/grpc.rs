@@ -1,10 +1,13 @@
 //! The `wysiwyd.v1.Densifier` gRPC service.
 //!
-//! `DensifyStream` pipelines: up to [`MAX_IN_FLIGHT_PER_STREAM`] frames of
+//! `DensifyStream` pipelines: up to `--max-frames-per-stream` frames of
 //! one stream are processed at once (each in its own task, so CPU stages of
 //! different frames run on different cores), and results leave in arrival
 //! order. Past that many the stream stops reading, so a fast client is
-//! slowed to the service's pace instead of queueing without bound. A bad
+//! slowed to the service's pace instead of queueing without bound (the
+//! stream's frames also count against its connection's and the global
+//! frame limit, see [`crate::limits`]: over those a frame is refused
+//! in-band, RESOURCE_EXHAUSTED). A bad
 //! frame becomes an in-band `FrameError` and the stream carries on. When
 //! the client goes away the response stream is dropped, which aborts the
 //! frames still in flight (their model work is withdrawn with them).
@@ -17,6 +20,7 @@ use crate::proto::densify_stream_response::Outcome;
 use crate::proto::{DensifyRequest, DensifyResponse, DensifyStreamResponse};
 use futures::stream::{FuturesOrdered, Stream, StreamExt};
 use std::future::Future;
+use std::net::SocketAddr;
 use std::pin::Pin;
 use std::sync::Arc;
 use std::task::{Context, Poll};
@@ -24,9 +28,6 @@ use std::time::{Duration, Instant};
 use tokio::task::JoinHandle;
 use tokio_util::sync::CancellationToken;
 use tonic::{Request, Response, Status, Streaming};
-
-/// Frames of one stream processed concurrently.
-pub const MAX_IN_FLIGHT_PER_STREAM: usize = 4;
 
 pub struct DensifierService {
     shared: Arc<Shared>,
@@ -49,9 +50,10 @@ impl Densifier for DensifierService {
         let received = Instant::now();
         let timeout = grpc_timeout(request.metadata());
         let ctx = RequestContext::from_metadata(request.metadata());
+        let peer = request.remote_addr();
         let mut req = request.into_inner();
         fold_timeout(&mut req, timeout);
-        match self.shared.densify(GRPC_UNARY, &ctx, received, || Ok(req)).await {
+        match self.shared.densify(GRPC_UNARY, peer, &ctx, received, || Ok(req)).await {
             Ok(resp) => {
                 let mut resp = Response::new(resp);
                 ctx.echo(resp.metadata_mut());
@@ -72,10 +74,10 @@ impl Densifier for DensifierService {
         request: Request<Streaming<DensifyRequest>>,
     ) -> Result<Response<Self::DensifyStreamStream>, Status> {
         let ctx = Arc::new(RequestContext::from_metadata(request.metadata()));
+        let peer = request.remote_addr();
         let inbound = request.into_inner();
-        let mut resp =
-            Response::new(Box::pin(frame_stream(self.shared.clone(), ctx.clone(), inbound, self.draining.clone()))
-                as Self::DensifyStreamStream);
+        let frames = frame_stream(self.shared.clone(), ctx.clone(), peer, inbound, self.draining.clone());
+        let mut resp = Response::new(Box::pin(frames) as Self::DensifyStreamStream);
         ctx.echo(resp.metadata_mut());
         Ok(resp)
     }
@@ -147,12 +149,12 @@ impl Drop for FrameTask {
     }
 }
 
-fn spawn_frame(shared: Arc<Shared>, ctx: Arc<RequestContext>, req: DensifyRequest) -> FrameTask {
+fn spawn_frame(shared: Arc<Shared>, ctx: Arc<RequestContext>, peer: Option<SocketAddr>, req: DensifyRequest) -> FrameTask {
     let received = Instant::now();
     let frame_id = req.frame_id.clone();
     let id = frame_id.clone();
     let handle = tokio::spawn(async move {
-        let outcome = match shared.densify(GRPC_STREAM, &ctx, received, || Ok(req)).await {
+        let outcome = match shared.densify(GRPC_STREAM, peer, &ctx, received, || Ok(req)).await {
             Ok(resp) => Outcome::Result(resp),
             Err(e) => Outcome::Error(status::frame_error(&e)),
         };
@@ -165,6 +167,10 @@ struct StreamState<S> {
     shared: Arc<Shared>,
     /// The call's request id and trace context, shared by its frames.
     ctx: Arc<RequestContext>,
+    /// The client connection's address (its frames' per-connection limit).
+    peer: Option<SocketAddr>,
+    /// Frames of this stream processed at once (at least 1).
+    max_in_flight: usize,
     inbound: S,
     pending: FuturesOrdered<FrameTask>,
     inbound_done: bool,
@@ -179,15 +185,19 @@ struct StreamState<S> {
 pub fn frame_stream<S>(
     shared: Arc<Shared>,
     ctx: Arc<RequestContext>,
+    peer: Option<SocketAddr>,
     inbound: S,
     draining: CancellationToken,
 ) -> impl Stream<Item = Result<DensifyStreamResponse, Status>> + Send + 'static
 where
     S: Stream<Item = Result<DensifyRequest, Status>> + Unpin + Send + 'static,
 {
+    let max_in_flight = shared.frame_limits().per_stream.max(1);
     let state = StreamState {
         shared,
         ctx,
+        peer,
+        max_in_flight,
         inbound,
         pending: FuturesOrdered::new(),
         inbound_done: false,
@@ -197,7 +207,7 @@ where
     futures::stream::unfold(Some(state), |state| async move {
         let mut st = state?;
         loop {
-            let can_read = !st.inbound_done && st.pending.len() < MAX_IN_FLIGHT_PER_STREAM;
+            let can_read = !st.inbound_done && st.pending.len() < st.max_in_flight;
             if st.inbound_done && st.pending.is_empty() {
                 return st.trailer.take().map(|s| (Err(s), None));
             }
@@ -215,7 +225,7 @@ where
                     ));
                 }
                 msg = st.inbound.next(), if can_read => match msg {
-                    Some(Ok(req)) => st.pending.push_back(spawn_frame(st.shared.clone(), st.ctx.clone(), req)),
+                    Some(Ok(req)) => st.pending.push_back(spawn_frame(st.shared.clone(), st.ctx.clone(), st.peer, req)),
                     Some(Err(status)) => {
                         st.inbound_done = true;
                         st.trailer = Some(status);

@@ -15,6 +15,11 @@
 //! - `GET /v1/info`: the core's contract, models and methods as JSON (503
 //!   while the models load).
 //!
+//! A `POST` body must arrive within the body read timeout
+//! (`--http-body-timeout-ms`) once its head has: a slower client gets 408
+//! with reason `BODY_READ_TIMEOUT` and its connection closed, so it cannot
+//! hold a task and a buffer for ever.
+//!
 //! Every response carries `x-request-id`: the caller's, or one generated
 //! for it (see [`super::request_context`]).
 //!
@@ -29,7 +34,7 @@ use super::{json, status};
 use crate::proto;
 use axum::body::Bytes;
 use axum::extract::rejection::BytesRejection;
-use axum::extract::{DefaultBodyLimit, FromRequest, Request, State};
+use axum::extract::{ConnectInfo, DefaultBodyLimit, FromRequest, Request, State};
 use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
 use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
@@ -37,19 +42,25 @@ use axum::routing::{get, post};
 use axum::{Json, Router};
 use metrics_exporter_prometheus::PrometheusHandle;
 use prost::Message as _;
+use std::net::SocketAddr;
 use std::sync::Arc;
-use std::time::Instant;
-use wysiwyd_core::error::Error;
+use std::time::{Duration, Instant};
+use wysiwyd_core::error::{Error, ErrorKind};
 
 pub const JSON: &str = "application/json";
 pub const PROTOBUF: &str = "application/x-protobuf";
 
+/// Reason of a request whose body did not arrive within the body read timeout (408).
+pub const BODY_READ_TIMEOUT: &str = "BODY_READ_TIMEOUT";
+
 struct HttpState {
     shared: Arc<Shared>,
     body_limit: usize,
+    body_timeout: Option<Duration>,
 }
 
-/// The router over the shared core. `body_limit` bounds `POST` bodies.
+/// The router over the shared core. `body_limit` bounds `POST` bodies,
+/// `body_timeout` the time to read one (None = no limit).
 /// `/metrics` is served here when `metrics_here` (false when it has a port
 /// of its own, see [`metrics_router`]); `metrics` is None when no Prometheus
 /// recorder could be installed. `auth`: the tokens every route needs (see
@@ -59,9 +70,10 @@ pub fn router(
     metrics: Option<PrometheusHandle>,
     metrics_here: bool,
     body_limit: usize,
+    body_timeout: Option<Duration>,
     auth: Option<&Auth>,
 ) -> Router {
-    let state = Arc::new(HttpState { shared: shared.clone(), body_limit });
+    let state = Arc::new(HttpState { shared: shared.clone(), body_limit, body_timeout });
     let api = Router::new()
         .route("/v1/densify", post(densify))
         .route("/v1/info", get(info))
@@ -162,10 +174,36 @@ fn rejection_response(rej: BytesRejection, limit: usize) -> Response {
     )
 }
 
+/// The body, or (when it does not arrive within `timeout`) the 408 to send.
+async fn read_body(req: Request, timeout: Option<Duration>) -> Result<Result<Bytes, BytesRejection>, Response> {
+    let Some(timeout) = timeout else { return Ok(Bytes::from_request(req, &()).await) };
+    match tokio::time::timeout(timeout, Bytes::from_request(req, &())).await {
+        Ok(body) => Ok(body),
+        Err(_) => {
+            let err = Error::new(
+                ErrorKind::DeadlineExceeded,
+                "body",
+                format!(
+                    "the body did not arrive within {} ms of the request's head (--http-body-timeout-ms)",
+                    timeout.as_millis()
+                ),
+            )
+            .with_reason(BODY_READ_TIMEOUT);
+            wysiwyd_core::metrics::record_request(HTTP, err.kind.code_name());
+            wysiwyd_core::metrics::record_refusal(BODY_READ_TIMEOUT);
+            let mut resp = status::http_error_with(StatusCode::REQUEST_TIMEOUT, &err);
+            // The rest of the body is not read: the connection cannot carry another request.
+            resp.headers_mut().insert(header::CONNECTION, HeaderValue::from_static("close"));
+            Err(resp)
+        }
+    }
+}
+
 async fn densify(State(st): State<Arc<HttpState>>, req: Request) -> Response {
     let received = Instant::now();
     let ctx =
         req.extensions().get::<RequestContext>().cloned().unwrap_or_else(|| RequestContext::from_lookup(|_| None));
+    let peer = req.extensions().get::<ConnectInfo<SocketAddr>>().map(|c| c.0);
     let format = match body_format(req.headers()) {
         Ok(f) => f,
         Err(e) => {
@@ -173,9 +211,10 @@ async fn densify(State(st): State<Arc<HttpState>>, req: Request) -> Response {
             return status::http_error_with(StatusCode::UNSUPPORTED_MEDIA_TYPE, &e);
         }
     };
-    let body = match Bytes::from_request(req, &()).await {
-        Ok(b) => b,
-        Err(rej) => {
+    let body = match read_body(req, st.body_timeout).await {
+        Err(timed_out) => return timed_out,
+        Ok(Ok(b)) => b,
+        Ok(Err(rej)) => {
             wysiwyd_core::metrics::record_request(HTTP, "INVALID_ARGUMENT");
             return rejection_response(rej, st.body_limit);
         }
@@ -187,7 +226,7 @@ async fn densify(State(st): State<Arc<HttpState>>, req: Request) -> Response {
                 .with_reason(json::MALFORMED_BODY)
         }),
     };
-    let resp = match st.shared.densify(HTTP, &ctx, received, parse).await {
+    let resp = match st.shared.densify(HTTP, peer, &ctx, received, parse).await {
         Ok(r) => r,
         Err(e) if format == BodyFormat::Json => return status::http_error(&json::error_in_json_terms(e, &body)),
         Err(e) => return status::http_error(&e),

@@ -19,6 +19,7 @@ pub mod grpc;
 pub mod http;
 pub mod info;
 pub mod json;
+pub mod limits;
 pub mod otlp;
 pub mod process;
 pub mod proto_map;
@@ -26,7 +27,10 @@ pub mod request_context;
 pub mod server;
 pub mod status;
 pub mod tls;
+pub mod transport;
 
 pub use server::{bind, serve, start, ServeConfig, Servers};
+pub use limits::FrameLimits;
 pub use tls::TlsPaths;
+pub use transport::TransportConfig;
 pub use wysiwyd_proto as proto;

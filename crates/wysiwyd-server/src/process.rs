@@ -5,10 +5,15 @@
 //! The servers bind before the models load (so liveness and a truthful
 //! "not ready" answer from the first moment); [`Shared`] holds the core
 //! once it is attached, and a frame that arrives before is UNAVAILABLE.
+//!
+//! The frame limits (global and per connection, see [`crate::limits`]) are
+//! checked here, first of all, so every transport refuses alike.
 
+use super::limits::{self, ConnectionSlots, FrameLimits};
 use super::request_context::RequestContext;
 use super::{decode, encode};
 use crate::proto;
+use std::net::SocketAddr;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, OnceLock};
 use std::time::{Duration, Instant};
@@ -88,8 +93,13 @@ impl Readiness {
 pub struct Shared {
     attached: OnceLock<Attached>,
     limits: Limits,
+    frame_limits: FrameLimits,
     draining: AtomicBool,
+    /// Frames accepted and not yet answered: the drain waits for it to be
+    /// 0, and it is the global frame limit's count.
     in_flight: AtomicUsize,
+    /// Frames in flight per client connection.
+    connections: ConnectionSlots,
 }
 
 /// Counts one frame in flight for as long as it lives (a dropped frame,
@@ -97,10 +107,12 @@ pub struct Shared {
 struct InFlight<'a>(&'a AtomicUsize);
 
 impl<'a> InFlight<'a> {
-    fn enter(n: &'a AtomicUsize) -> Self {
-        n.fetch_add(1, Ordering::SeqCst);
+    /// Counts one more frame, unless `max` are in flight already (then
+    /// nothing is counted: the frame is refused, not held).
+    fn try_enter(n: &'a AtomicUsize, max: usize) -> Option<Self> {
+        n.fetch_update(Ordering::SeqCst, Ordering::SeqCst, |k| (k < max).then_some(k + 1)).ok()?;
         wysiwyd_core::metrics::add_in_flight(1.0);
-        InFlight(n)
+        Some(InFlight(n))
     }
 }
 
@@ -114,9 +126,16 @@ impl Drop for InFlight<'_> {
 impl Shared {
     /// Before the core: every frame is UNAVAILABLE until [`Shared::attach`].
     /// `limits` are the ones the core will have (the request size caps are
-    /// set when the servers bind).
-    pub fn new(limits: Limits) -> Shared {
-        Shared { attached: OnceLock::new(), limits, draining: AtomicBool::new(false), in_flight: AtomicUsize::new(0) }
+    /// set when the servers bind); `frame_limits` bound the frames in flight.
+    pub fn new(limits: Limits, frame_limits: FrameLimits) -> Shared {
+        Shared {
+            attached: OnceLock::new(),
+            limits,
+            frame_limits,
+            draining: AtomicBool::new(false),
+            in_flight: AtomicUsize::new(0),
+            connections: ConnectionSlots::default(),
+        }
     }
 
     /// Starts serving frames on `core`; false if a core was attached already.
@@ -136,6 +155,10 @@ impl Shared {
 
     pub fn limits(&self) -> &Limits {
         &self.limits
+    }
+
+    pub fn frame_limits(&self) -> &FrameLimits {
+        &self.frame_limits
     }
 
     /// Frames accepted and not yet answered, over every transport.
@@ -188,22 +211,35 @@ impl Shared {
     /// Runs one request. `parse` turns the wire form into the proto message
     /// (identity for gRPC, where tonic already decoded it); its time counts
     /// as decode time. `received` is when the request reached the service:
-    /// the start of `total_us` and the anchor of `deadline_ms`.
+    /// the start of `total_us` and the anchor of `deadline_ms`. `peer`: the
+    /// client connection's address (the per-connection limit's key; None =
+    /// unknown, limited globally only).
     pub async fn densify(
         &self,
         transport: &'static str,
+        peer: Option<SocketAddr>,
         ctx: &RequestContext,
         received: Instant,
         parse: impl FnOnce() -> Result<proto::DensifyRequest>,
     ) -> Result<proto::DensifyResponse> {
         // Counted before the draining check, so a frame that passes it is
-        // seen by the drain's wait for zero (both sides are SeqCst).
-        let _in_flight = InFlight::enter(&self.in_flight);
+        // seen by the drain's wait for zero (both sides are SeqCst). A frame
+        // over the global limit is not counted: it is refused at once.
+        let Some(_in_flight) = InFlight::try_enter(&self.in_flight, self.frame_limits.max_in_flight) else {
+            let err =
+                if self.is_draining() { draining_error() } else { limits::too_many_frames(self.frame_limits.max_in_flight) };
+            return Err(refuse(transport, err));
+        };
         if self.is_draining() {
-            wysiwyd_core::metrics::record_request(transport, "UNAVAILABLE");
-            wysiwyd_core::metrics::record_refusal("DRAINING");
-            return Err(draining_error());
+            return Err(refuse(transport, draining_error()));
         }
+        let _slot = match peer {
+            Some(peer) => match self.connections.try_take(peer, self.frame_limits.per_connection) {
+                Some(slot) => Some(slot),
+                None => return Err(refuse(transport, limits::too_many_on_connection(self.frame_limits.per_connection))),
+            },
+            None => None,
+        };
         let span = frame_span(transport, ctx);
         crate::otlp::link(&span, ctx);
         let outcome = self.run(received, parse, &span).instrument(span.clone()).await;
@@ -248,6 +284,14 @@ impl Shared {
         let (resp, timings) = encode::encode_response(result, contract, received);
         Ok((resp, timings, methods))
     }
+}
+
+/// Counts a frame refused before it was taken (draining, a frame limit).
+fn refuse(transport: &'static str, err: Error) -> Error {
+    wysiwyd_core::metrics::record_request(transport, err.kind.code_name());
+    wysiwyd_core::metrics::record_refusal(err.reason());
+    tracing::debug!(transport, reason = err.reason(), "frame refused before it was taken");
+    err
 }
 
 /// A frame that arrives once the drain has begun: not taken, so the
@@ -295,3 +339,21 @@ macro_rules! frame_span {
 }
 
 wysiwyd_core::with_stages!(frame_span);
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_in_flight_count_stops_at_its_limit_and_refusals_are_not_counted() {
+        let n = AtomicUsize::new(0);
+        let a = InFlight::try_enter(&n, 2).unwrap();
+        let b = InFlight::try_enter(&n, 2).unwrap();
+        assert!(InFlight::try_enter(&n, 2).is_none());
+        assert_eq!(n.load(Ordering::SeqCst), 2, "the refused frame left no count behind");
+        drop(a);
+        let c = InFlight::try_enter(&n, 2).expect("a slot freed is taken again");
+        drop((b, c));
+        assert_eq!(n.load(Ordering::SeqCst), 0);
+    }
+}

@@ -34,17 +34,27 @@
 //! drain is the same with them. The files are read and checked before
 //! anything is bound, so a bad certificate, key or token file stops the
 //! start with a message naming the file.
+//!
+//! Limits and connection settings (see [`crate::limits`] and
+//! [`crate::transport`]) are also in [`ServeConfig`]: frames in flight in
+//! all, per connection and per stream; slow HTTP clients (header and body
+//! read timeouts); HTTP/2 concurrent streams and keepalive pings; TCP
+//! keepalive; and a maximum connection age. [`grpc_builder`] and
+//! [`spawn_http`] apply them, the same to both servers where both have
+//! the setting.
 
 use super::auth::{self, Auth};
 use super::drain::{AcceptUntilDraining, ListenUntilDraining};
 use super::grpc::DensifierService;
 use super::http;
+use super::limits::FrameLimits;
 use super::process::{Readiness, Shared};
 use super::tls::{Tls, TlsPaths};
+use super::transport::{self, TransportConfig};
 use crate::proto;
 use crate::proto::densifier_server::DensifierServer;
 use anyhow::Context as _;
-use std::future::{Future, IntoFuture};
+use std::future::Future;
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -97,6 +107,10 @@ pub struct ServeConfig {
     pub auth_token_file: Option<PathBuf>,
     /// Health checks (gRPC health, `/health/*`) need no token.
     pub auth_exempt_health: bool,
+    /// Frames in flight: in all, per connection, per stream.
+    pub frames: FrameLimits,
+    /// Timeouts, keepalive, HTTP/2 streams and connection age.
+    pub transport: TransportConfig,
 }
 
 impl ServeConfig {
@@ -111,6 +125,8 @@ impl ServeConfig {
             tls: None,
             auth_token_file: None,
             auth_exempt_health: false,
+            frames: FrameLimits::default(),
+            transport: TransportConfig::default(),
         }
     }
 }
@@ -186,9 +202,19 @@ pub async fn start(core: Arc<Core>, grpc_addr: SocketAddr, http_addr: SocketAddr
     Ok(servers)
 }
 
-/// The gRPC server builder: transport-level settings go here.
-fn grpc_builder(_cfg: &ServeConfig, tls: Option<&Tls>) -> anyhow::Result<tonic::transport::Server> {
-    let builder = tonic::transport::Server::builder();
+/// The gRPC server builder: transport-level settings go here (TCP
+/// keepalive is set on the accepted sockets, [`bind`]'s `TcpIncoming`:
+/// tonic applies its own only to the listeners it binds itself).
+fn grpc_builder(cfg: &ServeConfig, tls: Option<&Tls>) -> anyhow::Result<tonic::transport::Server> {
+    let t = &cfg.transport;
+    let mut builder = tonic::transport::Server::builder()
+        .max_concurrent_streams(t.http2_max_concurrent_streams)
+        .http2_keepalive_interval(t.http2_keepalive_interval)
+        .http2_keepalive_timeout(Some(t.http2_keepalive_timeout));
+    if let Some(age) = t.max_connection_age {
+        // No `max_connection_age_grace`: calls in progress (a long stream) run to their end.
+        builder = builder.max_connection_age(age);
+    }
     match tls {
         Some(tls) => builder.tls_config(tls.grpc_config()).context("setting up gRPC TLS"),
         None => Ok(builder),
@@ -196,26 +222,33 @@ fn grpc_builder(_cfg: &ServeConfig, tls: Option<&Tls>) -> anyhow::Result<tonic::
 }
 
 /// Serves `app` on `listener` until `stop`, over TLS when given: the one
-/// place an HTTP server is built (the API port and the metrics port). The
-/// listener closes at `accept_until` (the drain's first step on the API
-/// port) while open connections are served on until `stop`.
+/// place an HTTP server is built (the API port and the metrics port), with
+/// the connection settings of [`transport::serve_http`]. The listener
+/// closes at `accept_until` (the drain's first step on the API port) while
+/// open connections are served on until `stop`.
 fn spawn_http(
-    _cfg: &ServeConfig,
+    cfg: &ServeConfig,
     tls: Option<&Tls>,
     listener: TcpListener,
     app: axum::Router,
     accept_until: &CancellationToken,
     stop: &CancellationToken,
 ) -> std::io::Result<JoinHandle<std::io::Result<()>>> {
-    let shutdown = stop.clone().cancelled_owned();
+    let (settings, stop) = (cfg.transport, stop.clone());
     Ok(match tls {
         Some(tls) => {
             let listener = tls.listen(listener, accept_until)?;
-            tokio::spawn(axum::serve(listener, app).with_graceful_shutdown(shutdown).into_future())
+            tokio::spawn(async move {
+                transport::serve_http(listener, app, settings, stop).await;
+                Ok::<(), std::io::Error>(())
+            })
         }
         None => {
             let listener = ListenUntilDraining::new(listener, accept_until)?;
-            tokio::spawn(axum::serve(listener, app).with_graceful_shutdown(shutdown).into_future())
+            tokio::spawn(async move {
+                transport::serve_http(listener, app, settings, stop).await;
+                Ok::<(), std::io::Error>(())
+            })
         }
     })
 }
@@ -248,7 +281,7 @@ pub async fn bind(cfg: ServeConfig) -> anyhow::Result<Servers> {
     let tls = cfg.tls.as_ref().map(Tls::load).transpose()?;
     let auth = cfg.auth_token_file.as_deref().map(|p| Auth::load(p, cfg.auth_exempt_health)).transpose()?;
     let metrics = crate::exporter::install();
-    let shared = Arc::new(Shared::new(cfg.limits.clone()));
+    let shared = Arc::new(Shared::new(cfg.limits.clone(), cfg.frames));
     let stop = CancellationToken::new();
     let draining = CancellationToken::new();
     let grpc_listener = listen(cfg.grpc_addr, "gRPC").await?;
@@ -279,12 +312,22 @@ pub async fn bind(cfg: ServeConfig) -> anyhow::Result<Servers> {
         .add_service(InterceptedService::new(reflection, guard(false)))
         .add_service(InterceptedService::new(densifier, guard(false)))
         .serve_with_incoming_shutdown(
-            AcceptUntilDraining::new(TcpIncoming::from(grpc_listener).with_nodelay(Some(true)), &draining),
+            AcceptUntilDraining::new(
+                TcpIncoming::from(grpc_listener).with_nodelay(Some(true)).with_keepalive(cfg.transport.tcp_keepalive),
+                &draining,
+            ),
             stop.clone().cancelled_owned(),
         );
     let grpc_task = tokio::spawn(grpc_future);
 
-    let app = http::router(shared.clone(), metrics.clone(), metrics_listener.is_none(), request_limit, auth.as_ref());
+    let app = http::router(
+        shared.clone(),
+        metrics.clone(),
+        metrics_listener.is_none(),
+        request_limit,
+        cfg.transport.body_read_timeout,
+        auth.as_ref(),
+    );
     let http_task = spawn_http(&cfg, tls.as_ref(), http_listener, app, &draining, &stop)?;
     let (metrics_addr, metrics_task) = match metrics_listener {
         // Scraping goes on while the API drains: this one stops with `stop`.

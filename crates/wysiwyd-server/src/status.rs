@@ -6,8 +6,9 @@
 //! be parsed or parsed into values that break a rule. One status keeps
 //! clients simple and matches the gRPC-HTTP mapping Google APIs use; the
 //! body's details say what was wrong. The only other client-error statuses
-//! are transport-level: 413 for a body above the size limit and 415 for a
-//! content type other than JSON or protobuf.
+//! are transport-level: 408 for a body that did not arrive within the body
+//! read timeout, 413 for a body above the size limit and 415 for a content
+//! type other than JSON or protobuf.
 //!
 //! | kind               | gRPC               | HTTP | RetryInfo (default) |
 //! |--------------------|--------------------|------|---------------------|
@@ -83,6 +84,15 @@ pub const REASONS: &[(&str, &str)] = &[
     ("DEADLINE_UNREACHABLE", "the predicted completion is past the frame's deadline: refused before any compute"),
     ("WORK_OVER_BUDGET", "points x instances is over `--max-work`: refused at decode"),
     ("RESPONSE_OVER_BUDGET", "the answer would be larger than `--max-response-bytes`: refused before it is computed"),
+    (
+        crate::limits::TOO_MANY_FRAMES,
+        "the service holds `--max-in-flight-frames` frames already: refused at once, retry after the RetryInfo delay",
+    ),
+    (
+        crate::limits::TOO_MANY_FRAMES_ON_CONNECTION,
+        "this client connection holds `--max-frames-per-connection` frames already: wait for answers, or retry later",
+    ),
+    (crate::http::BODY_READ_TIMEOUT, "HTTP body not received within `--http-body-timeout-ms` (408; connection closed)"),
     (TOKEN_MISSING, "no `authorization: Bearer <token>` header, and the server requires one (401)"),
     (TOKEN_INVALID, "the bearer token is not one of the server's `--auth-token-file` tokens (401)"),
 ];
@@ -216,7 +226,7 @@ pub fn http_error(err: &Error) -> Response {
     http_error_with(http_status(err.kind), err)
 }
 
-/// Transport-level rejections (413, 415) keep the same JSON body.
+/// Transport-level rejections (408, 413, 415) keep the same JSON body.
 pub fn http_error_with(status: StatusCode, err: &Error) -> Response {
     let mut resp = (status, error_json(err, status).to_string()).into_response();
     let headers = resp.headers_mut();

@@ -2,10 +2,11 @@
 //! files, checked once at start, and the HTTP side's TLS listener.
 //!
 //! gRPC uses tonic's own TLS (`ServerTlsConfig`, handshakes run beside the
-//! accept loop); HTTP has no TLS in `axum::serve`, so [`TlsListener`] is an
-//! `axum::serve::Listener` whose connections come out of the handshake
-//! already: `axum::serve` and its graceful shutdown stay as they are, so the
-//! drain (see the `server` module docs) is the same with TLS and without.
+//! accept loop); the HTTP server (`transport::serve_http`) has no TLS of its
+//! own, so [`TlsListener`] is an `axum::serve::Listener` whose connections
+//! come out of the handshake already: the server and its graceful shutdown
+//! stay as they are, so the drain (see the `server` module docs) is the
+//! same with TLS and without.
 //!
 //! Client certificates (mTLS): with a client CA every connection must show a
 //! certificate signed by it; the handshake fails otherwise, before any
@@ -29,7 +30,7 @@ use tokio_util::sync::CancellationToken;
 /// says nothing must not hold a task and a socket for ever).
 pub const HANDSHAKE_TIMEOUT: Duration = Duration::from_secs(10);
 
-/// Handshaken HTTP connections waiting for `axum::serve` to take them.
+/// Handshaken HTTP connections waiting for the HTTP server to take them.
 const ACCEPTED_QUEUE: usize = 64;
 
 /// Where the server's certificate, key and (for mTLS) client CA are.
@@ -189,7 +190,7 @@ async fn accept_error(e: std::io::Error) {
 }
 
 /// The HTTP server's TLS listener (see the module docs). Dropping it (as
-/// `axum::serve` does once shutdown starts) stops accepting.
+/// the HTTP server does once shutdown starts) stops accepting.
 pub struct TlsListener {
     rx: mpsc::Receiver<Accepted>,
     local: SocketAddr,

@@ -70,6 +70,10 @@ spec:
             - {name: WYSIWYD_GRPC_ADDR, value: "0.0.0.0:50051"}
             - {name: WYSIWYD_HTTP_ADDR, value: "0.0.0.0:8080"}
             - {name: WYSIWYD_DRAIN_TIMEOUT_S, value: "20"}
+            # Connections older than 5 minutes get a graceful GOAWAY (calls in
+            # progress finish), so clients of the ClusterIP Service reconnect
+            # and spread over new pods after a scale-up.
+            - {name: WYSIWYD_MAX_CONNECTION_AGE_S, value: "300"}
             - {name: RUST_LOG, value: info}
             # Thread counts follow the CPU limit (rounded up to whole cores):
             # tokio's worker threads and each model's session workers, each

@@ -1,0 +1,156 @@
+//! Frame limits at the transport: how many frames the service holds at
+//! once, in all and per client connection, so one client flooding cannot
+//! take every slot (or fill the model queues) and starve the others.
+//!
+//! - **Global** (`--max-in-flight-frames`): the drain's in-flight count
+//!   ([`crate::process::Shared`]) is the one counter; a frame that would take
+//!   it past the limit is refused at once, RESOURCE_EXHAUSTED (HTTP 429)
+//!   with reason [`TOO_MANY_FRAMES`] and a retry hint, before it is decoded.
+//! - **Per connection** (`--max-frames-per-connection`): frames in flight
+//!   per peer socket address (ip and port: one TCP connection, so one
+//!   HTTP/2 connection with all its gRPC calls and streams; an HTTP/1
+//!   connection has at most one request at a time anyway). Over it:
+//!   RESOURCE_EXHAUSTED, reason [`TOO_MANY_FRAMES_ON_CONNECTION`]. The peer
+//!   address is what tonic hands each request (`remote_addr`), the same
+//!   with TLS and without; a frame whose peer is unknown is not limited per
+//!   connection (only globally).
+//! - **Per stream** (`--max-frames-per-stream`): frames of one
+//!   `DensifyStream` processed at once. Past it the stream stops reading
+//!   (backpressure, not an error: the client's sends wait on HTTP/2 flow
+//!   control), see [`crate::grpc`]. A stream's frames also count against
+//!   its connection's and the global limit, and are refused in-band
+//!   (`FrameError`) over those.
+//!
+//! The defaults are far above what one KITTI client sends (10-20 frames/s,
+//! a few in flight): 64 frames per connection, times ~13 instances a KITTI
+//! frame, stays under the 1,024-instance IFST queue, so one connection
+//! alone cannot fill it.
+
+use std::collections::HashMap;
+use std::net::SocketAddr;
+use std::sync::Mutex;
+use std::time::Duration;
+use wysiwyd_core::error::Error;
+
+/// Reason of a frame refused because the service holds `--max-in-flight-frames` already.
+pub const TOO_MANY_FRAMES: &str = "TOO_MANY_FRAMES";
+/// Reason of a frame refused because its connection holds `--max-frames-per-connection` already.
+pub const TOO_MANY_FRAMES_ON_CONNECTION: &str = "TOO_MANY_FRAMES_ON_CONNECTION";
+
+/// How long a client refused by a frame limit is told to wait: about one
+/// frame's service time, by when a slot is likely free.
+pub const RETRY_AFTER: Duration = Duration::from_millis(50);
+
+/// The limits on frames in flight (see the module docs).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct FrameLimits {
+    /// Frames in flight over every transport together.
+    pub max_in_flight: usize,
+    /// Frames in flight from one client connection (peer socket address).
+    pub per_connection: usize,
+    /// Frames of one `DensifyStream` processed at once (more wait).
+    pub per_stream: usize,
+}
+
+impl Default for FrameLimits {
+    fn default() -> Self {
+        FrameLimits { max_in_flight: 256, per_connection: 64, per_stream: 4 }
+    }
+}
+
+pub fn too_many_frames(limit: usize) -> Error {
+    Error::exhausted(format!(
+        "the service holds its limit of {limit} frames in flight (--max-in-flight-frames): \
+         this frame was not taken; retry after the RetryInfo delay"
+    ))
+    .with_reason(TOO_MANY_FRAMES)
+    .with_retry_after(RETRY_AFTER)
+}
+
+pub fn too_many_on_connection(limit: usize) -> Error {
+    Error::exhausted(format!(
+        "this connection holds its limit of {limit} frames in flight (--max-frames-per-connection): \
+         this frame was not taken; wait for an answer before sending more, or retry after the RetryInfo delay"
+    ))
+    .with_reason(TOO_MANY_FRAMES_ON_CONNECTION)
+    .with_retry_after(RETRY_AFTER)
+}
+
+/// Frames in flight per peer address. An address with none has no entry,
+/// so the map holds only the connections with work in flight.
+#[derive(Debug, Default)]
+pub struct ConnectionSlots {
+    counts: Mutex<HashMap<SocketAddr, usize>>,
+}
+
+/// One frame's slot on its connection, given back when dropped.
+#[derive(Debug)]
+pub struct ConnectionSlot<'a> {
+    slots: &'a ConnectionSlots,
+    peer: SocketAddr,
+}
+
+impl ConnectionSlots {
+    /// Takes a slot for a frame from `peer`, unless it holds `limit` already.
+    pub fn try_take(&self, peer: SocketAddr, limit: usize) -> Option<ConnectionSlot<'_>> {
+        // A poisoned lock only means another frame panicked holding it; the counts are still whole.
+        let mut counts = self.counts.lock().unwrap_or_else(|p| p.into_inner());
+        let n = counts.entry(peer).or_insert(0);
+        if *n >= limit {
+            if *n == 0 {
+                counts.remove(&peer);
+            }
+            return None;
+        }
+        *n += 1;
+        Some(ConnectionSlot { slots: self, peer })
+    }
+
+    /// Frames in flight from `peer`.
+    pub fn held(&self, peer: SocketAddr) -> usize {
+        self.counts.lock().unwrap_or_else(|p| p.into_inner()).get(&peer).copied().unwrap_or(0)
+    }
+}
+
+impl Drop for ConnectionSlot<'_> {
+    fn drop(&mut self) {
+        let mut counts = self.slots.counts.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some(n) = counts.get_mut(&self.peer) {
+            *n = n.saturating_sub(1);
+            if *n == 0 {
+                counts.remove(&self.peer);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_connection_gets_at_most_its_limit_and_the_slots_come_back() {
+        let slots = ConnectionSlots::default();
+        let a: SocketAddr = "127.0.0.1:4000".parse().unwrap();
+        let b: SocketAddr = "127.0.0.1:4001".parse().unwrap();
+        let held: Vec<_> = (0..3).map(|_| slots.try_take(a, 3).unwrap()).collect();
+        assert!(slots.try_take(a, 3).is_none(), "a fourth frame on a full connection");
+        let other = slots.try_take(b, 3).expect("another connection is not affected");
+        assert_eq!((slots.held(a), slots.held(b)), (3, 1));
+        drop(held);
+        drop(other);
+        assert_eq!((slots.held(a), slots.held(b)), (0, 0));
+        assert!(slots.counts.lock().unwrap().is_empty(), "idle connections leave no entry");
+        assert!(slots.try_take(a, 0).is_none(), "limit 0 takes nothing");
+        assert!(slots.counts.lock().unwrap().is_empty());
+    }
+
+    #[test]
+    fn the_refusals_are_resource_exhausted_with_their_reason_and_a_retry_hint() {
+        for (e, reason) in [(too_many_frames(8), TOO_MANY_FRAMES), (too_many_on_connection(2), TOO_MANY_FRAMES_ON_CONNECTION)] {
+            assert_eq!(e.kind, wysiwyd_core::error::ErrorKind::ResourceExhausted);
+            assert_eq!(e.reason(), reason);
+            assert_eq!(e.retry_after, Some(RETRY_AFTER));
+        }
+    }
+}

@@ -1,0 +1,347 @@
+//! Fairness and connection limits, on real servers over loopback with real
+//! clients: a flooding connection cannot starve a second one, the global
+//! frame limit refuses with its reason on every transport, slow HTTP
+//! clients are cut off, and a connection past its maximum age is closed
+//! and the client reconnects.
+//!
+//! None of these waits on a clock to pass or fail: the floods repeat until
+//! the limit has been seen to refuse (a slow machine only takes more
+//! rounds), and the time-outs under test are small while the tests' own
+//! bounds are 100 times larger.
+
+mod common;
+
+use common::*;
+use futures::StreamExt as _;
+use std::net::SocketAddr;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+use tokio::io::{AsyncReadExt as _, AsyncWriteExt as _};
+use tonic::transport::{Channel, Endpoint};
+use tonic_types::StatusExt as _;
+use wysiwyd_core::Core;
+use wysiwyd_proto as proto;
+use wysiwyd_proto::densifier_client::DensifierClient;
+use wysiwyd_proto::densify_stream_response::Outcome;
+use wysiwyd_server::{FrameLimits, ServeConfig, Servers, TransportConfig};
+
+/// How long any one wait in these tests may take before it fails: far
+/// past what the small limits under test need, even on a busy machine.
+const PATIENCE: Duration = Duration::from_secs(60);
+
+/// Most flood rounds before a test gives up seeing a limit refuse.
+const MAX_ROUNDS: usize = 200;
+
+/// Servers with these limits and settings over a fresh, ready core.
+async fn serve(frames: FrameLimits, transport: TransportConfig) -> (Arc<Core>, Servers) {
+    let core = start_core().await;
+    let any = "127.0.0.1:0".parse().unwrap();
+    let cfg = ServeConfig { frames, transport, ..ServeConfig::for_core(core.config(), any, any) };
+    let servers = wysiwyd_server::bind(cfg).await.unwrap();
+    servers.attach(core.clone());
+    wait_ready(&core).await;
+    (core, servers)
+}
+
+/// A cheap frame: the synthetic one, method `nearest`, nothing extra returned.
+fn cheap_frame(id: &str) -> proto::DensifyRequest {
+    let mut r = synthetic_frame(id).request;
+    r.options = Some(proto::Options { method: proto::Method::Nearest as i32, ..Default::default() });
+    r
+}
+
+fn reason(s: &tonic::Status) -> String {
+    s.get_details_error_info().map(|i| i.reason).unwrap_or_default()
+}
+
+/// A client on a connection of its own (one tonic `Channel` = one HTTP/2 connection).
+async fn own_connection(servers: &Servers) -> DensifierClient<Channel> {
+    grpc_client(servers).await
+}
+
+/// Sends `n` frames at once on `client`'s connection; the refusals'
+/// reasons, after checking that every other frame was served.
+async fn burst(client: &DensifierClient<Channel>, n: usize, round: usize) -> Vec<String> {
+    let calls = (0..n).map(|i| {
+        let mut c = client.clone();
+        async move { c.densify(cheap_frame(&format!("a{round}-{i}"))).await }
+    });
+    let mut refused = Vec::new();
+    for r in futures::future::join_all(calls).await {
+        match r {
+            Ok(_) => {}
+            Err(s) => {
+                assert_eq!(s.code(), tonic::Code::ResourceExhausted, "{s:?}");
+                assert!(s.get_details_retry_info().is_some(), "a retry hint: {s:?}");
+                refused.push(reason(&s));
+            }
+        }
+    }
+    refused
+}
+
+#[tokio::test]
+async fn a_flooding_connection_cannot_starve_a_second_one() {
+    let frames = FrameLimits { per_connection: 4, ..FrameLimits::default() };
+    let (_core, servers) = serve(frames, TransportConfig::default()).await;
+    let flooder = own_connection(&servers).await;
+    let mut steady = own_connection(&servers).await;
+
+    // A floods, 32 frames at a time on its one connection, until B is done
+    // and A has been refused at least once.
+    let b_done = Arc::new(AtomicBool::new(false));
+    let flood = tokio::spawn({
+        let b_done = b_done.clone();
+        async move {
+            let (mut refused, mut rounds) = (Vec::new(), 0);
+            while rounds < MAX_ROUNDS && !(b_done.load(Ordering::SeqCst) && !refused.is_empty()) {
+                refused.extend(burst(&flooder, 32, rounds).await);
+                rounds += 1;
+            }
+            refused
+        }
+    });
+
+    // B: one frame at a time, each with a (generous) deadline; every one served.
+    for i in 0..10 {
+        let mut req = tonic::Request::new(cheap_frame(&format!("b{i}")));
+        req.set_timeout(PATIENCE);
+        let resp = steady.densify(req).await.unwrap_or_else(|s| panic!("B's frame {i} was not served: {s:?}"));
+        assert_eq!(resp.into_inner().frame_id, format!("b{i}"));
+    }
+    b_done.store(true, Ordering::SeqCst);
+
+    let refused = flood.await.unwrap();
+    assert!(!refused.is_empty(), "A was never refused in {MAX_ROUNDS} rounds of 32 frames on one connection");
+    assert!(refused.iter().all(|r| r == "TOO_MANY_FRAMES_ON_CONNECTION"), "{refused:?}");
+}
+
+#[tokio::test]
+async fn the_global_limit_refuses_on_every_transport() {
+    let frames = FrameLimits { max_in_flight: 1, ..FrameLimits::default() };
+    let (_core, servers) = serve(frames, TransportConfig::default()).await;
+
+    // gRPC unary.
+    let client = own_connection(&servers).await;
+    let mut refused = Vec::new();
+    for round in 0..MAX_ROUNDS {
+        refused.extend(burst(&client, 16, round).await);
+        if !refused.is_empty() {
+            break;
+        }
+    }
+    assert!(!refused.is_empty(), "gRPC: nothing refused over a limit of 1");
+    assert!(refused.iter().all(|r| r == "TOO_MANY_FRAMES"), "{refused:?}");
+
+    // gRPC stream: refused in-band, the stream carries on.
+    let mut stream_refusal = None;
+    for round in 0..MAX_ROUNDS {
+        // Two streams at once, so one's frames meet the other's.
+        let streams = (0..2).map(|s| {
+            let mut c = client.clone();
+            async move {
+                let frames: Vec<_> = (0..8).map(|i| cheap_frame(&format!("s{round}-{s}-{i}"))).collect();
+                let mut out = c.densify_stream(futures::stream::iter(frames)).await.unwrap().into_inner();
+                let mut got = Vec::new();
+                while let Some(r) = out.next().await {
+                    got.push(r.unwrap());
+                }
+                got
+            }
+        });
+        for got in futures::future::join_all(streams).await {
+            assert_eq!(got.len(), 8, "every frame of a stream is answered");
+            for r in got {
+                if let Some(Outcome::Error(e)) = r.outcome {
+                    assert_eq!(e.code, "RESOURCE_EXHAUSTED", "{e:?}");
+                    stream_refusal = Some(e);
+                }
+            }
+        }
+        if stream_refusal.is_some() {
+            break;
+        }
+    }
+    let e = stream_refusal.expect("gRPC stream: nothing refused over a limit of 1");
+    // The same google.rpc.Status a unary call carries.
+    let st = <tonic_types::pb::Status as prost::Message>::decode(e.status_details.as_slice()).unwrap();
+    let info = st.details.iter().find(|a| a.type_url.ends_with("google.rpc.ErrorInfo")).unwrap();
+    let info = <tonic_types::pb::ErrorInfo as prost::Message>::decode(info.value.as_slice()).unwrap();
+    assert_eq!(info.reason, "TOO_MANY_FRAMES");
+
+    // HTTP.
+    let http = reqwest::Client::new();
+    let body = prost::Message::encode_to_vec(&cheap_frame("h"));
+    let mut seen = None;
+    for _ in 0..MAX_ROUNDS {
+        let posts = (0..16).map(|_| {
+            http.post(http_url(&servers, "/v1/densify"))
+                .header("content-type", "application/x-protobuf")
+                .body(body.clone())
+                .send()
+        });
+        for resp in futures::future::join_all(posts).await {
+            let resp = resp.unwrap();
+            match resp.status().as_u16() {
+                200 => {}
+                429 => {
+                    let retry_after = resp.headers().get("retry-after").cloned();
+                    let v: serde_json::Value = resp.json().await.unwrap();
+                    seen = Some((retry_after, json_error_reason(&v)));
+                }
+                other => panic!("HTTP {other}: {}", resp.text().await.unwrap()),
+            }
+        }
+        if seen.is_some() {
+            break;
+        }
+    }
+    let (retry_after, reason) = seen.expect("HTTP: nothing refused over a limit of 1");
+    assert_eq!(reason, "TOO_MANY_FRAMES");
+    assert!(retry_after.is_some(), "a 429 carries Retry-After");
+
+    // Counted by reason.
+    let metrics = http.get(http_url(&servers, "/metrics")).send().await.unwrap().text().await.unwrap();
+    assert!(
+        metrics.lines().any(|l| l.starts_with("wysiwyd_refusals_total") && l.contains(r#"reason="TOO_MANY_FRAMES""#)),
+        "{metrics}"
+    );
+    assert!(metrics.contains("wysiwyd_in_flight_frames"), "the in-flight gauge");
+}
+
+#[tokio::test]
+async fn a_stream_over_its_limit_waits_rather_than_fails() {
+    let frames = FrameLimits { per_stream: 1, ..FrameLimits::default() };
+    let (_core, servers) = serve(frames, TransportConfig::default()).await;
+    let mut client = own_connection(&servers).await;
+    let ids: Vec<String> = (0..12).map(|i| format!("w{i}")).collect();
+    let frames: Vec<_> = ids.iter().map(|id| cheap_frame(id)).collect();
+    let mut out = client.densify_stream(futures::stream::iter(frames)).await.unwrap().into_inner();
+    let mut got = Vec::new();
+    while let Some(r) = out.next().await {
+        let r = r.unwrap();
+        assert!(matches!(r.outcome, Some(Outcome::Result(_))), "{:?}", r.outcome);
+        got.push(r.frame_id);
+    }
+    assert_eq!(got, ids, "all served, in order");
+}
+
+/// Reads until the server closes the connection (EOF or reset), at most
+/// `PATIENCE`; what it sent first.
+async fn read_until_closed(conn: &mut tokio::net::TcpStream) -> String {
+    let mut out = Vec::new();
+    let mut buf = [0u8; 4096];
+    loop {
+        match tokio::time::timeout(PATIENCE, conn.read(&mut buf)).await {
+            Err(_) => panic!("the server kept the connection open for {PATIENCE:?}"),
+            Ok(Ok(0)) | Ok(Err(_)) => return String::from_utf8_lossy(&out).into_owned(),
+            Ok(Ok(n)) => out.extend_from_slice(&buf[..n]),
+        }
+    }
+}
+
+#[tokio::test]
+async fn slow_http_clients_are_cut_off() {
+    let transport = TransportConfig {
+        header_read_timeout: Some(Duration::from_millis(300)),
+        body_read_timeout: Some(Duration::from_millis(300)),
+        ..TransportConfig::default()
+    };
+    let (_core, servers) = serve(FrameLimits::default(), transport).await;
+    let addr: SocketAddr = servers.http;
+
+    // Silent: connects and sends nothing.
+    let mut silent = tokio::net::TcpStream::connect(addr).await.unwrap();
+    read_until_closed(&mut silent).await;
+
+    // Slow headers: the request line and one header, then nothing.
+    let mut slow = tokio::net::TcpStream::connect(addr).await.unwrap();
+    slow.write_all(b"POST /v1/densify HTTP/1.1\r\nHost: x\r\n").await.unwrap();
+    let said = read_until_closed(&mut slow).await;
+    assert!(!said.contains(" 200 "), "{said}");
+
+    // Slow body: the head and 10 of the 1000 bytes it announces.
+    let mut dribble = tokio::net::TcpStream::connect(addr).await.unwrap();
+    dribble
+        .write_all(
+            b"POST /v1/densify HTTP/1.1\r\nHost: x\r\ncontent-type: application/x-protobuf\r\ncontent-length: 1000\r\n\r\n0123456789",
+        )
+        .await
+        .unwrap();
+    let said = read_until_closed(&mut dribble).await;
+    assert!(said.starts_with("HTTP/1.1 408"), "{said}");
+    assert!(said.contains("BODY_READ_TIMEOUT"), "{said}");
+
+    // An idle keep-alive connection: answered, then closed after the same timeout.
+    let mut idle = tokio::net::TcpStream::connect(addr).await.unwrap();
+    idle.write_all(b"GET /health/live HTTP/1.1\r\nHost: x\r\n\r\n").await.unwrap();
+    let said = read_until_closed(&mut idle).await;
+    assert!(said.starts_with("HTTP/1.1 200"), "{said}");
+
+    // A client that sends at once is served as usual.
+    let resp = reqwest::get(http_url(&servers, "/health/live")).await.unwrap();
+    assert_eq!(resp.status(), 200);
+}
+
+/// A channel whose connector counts the TCP connections it opens.
+async fn counting_channel(addr: SocketAddr, connects: Arc<AtomicUsize>) -> DensifierClient<Channel> {
+    let connector = tower::service_fn(move |_: tonic::transport::Uri| {
+        let connects = connects.clone();
+        async move {
+            connects.fetch_add(1, Ordering::SeqCst);
+            let tcp = tokio::net::TcpStream::connect(addr).await?;
+            Ok::<_, std::io::Error>(hyper_util::rt::TokioIo::new(tcp))
+        }
+    });
+    let channel = Endpoint::from_shared(format!("http://{addr}")).unwrap().connect_with_connector(connector).await.unwrap();
+    DensifierClient::new(channel).max_decoding_message_size(proto::MAX_MESSAGE_BYTES)
+}
+
+#[tokio::test]
+async fn an_old_connection_is_closed_and_the_client_reconnects() {
+    let transport = TransportConfig { max_connection_age: Some(Duration::from_millis(300)), ..TransportConfig::default() };
+    let (_core, servers) = serve(FrameLimits::default(), transport).await;
+    let connects = Arc::new(AtomicUsize::new(0));
+    let mut client = counting_channel(servers.grpc, connects.clone()).await;
+
+    // A stream opened on the first connection outlives the connection's age:
+    // GOAWAY stops new calls on it, not the calls in progress.
+    let (tx, rx) = tokio::sync::mpsc::channel(4);
+    let mut stream = client
+        .clone()
+        .densify_stream(tokio_stream::wrappers::ReceiverStream::new(rx))
+        .await
+        .unwrap()
+        .into_inner();
+
+    // Unary frames, one after another, until one is served on a later
+    // connection than the first. A frame sent just as its connection goes
+    // away may fail CANCELLED or UNAVAILABLE, never sent (hyper's client
+    // does not resend it while a stream holds the old connection open):
+    // the next one reconnects.
+    let (mut served_after, mut lost) = (0, 0);
+    for i in 0..MAX_ROUNDS * 10 {
+        let reconnected = connects.load(Ordering::SeqCst) >= 2;
+        match client.densify(cheap_frame(&format!("u{i}"))).await {
+            Ok(_) if reconnected => served_after += 1,
+            Ok(_) => {}
+            Err(s) => {
+                assert!(matches!(s.code(), tonic::Code::Cancelled | tonic::Code::Unavailable), "{s:?}");
+                lost += 1;
+            }
+        }
+        if served_after > 0 {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    assert!(served_after > 0, "no frame was served on a new connection");
+    println!("connections: {}, frames lost on the way: {lost}", connects.load(Ordering::SeqCst));
+
+    // The stream is still served on its old connection.
+    tx.send(cheap_frame("late")).await.unwrap();
+    let r = tokio::time::timeout(PATIENCE, stream.next()).await.unwrap().unwrap().unwrap();
+    assert_eq!(r.frame_id, "late");
+    assert!(matches!(r.outcome, Some(Outcome::Result(_))), "{:?}", r.outcome);
+}
