@@ -294,13 +294,15 @@ async fn counting_channel(addr: SocketAddr, connects: Arc<AtomicUsize>) -> Densi
             Ok::<_, std::io::Error>(hyper_util::rt::TokioIo::new(tcp))
         }
     });
-    let channel = Endpoint::from_shared(format!("http://{addr}")).unwrap().connect_with_connector(connector).await.unwrap();
+    let channel =
+        Endpoint::from_shared(format!("http://{addr}")).unwrap().connect_with_connector(connector).await.unwrap();
     DensifierClient::new(channel).max_decoding_message_size(proto::MAX_MESSAGE_BYTES)
 }
 
 #[tokio::test]
 async fn an_old_connection_is_closed_and_the_client_reconnects() {
-    let transport = TransportConfig { max_connection_age: Some(Duration::from_millis(300)), ..TransportConfig::default() };
+    let transport =
+        TransportConfig { max_connection_age: Some(Duration::from_millis(300)), ..TransportConfig::default() };
     let (_core, servers) = serve(FrameLimits::default(), transport).await;
     let connects = Arc::new(AtomicUsize::new(0));
     let mut client = counting_channel(servers.grpc, connects.clone()).await;
@@ -308,12 +310,8 @@ async fn an_old_connection_is_closed_and_the_client_reconnects() {
     // A stream opened on the first connection outlives the connection's age:
     // GOAWAY stops new calls on it, not the calls in progress.
     let (tx, rx) = tokio::sync::mpsc::channel(4);
-    let mut stream = client
-        .clone()
-        .densify_stream(tokio_stream::wrappers::ReceiverStream::new(rx))
-        .await
-        .unwrap()
-        .into_inner();
+    let mut stream =
+        client.clone().densify_stream(tokio_stream::wrappers::ReceiverStream::new(rx)).await.unwrap().into_inner();
 
     // Unary frames, one after another, until one is served on a later
     // connection than the first. A frame sent just as its connection goes

@@ -149,7 +149,12 @@ impl Drop for FrameTask {
     }
 }
 
-fn spawn_frame(shared: Arc<Shared>, ctx: Arc<RequestContext>, peer: Option<SocketAddr>, req: DensifyRequest) -> FrameTask {
+fn spawn_frame(
+    shared: Arc<Shared>,
+    ctx: Arc<RequestContext>,
+    peer: Option<SocketAddr>,
+    req: DensifyRequest,
+) -> FrameTask {
     let received = Instant::now();
     let frame_id = req.frame_id.clone();
     let id = frame_id.clone();

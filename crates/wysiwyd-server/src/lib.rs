@@ -29,8 +29,8 @@ pub mod status;
 pub mod tls;
 pub mod transport;
 
-pub use server::{bind, serve, start, ServeConfig, Servers};
 pub use limits::FrameLimits;
+pub use server::{bind, serve, start, ServeConfig, Servers};
 pub use tls::TlsPaths;
 pub use transport::TransportConfig;
 pub use wysiwyd_proto as proto;

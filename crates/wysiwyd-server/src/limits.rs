@@ -147,7 +147,9 @@ mod tests {
 
     #[test]
     fn the_refusals_are_resource_exhausted_with_their_reason_and_a_retry_hint() {
-        for (e, reason) in [(too_many_frames(8), TOO_MANY_FRAMES), (too_many_on_connection(2), TOO_MANY_FRAMES_ON_CONNECTION)] {
+        for (e, reason) in
+            [(too_many_frames(8), TOO_MANY_FRAMES), (too_many_on_connection(2), TOO_MANY_FRAMES_ON_CONNECTION)]
+        {
             assert_eq!(e.kind, wysiwyd_core::error::ErrorKind::ResourceExhausted);
             assert_eq!(e.reason(), reason);
             assert_eq!(e.retry_after, Some(RETRY_AFTER));

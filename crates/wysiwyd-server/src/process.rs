@@ -226,8 +226,11 @@ impl Shared {
         // seen by the drain's wait for zero (both sides are SeqCst). A frame
         // over the global limit is not counted: it is refused at once.
         let Some(_in_flight) = InFlight::try_enter(&self.in_flight, self.frame_limits.max_in_flight) else {
-            let err =
-                if self.is_draining() { draining_error() } else { limits::too_many_frames(self.frame_limits.max_in_flight) };
+            let err = if self.is_draining() {
+                draining_error()
+            } else {
+                limits::too_many_frames(self.frame_limits.max_in_flight)
+            };
             return Err(refuse(transport, err));
         };
         if self.is_draining() {
@@ -236,7 +239,9 @@ impl Shared {
         let _slot = match peer {
             Some(peer) => match self.connections.try_take(peer, self.frame_limits.per_connection) {
                 Some(slot) => Some(slot),
-                None => return Err(refuse(transport, limits::too_many_on_connection(self.frame_limits.per_connection))),
+                None => {
+                    return Err(refuse(transport, limits::too_many_on_connection(self.frame_limits.per_connection)))
+                }
             },
             None => None,
         };
