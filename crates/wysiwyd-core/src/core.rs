@@ -18,10 +18,11 @@ use crate::error::{ErrorKind, Result};
 use crate::frame::{Deadline, Frame, FrameResult, Method, StageTimings};
 use crate::infer::admission::{self, Candidate, Decision, Forecast};
 use crate::infer::estimate::{Calibration, ServiceRate};
-use crate::infer::{self, Batcher, Done, IfstModel, MdcnetModel, ModelMeta};
+use crate::infer::{self, Batcher, Done, IfstModel, MdcnetModel, MdcnetOutput, ModelMeta};
 use crate::metrics;
 use crate::pipeline::budget;
-use crate::pipeline::work::FrameWork;
+use crate::pipeline::mesh::MeshItem;
+use crate::pipeline::work::{FrameWork, Indexed};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -202,10 +203,11 @@ impl Core {
         }
         stage_done(deadline, "frustum")?;
 
-        let work = match method {
+        let (work, depths) = match method {
             Method::Wysiwyd => {
                 let work = if decision == Decision::Degrade { self.degrade(work, deadline).await? } else { work };
-                self.learned(work, deadline, &mut t, &mut clock).await?
+                let (work, depths) = self.learned(work, deadline, &mut t, &mut clock).await?;
+                (work, Some(depths))
             }
             geometric => {
                 let (work, done) = self.on_cpu(work, move |w| w.geometric(geometric, deadline)).await?;
@@ -213,16 +215,21 @@ impl Core {
                 // The geometric methods' per-pixel completion is what they have
                 // in place of mesh + MDCNet; it is timed as `mesh`.
                 t.mesh_us = lap(&mut clock);
-                work
+                (work, None)
             }
         };
         stage_done(deadline, "mesh")?;
 
+        // MDCNet's depths become pixels in the same pool job as fill and
+        // unproject: one hand-off to the pool and back instead of two.
         let intensity = self.config.virtual_intensity;
         let (instances, merged) = self
             .cpu_pool
             .run(move || {
                 let mut work = work;
+                if let Some(depths) = depths {
+                    depths.apply(&mut work);
+                }
                 work.fill(deadline).inspect_err(|_| metrics::record_refusal("DEADLINE_PASSED"))?;
                 Ok::<_, crate::error::Error>(work.finish(intensity))
             })
@@ -332,14 +339,15 @@ impl Core {
     }
 
     /// IFST, then mesh, then MDCNet, with the fallbacks the contract needs;
-    /// the CPU stages between the models run on the CPU pool.
+    /// the CPU stages between the models run on the CPU pool. MDCNet's
+    /// depths come back unapplied, for the frame's last pool job.
     async fn learned(
         &self,
         work: FrameWork,
         deadline: Deadline,
         t: &mut StageTimings,
         clock: &mut Instant,
-    ) -> Result<FrameWork> {
+    ) -> Result<(FrameWork, MdcDepths)> {
         let (work, items) = self.on_cpu(work, move |w| w.ifst_inputs(deadline)).await?;
         let items = items?;
         t.split_us = lap(clock);
@@ -367,14 +375,20 @@ impl Core {
             self.mdcnet.submit_group(meshes.iter().map(|(_, item)| item.clone()).collect(), deadline.0).await?;
         (t.mdcnet_queue_us, t.mdcnet_compute_us) = stage_split(started.elapsed(), &mdc_done);
         *clock = Instant::now();
+        Ok((work, MdcDepths { meshes, done: mdc_done }))
+    }
+}
 
-        let (work, ()) = self
-            .on_cpu(work, move |w| {
-                let depth2: Vec<&[f32]> = mdc_done.iter().map(|d| d.output.depth2.as_slice()).collect();
-                w.depths(&meshes, &depth2);
-            })
-            .await?;
-        Ok(work)
+/// MDCNet's outputs for a frame's meshes, not yet turned into virtual pixels.
+struct MdcDepths {
+    meshes: Vec<Indexed<MeshItem>>,
+    done: Vec<Done<MdcnetOutput>>,
+}
+
+impl MdcDepths {
+    fn apply(self, work: &mut FrameWork) {
+        let depth2: Vec<&[f32]> = self.done.iter().map(|d| d.output.depth2.as_slice()).collect();
+        work.depths(&self.meshes, &depth2);
     }
 }
 
