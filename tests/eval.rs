@@ -320,3 +320,69 @@ fn leave_out_on_kitti_frames() {
     }
     assert!(png.exists());
 }
+
+/// `--degrade-curve` on two test frames with a gain table fitted on two val
+/// frames: every rule at every budget; with no budget every rule is
+/// `nearest`, with one that fits every frame every rule (but the oracle,
+/// which skips instances the model makes worse) is the learned path, and
+/// both ends match the eval's own records of the two methods.
+#[test]
+fn degrade_curve_end_to_end() {
+    let dir = tempfile::tempdir().unwrap();
+    let (test, val) = (dir.path().join("test"), dir.path().join("val"));
+    write_dataset(&test, &SynthConfig { frames: 2, seed: 5, split: Split::Test, images: false, jobs: 0 }).unwrap();
+    write_dataset(&val, &SynthConfig { frames: 2, seed: 1, split: Split::Val, images: false, jobs: 0 }).unwrap();
+    let (csv, png, json) = (dir.path().join("curve.csv"), dir.path().join("curve.png"), dir.path().join("eval.json"));
+    let out = eval_bin(&[
+        "--data",
+        test.to_str().unwrap(),
+        "--method",
+        "wysiwyd,nearest",
+        "--json",
+        json.to_str().unwrap(),
+        "--degrade-curve",
+        csv.to_str().unwrap(),
+        "--degrade-plot",
+        png.to_str().unwrap(),
+        "--degrade-fit",
+        val.to_str().unwrap(),
+        "--degrade-budgets-ms",
+        "0,3,100000",
+    ]);
+    assert!(out.contains("== degrade curve") && out.contains("gain table fitted") && out.contains("| mdcnet | 256 |"));
+    let report = read_json(&json);
+    let mae = |k: usize| f(&report["records"][k]["overall"], "depth.with_truth.mae_m").unwrap();
+    let (learned, nearest) = (mae(0), mae(1));
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let rows: Vec<Vec<&str>> = text.lines().skip(1).map(|l| l.split(',').collect()).collect();
+    let rules = ["admission", "fitted", "oracle", "nearest-first", "far-first", "cheapest-first", "random"];
+    assert_eq!(rows.len(), rules.len() * 3, "{text}");
+    for rule in rules {
+        let at = |b: &str| {
+            let r = rows.iter().find(|r| r[0] == rule && r[1] == b).unwrap_or_else(|| panic!("{rule} at {b}"));
+            (r[2].parse::<f64>().unwrap(), r[4].parse::<f64>().unwrap())
+        };
+        let ((none, share0), (mid, _), (all, share1)) = (at("0"), at("3"), at("100000"));
+        assert!((none - nearest).abs() < 1e-4 && share0 == 0.0, "{rule}: {none} vs nearest {nearest}");
+        if rule == "oracle" {
+            assert!(all <= learned + 1e-4 && mid <= none + 1e-9, "{rule}: {all} vs {learned}");
+        } else {
+            assert!((all - learned).abs() < 1e-3 && share1 == 1.0, "{rule}: {all} vs wysiwyd {learned}");
+        }
+    }
+    let (w, h) = image::image_dimensions(&png).unwrap();
+    assert!(w > 400 && h > 300);
+
+    // Fitting on the test frames themselves is refused.
+    let refused = Command::new(env!("CARGO_BIN_EXE_wysiwyd"))
+        .args(["eval", "--data"])
+        .arg(&val)
+        .args(["--method", "nearest", "--degrade-curve"])
+        .arg(&csv)
+        .arg("--degrade-fit")
+        .arg(&test)
+        .output()
+        .unwrap();
+    assert!(!refused.status.success());
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("never on the test frames"));
+}

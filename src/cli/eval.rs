@@ -89,6 +89,34 @@ pub struct EvalArgs {
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
 
+    /// Also measure the degradation rules (which instances keep the learned path under a per-frame
+    /// model-time budget, the rest served by `nearest`): write the budget-vs-MAE curve as CSV (one
+    /// row per rule and budget) and print it as a table. Runs wysiwyd and nearest on every frame.
+    #[arg(long, conflicts_with_all = ["leave_out", "kitti"])]
+    pub degrade_curve: Option<PathBuf>,
+
+    /// Draw the degradation curve as PNG.
+    #[arg(long, requires = "degrade_curve")]
+    pub degrade_plot: Option<PathBuf>,
+
+    /// A synthetic folder of the train or val split (never test) to fit a per-vertex gain table on
+    /// (by frustum depth and vertex bucket); it is then compared as the rule `fitted`.
+    #[arg(long, requires = "degrade_curve")]
+    pub degrade_fit: Option<PathBuf>,
+
+    /// Write the curve's instances (sizes, cost, both methods' errors) as CSV.
+    #[arg(long, requires = "degrade_curve")]
+    pub degrade_instances: Option<PathBuf>,
+
+    /// Use only the first N frames of --degrade-fit.
+    #[arg(long, requires = "degrade_fit")]
+    pub degrade_fit_frames: Option<usize>,
+
+    /// Per-frame model-time budgets, ms, comma-separated (default: 0 to the costliest frame's full
+    /// learned cost, every 2 ms). The random rule's draws use --seed.
+    #[arg(long, value_delimiter = ',', requires = "degrade_curve")]
+    pub degrade_budgets_ms: Vec<f64>,
+
     #[command(flatten)]
     pub stride: super::output_args::PixelStride,
 
@@ -165,6 +193,7 @@ pub async fn run(args: EvalArgs) -> anyhow::Result<()> {
             bail!("--leave-out {s}: give a share between 0 and 1 (exclusive)");
         }
     }
+    super::degrade_curve::check_args(&args)?;
     let source = Source::from_args(&args)?;
     let core = Core::start(args.core.to_config()).await.map_err(|e| anyhow::anyhow!("{e}"))?;
     let served_by = core.served_by();
@@ -177,6 +206,10 @@ pub async fn run(args: EvalArgs) -> anyhow::Result<()> {
     let outcome = match args.leave_out {
         Some(share) => leave_out_eval(&core, &source, &methods, &choices, share, &args, &served_by).await,
         None => dense_eval(&core, &source, &methods, &choices, &args, &served_by).await,
+    };
+    let outcome = match (outcome, &args.degrade_curve) {
+        (Ok(()), Some(out)) => super::degrade_curve::run(&core, &args, out).await,
+        (outcome, _) => outcome,
     };
     core.shutdown().await;
     outcome

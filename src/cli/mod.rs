@@ -1,6 +1,7 @@
 //! The `wysiwyd` command line: one binary, one subcommand per job.
 
 pub mod core_args;
+pub mod degrade_curve;
 pub mod densify;
 pub mod densify_dataset;
 pub mod eval;

@@ -27,6 +27,7 @@
 pub mod band;
 pub mod breakdown;
 pub mod dataset;
+pub mod degrade;
 pub mod groups;
 pub mod leave_out;
 pub mod metrics;

@@ -76,7 +76,7 @@ impl Run<LeaveOutTally> {
 }
 
 /// The pipeline's frame for `points` and one mask per instance.
-fn pipeline_frame(f: &EvalFrame, points: Vec<Point>, masks: &[&Mask], method: Method, pixel_stride: u32) -> Frame {
+pub(crate) fn pipeline_frame(f: &EvalFrame, points: Vec<Point>, masks: &[&Mask], method: Method, pixel_stride: u32) -> Frame {
     let instances = f
         .instances
         .iter()
@@ -107,7 +107,7 @@ async fn densify(core: &Core, frame: Frame) -> anyhow::Result<FrameResult> {
 }
 
 /// The masks of `choice`, one per instance; an error names an instance without one.
-fn masks_of(f: &EvalFrame, choice: MaskChoice) -> anyhow::Result<Vec<&Mask>> {
+pub(crate) fn masks_of(f: &EvalFrame, choice: MaskChoice) -> anyhow::Result<Vec<&Mask>> {
     f.instances
         .iter()
         .map(|i| {

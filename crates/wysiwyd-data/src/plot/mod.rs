@@ -1,6 +1,7 @@
 //! Pictures, drawn with plotters into an RGB buffer and saved as PNG: the
-//! eval bar chart (`bars`) and one densified frame (`scene`: the camera view
-//! in `camera`, the bird's-eye view in `bev`, depth colours in `colormap`).
+//! eval bar chart (`bars`), the degradation curve (`curve`) and one densified
+//! frame (`scene`: the camera view in `camera`, the bird's-eye view in `bev`,
+//! depth colours in `colormap`).
 //! Text uses DejaVu Sans from the `dejavu` crate through plotters'
 //! `ab_glyph` backend, so no system font is needed.
 
@@ -9,6 +10,7 @@ pub mod bev;
 pub mod camera;
 pub mod canvas;
 pub mod colormap;
+pub mod curve;
 pub mod scene;
 
 pub use scene::{plot_scene, Focus, Layout, Scene};
