@@ -10,7 +10,9 @@ use wysiwyd_data::eval::dataset::frame_ids;
 use wysiwyd_data::eval::degrade::collect::collect_frame;
 use wysiwyd_data::eval::degrade::cost::measure;
 use wysiwyd_data::eval::degrade::select::{csv, default_budgets};
-use wysiwyd_data::eval::degrade::{curve, CostTable, CurveInstance, CurvePoint, GainTable, Rule, INSTANCE_CSV_HEADER};
+use wysiwyd_data::eval::degrade::{
+    curve, Column, CostTable, CurveInstance, CurvePoint, Fitted, GainTable, Rule, INSTANCE_CSV_HEADER,
+};
 use wysiwyd_data::eval::{load_synth_frame, MaskChoice};
 use wysiwyd_data::plot::curve::{plot_curve, Line};
 
@@ -119,15 +121,21 @@ pub async fn run(core: &Core, args: &EvalArgs, out: &Path) -> anyhow::Result<()>
     }
     let costs = CostTable::from_times(&times);
     set_costs(&mut test.frames, &costs);
-    let fitted = fit.map(|(dir, mut m)| {
+    let tables = fit.map(|(dir, mut m)| {
         set_costs(&mut m.frames, &costs);
         let all: Vec<CurveInstance> = m.frames.into_iter().flatten().collect();
-        let t = GainTable::fit(&all);
-        println!("== gain table fitted on {} ({} instances)", dir.display(), all.len());
-        print!("{}", t.text());
-        println!("as Rust: {}", t.as_rust());
-        t
+        let tables = [Column::Vertices, Column::OffShare].map(|by| GainTable::fit(&all, by));
+        for t in &tables {
+            println!("== gain table fitted on {} ({} instances)", dir.display(), all.len());
+            print!("{}", t.text());
+            println!("as Rust: {}", t.as_rust());
+        }
+        tables
     });
+    let fitted = Fitted {
+        by_vertices: tables.as_ref().map(|t| &t[0]),
+        by_off_share: tables.as_ref().map(|t| &t[1]),
+    };
     let budgets =
         if args.degrade_budgets_ms.is_empty() { default_budgets(&test.frames, 2.0) } else { args.degrade_budgets_ms.clone() };
     let instances: usize = test.frames.iter().map(Vec::len).sum();
@@ -145,7 +153,7 @@ pub async fn run(core: &Core, args: &EvalArgs, out: &Path) -> anyhow::Result<()>
         std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
         println!("wrote {}", path.display());
     }
-    let points = curve(&test.frames, &budgets, &Rule::ALL, fitted.as_ref(), args.seed);
+    let points = curve(&test.frames, &budgets, &Rule::ALL, fitted, args.seed);
     print!("{}", table(&points));
     std::fs::write(out, csv(&points)).with_context(|| format!("writing {}", out.display()))?;
     println!("wrote {}", out.display());

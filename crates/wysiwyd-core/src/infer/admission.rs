@@ -6,9 +6,11 @@
 //! A frame is refused before any compute when its predicted completion is
 //! past its deadline, unless it may be degraded: then the instances the time
 //! left cannot carry through both models are served by `nearest`, chosen by
-//! expected MAE gain per second of model time ([`choose`]).
+//! expected MAE gain ([`expected_gain_of`]) per second of model time
+//! ([`choose`]). `wysiwyd eval --degrade-curve` measures the rules.
 
 use crate::error::Error;
+use crate::pipeline::work::InstanceSize;
 use std::time::Duration;
 
 /// What a frame gets.
@@ -72,14 +74,52 @@ pub fn decide(f: &Forecast, may_degrade: bool) -> Decision {
 /// virtual point, by the instance's depth: `(up to this depth m, gain)`.
 /// From `wysiwyd eval --method all` on the synthetic test split (seed 3,
 /// noisy masks; README "Quality"): nearest minus wysiwyd MAE per distance
-/// bin, 0.358 - 0.047, 1.019 - 0.274, 1.815 - 1.014.
+/// bin, 0.358 - 0.047, 1.019 - 0.274, 1.815 - 1.014. Superseded by
+/// [`expected_gain_of`], which measured better (README "Under load").
 pub const GAIN_BY_DEPTH: [(f32, f32); 3] = [(20.0, 0.311), (40.0, 0.745), (f32::INFINITY, 0.801)];
 
 /// Expected total absolute-error reduction of serving an instance at
-/// `depth_m` with `points` virtual points by the learned path.
+/// `depth_m` with `points` virtual points by the learned path, by depth
+/// alone ([`GAIN_BY_DEPTH`]).
 pub fn expected_gain(depth_m: f32, points: usize) -> f32 {
     let per_point = GAIN_BY_DEPTH.iter().find(|(upto, _)| depth_m < *upto).map_or(0.0, |(_, g)| *g);
     per_point * points as f32
+}
+
+/// Upper edges of [`GAIN_PER_VERTEX`]'s depth rows, metres (median frustum depth).
+pub const GAIN_DEPTH_EDGES: [f32; 6] = [10.0, 20.0, 30.0, 40.0, 50.0, f32::INFINITY];
+/// Upper edges of its columns: the frustum's off-median share ([`InstanceSize::off_share`]).
+pub const GAIN_OFF_EDGES: [f32; 4] = [0.05, 0.15, 0.35, f32::INFINITY];
+
+/// The learned path's saving over `nearest`, metres per MDCNet vertex, by
+/// median frustum depth (rows) and off-median share (columns). Fitted by
+/// `wysiwyd eval --degrade-curve --degrade-fit` (table `fitted-off`) on the
+/// synthetic *val* split, seed 1, 40 frames, 747 instances, noisy masks;
+/// the two cells with fewer than 8 instances (0-10 m and 10-20 m, share
+/// over 0.35) take their left neighbour's value, so the gain never falls as
+/// the clutter grows. Where the mask holds no background `nearest` is
+/// nearly as good as the models (0.01-0.1 m per vertex); where a third of
+/// the frustum is off the object the models save 0.5-1.3 m per vertex.
+pub const GAIN_PER_VERTEX: [[f32; 4]; 6] = [
+    [0.046, 0.189, 0.603, 0.603],
+    [0.048, 0.280, 0.658, 0.658],
+    [0.081, 0.313, 0.513, 1.266],
+    [0.095, 0.184, 0.528, 1.121],
+    [0.012, 0.207, 0.753, 0.840],
+    [0.015, 0.313, 0.679, 0.825],
+];
+
+/// Expected total absolute-error reduction of serving the instance by the
+/// learned path: [`GAIN_PER_VERTEX`] times its MDCNet vertices. On the
+/// synthetic test seeds 3 and 4 it keeps the frame MAE up to a quarter
+/// lower than [`expected_gain`] at the same model-time budget (at about a
+/// quarter of the full learned cost), 6-11 % lower averaged over budgets
+/// (README "Under load").
+pub fn expected_gain_of(size: &InstanceSize) -> f32 {
+    let row = GAIN_DEPTH_EDGES.iter().position(|&e| size.depth_m < e).unwrap_or(GAIN_DEPTH_EDGES.len() - 1);
+    let col = GAIN_OFF_EDGES.iter().position(|&e| size.off_share <= e).unwrap_or(GAIN_OFF_EDGES.len() - 1);
+    let per_vertex = GAIN_PER_VERTEX.get(row).and_then(|r| r.get(col)).copied().unwrap_or(0.0);
+    per_vertex * size.mdc_vertices as f32
 }
 
 /// One instance that could keep the learned path.
@@ -161,6 +201,26 @@ mod tests {
         assert!(expected_gain(45.0, 100) > expected_gain(25.0, 100));
         assert!(expected_gain(25.0, 100) > 2.0 * expected_gain(10.0, 100));
         assert_eq!(expected_gain(10.0, 0), 0.0);
+    }
+
+    #[test]
+    fn cluttered_frustums_gain_more_than_clean_ones() {
+        let size = |depth_m, off_share, mdc_vertices| InstanceSize {
+            instance: 0,
+            ifst_points: 500,
+            mdc_vertices,
+            depth_m,
+            off_share,
+        };
+        for depth in [5.0, 15.0, 25.0, 35.0, 45.0, 80.0] {
+            let g: Vec<f32> = [0.0, 0.1, 0.3, 0.6].iter().map(|&o| expected_gain_of(&size(depth, o, 100))).collect();
+            assert!(g.windows(2).all(|w| w[0] <= w[1]), "{depth} m: {g:?}");
+            assert!(g[3] > 5.0 * g[0], "{depth} m: {g:?}");
+        }
+        assert!((expected_gain_of(&size(25.0, 0.5, 200)) - 1.266 * 200.0).abs() < 1e-3);
+        // Row and column edges: 10 m is the second row, a share of 0.05 the first column.
+        assert_eq!(expected_gain_of(&size(10.0, 0.05, 1)), GAIN_PER_VERTEX[1][0]);
+        assert_eq!(expected_gain_of(&size(10.0, 0.0, 0)), 0.0);
     }
 
     #[test]

@@ -44,7 +44,16 @@ pub struct InstanceSize {
     pub mdc_vertices: usize,
     /// Median camera depth of the frustum, metres.
     pub depth_m: f32,
+    /// Share of the frustum's points more than [`OFF_MEDIAN_M`] from that
+    /// median: background or occluders inside the mask, which `nearest`
+    /// copies onto the object and IFST removes (the best predictor of the
+    /// learned path's gain, `admission::expected_gain_of`).
+    pub off_share: f32,
 }
+
+/// How far from the frustum's median depth a point counts as off the
+/// object for [`InstanceSize::off_share`], metres.
+pub const OFF_MEDIAN_M: f32 = 2.0;
 
 /// A model input and the instance (index in the frame) it belongs to.
 pub type Indexed<T> = (usize, Arc<T>);
@@ -176,11 +185,13 @@ impl FrameWork {
             let mut depths = w.frustum.depths();
             let mid = depths.len() / 2;
             let depth_m = depths.select_nth_unstable_by(mid, f32::total_cmp).1.to_owned();
+            let off = depths.iter().filter(|d| (**d - depth_m).abs() > OFF_MEDIAN_M).count();
             out.push(InstanceSize {
                 instance,
                 ifst_points: w.frustum.len().min(IFST_MAX_POINTS),
                 mdc_vertices: mask.pixel_count().min(MDC_MAX_VERTICES),
                 depth_m,
+                off_share: off as f32 / depths.len().max(1) as f32,
             });
         }
         out

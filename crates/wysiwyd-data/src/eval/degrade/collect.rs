@@ -3,14 +3,13 @@
 //! admission sees it, and the model items its learned path builds (for
 //! timing the buckets).
 
-use super::{off_share, CurveInstance, Errors};
+use super::{CurveInstance, Errors};
 use crate::eval::dataset::{EvalFrame, MaskChoice};
 use crate::eval::run::{dense_frame, masks_of, pipeline_frame, Run};
 use crate::eval::worst::InstanceScore;
 use std::sync::Arc;
 use wysiwyd_core::contract::items::{IfstItem, MeshItem};
 use wysiwyd_core::frame::{Deadline, Method};
-use wysiwyd_core::pipeline::frustum;
 use wysiwyd_core::pipeline::work::FrameWork;
 use wysiwyd_core::Core;
 
@@ -41,7 +40,6 @@ pub async fn collect_frame(core: &Core, f: &EvalFrame, choice: MaskChoice) -> an
     let frame = pipeline_frame(f, f.points.clone(), &masks, Method::Wysiwyd, 0);
     let mut work = FrameWork::gather(Arc::new(frame));
     let sizes = work.sizes();
-    let frustums = frustum::gather(&f.points, &f.calibration, f.image_width, f.image_height, &masks);
     let err = |e: wysiwyd_core::error::Error| anyhow::anyhow!("frame {}: {e}", f.id);
     // The learned path's model items, built as `Core::densify` builds them.
     let items = work.ifst_inputs(Deadline::NONE).map_err(err)?;
@@ -61,7 +59,7 @@ pub async fn collect_frame(core: &Core, f: &EvalFrame, choice: MaskChoice) -> an
                 depth_m: s.depth_m,
                 ifst_points: s.ifst_points,
                 mdc_vertices: s.mdc_vertices,
-                off_share: frustums.get(s.instance).map_or(0.0, |fr| off_share(&fr.depths(), s.depth_m)),
+                off_share: s.off_share,
                 cost_ms: 0.0,
                 learned: errors(learned.get(s.instance)),
                 nearest: errors(nearest.get(s.instance)),

@@ -4,9 +4,10 @@
 //! batchers on the frames' real items.
 //!
 //! Each bucket is timed with full batches (`batch_cap` items of that
-//! bucket, submitted together to the otherwise idle batcher, so they run
-//! as one batch on one worker): under overload, when degradation happens,
-//! the batchers run full batches. A bucket no item fell in takes the
+//! bucket, at most [`TIMED_BATCH`], submitted together to the otherwise
+//! idle batcher, so they run as one batch on one worker): under overload,
+//! when degradation happens, the batchers run full batches, and the time
+//! per instance is close to flat past a few items. A bucket no item fell in takes the
 //! nearest measured bucket's time scaled by the bucket sizes.
 
 use serde::Serialize;
@@ -36,6 +37,11 @@ pub struct CostTable {
     pub ifst: Vec<(usize, f64)>,
     pub mdcnet: Vec<(usize, f64)>,
 }
+
+/// Largest batch timed: a 128-item MDCNet batch on a loaded machine can
+/// outlast the batcher's stall watchdog, and per-instance times hardly
+/// change past 16 (`wysiwyd-bench --batch-sizes`).
+pub const TIMED_BATCH: usize = 16;
 
 fn lookup(table: &[(usize, f64)], size: usize) -> f64 {
     table.iter().find(|(b, _)| size <= *b).or(table.last()).map_or(0.0, |(_, ms)| *ms)
@@ -97,7 +103,7 @@ where
         if group.is_empty() {
             continue;
         }
-        let n = batch_cap(max_batch_cost, bucket);
+        let n = batch_cap(max_batch_cost, bucket).min(TIMED_BATCH);
         let batch: Vec<M::Item> = group.iter().cycle().take(n).map(|it| (*it).clone()).collect();
         // The first batch of a shape plans its memory: not timed.
         batcher.submit_group(batch.clone(), None).await.map_err(|e| anyhow::anyhow!("{e}"))?;

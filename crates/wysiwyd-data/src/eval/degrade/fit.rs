@@ -1,6 +1,9 @@
 //! A gain table fitted on measured instances: the learned path's saving
-//! over `nearest` per MDCNet vertex, by frustum depth and by vertex bucket,
-//! in the form `admission::expected_gain` takes (depth, vertices).
+//! over `nearest` per MDCNet vertex, by frustum depth and by a second
+//! column: the vertex bucket (what `admission::expected_gain` is given,
+//! depth and vertices), or the frustum's off-median share (what IFST is
+//! there to clean up: `InstanceSize::off_share`, which
+//! `admission::expected_gain_of` weighs).
 //!
 //! Fit it on the train or val split only: the test seeds the curve reports
 //! must not have shaped the rule they score.
@@ -12,12 +15,47 @@ use serde::Serialize;
 pub const DEPTH_EDGES: [f32; 6] = [10.0, 20.0, 30.0, 40.0, 50.0, f32::INFINITY];
 /// Vertex bin upper edges: the contract's MDCNet buckets.
 pub const VERTEX_EDGES: [usize; 3] = wysiwyd_core::contract::MDC_BUCKETS;
+/// Off-median share bin upper edges (the last is open).
+pub const OFF_EDGES: [f32; 4] = [0.05, 0.15, 0.35, f32::INFINITY];
 /// A cell with fewer instances takes its depth row's pooled value.
 pub const MIN_CELL_INSTANCES: usize = 8;
 
-/// Saving per vertex, metres: `per_vertex[depth bin][vertex bin]`.
+/// The table's second column.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub enum Column {
+    Vertices,
+    OffShare,
+}
+
+impl Column {
+    fn bins(self) -> usize {
+        match self {
+            Column::Vertices => VERTEX_EDGES.len(),
+            Column::OffShare => OFF_EDGES.len(),
+        }
+    }
+
+    fn bin(self, c: &CurveInstance) -> usize {
+        match self {
+            Column::Vertices => {
+                VERTEX_EDGES.iter().position(|&e| c.mdc_vertices <= e).unwrap_or(VERTEX_EDGES.len() - 1)
+            }
+            Column::OffShare => OFF_EDGES.iter().position(|&e| c.off_share <= e).unwrap_or(OFF_EDGES.len() - 1),
+        }
+    }
+
+    fn header(self) -> &'static str {
+        match self {
+            Column::Vertices => "vertices <=64, <=128, <=256",
+            Column::OffShare => "off-median share <=0.05, <=0.15, <=0.35, more",
+        }
+    }
+}
+
+/// Saving per vertex, metres: `per_vertex[depth bin][column bin]`.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct GainTable {
+    pub by: Column,
     pub per_vertex: Vec<Vec<f32>>,
     /// Instances behind each cell.
     pub instances: Vec<Vec<usize>>,
@@ -27,21 +65,17 @@ fn depth_bin(depth_m: f32) -> usize {
     DEPTH_EDGES.iter().position(|&e| depth_m < e).unwrap_or(DEPTH_EDGES.len() - 1)
 }
 
-fn vertex_bin(vertices: usize) -> usize {
-    VERTEX_EDGES.iter().position(|&e| vertices <= e).unwrap_or(VERTEX_EDGES.len() - 1)
-}
-
 impl GainTable {
     /// Pooled saving per vertex in each cell: the sum of the instances'
     /// savings over the sum of their vertices (so big instances weigh as
     /// much as they count in the MAE).
-    pub fn fit(instances: &[CurveInstance]) -> GainTable {
-        let (nd, nv) = (DEPTH_EDGES.len(), VERTEX_EDGES.len());
+    pub fn fit(instances: &[CurveInstance], by: Column) -> GainTable {
+        let (nd, nv) = (DEPTH_EDGES.len(), by.bins());
         let mut gain = vec![vec![0.0f64; nv]; nd];
         let mut verts = vec![vec![0usize; nv]; nd];
         let mut count = vec![vec![0usize; nv]; nd];
         for c in instances {
-            let (d, v) = (depth_bin(c.depth_m), vertex_bin(c.mdc_vertices));
+            let (d, v) = (depth_bin(c.depth_m), by.bin(c));
             if let (Some(g), Some(n), Some(k)) = (
                 gain.get_mut(d).and_then(|r| r.get_mut(v)),
                 verts.get_mut(d).and_then(|r| r.get_mut(v)),
@@ -65,13 +99,13 @@ impl GainTable {
                     .collect()
             })
             .collect();
-        GainTable { per_vertex, instances: count }
+        GainTable { by, per_vertex, instances: count }
     }
 
     /// Expected saving of an instance, summed metres.
-    pub fn gain(&self, depth_m: f32, vertices: usize) -> f32 {
-        let per = self.per_vertex.get(depth_bin(depth_m)).and_then(|r| r.get(vertex_bin(vertices)));
-        per.copied().unwrap_or(0.0) * vertices as f32
+    pub fn gain(&self, c: &CurveInstance) -> f32 {
+        let per = self.per_vertex.get(depth_bin(c.depth_m)).and_then(|r| r.get(self.by.bin(c)));
+        per.copied().unwrap_or(0.0) * c.mdc_vertices as f32
     }
 
     /// The table as Rust source, for `admission.rs`.
@@ -86,7 +120,7 @@ impl GainTable {
 
     /// A printable table, one row per depth bin.
     pub fn text(&self) -> String {
-        let mut s = String::from("depth bin | per-vertex gain m (instances) by vertices <=64, <=128, <=256\n");
+        let mut s = format!("depth bin | per-vertex gain m (instances) by {}\n", self.by.header());
         let mut lo = 0.0f32;
         for ((hi, g), n) in DEPTH_EDGES.iter().zip(&self.per_vertex).zip(&self.instances) {
             let cells: Vec<String> = g.iter().zip(n).map(|(g, n)| format!("{g:.3} ({n})")).collect();
@@ -123,18 +157,28 @@ mod tests {
         v.extend((0..MIN_CELL_INSTANCES).map(|_| inst(5.0, 50, 25.0)));
         // Two instances only in the 20-30 m, <= 64 cell: the row's value.
         v.extend([inst(25.0, 40, 8.0), inst(25.0, 60, 2.0)]);
-        let t = GainTable::fit(&v);
+        let t = GainTable::fit(&v, Column::Vertices);
         assert!((t.per_vertex[0][2] - 0.1).abs() < 1e-6, "{:?}", t.per_vertex);
         assert!((t.per_vertex[0][0] - 0.5).abs() < 1e-6);
         // The 0-10 m, <= 128 cell is empty: the row's pooled value, 360 / 2000.
         assert!((t.per_vertex[0][1] - 0.18).abs() < 1e-6);
         assert!((t.per_vertex[2][0] - 0.1).abs() < 1e-6);
         assert_eq!(t.instances[0][2], MIN_CELL_INSTANCES);
-        assert!((t.gain(5.0, 100) - 18.0).abs() < 1e-4);
-        assert!((t.gain(7.0, 256) - 25.6).abs() < 1e-4);
+        assert!((t.gain(&inst(5.0, 100, 0.0)) - 18.0).abs() < 1e-4);
+        assert!((t.gain(&inst(7.0, 256, 0.0)) - 25.6).abs() < 1e-4);
         // An empty row gains nothing.
-        assert_eq!(t.gain(80.0, 100), 0.0);
+        assert_eq!(t.gain(&inst(80.0, 100, 0.0)), 0.0);
         assert!(t.as_rust().starts_with("[[0.500, 0.180, 0.100]"), "{}", t.as_rust());
         assert_eq!(t.text().lines().count(), 1 + DEPTH_EDGES.len());
+        // By off-median share: clean frusta gain little, cluttered ones a lot.
+        let mut v: Vec<CurveInstance> = Vec::new();
+        for _ in 0..MIN_CELL_INSTANCES {
+            v.push(CurveInstance { off_share: 0.01, ..inst(30.0, 100, 5.0) });
+            v.push(CurveInstance { off_share: 0.5, ..inst(30.0, 100, 80.0) });
+        }
+        let t = GainTable::fit(&v, Column::OffShare);
+        assert_eq!(t.per_vertex[3].len(), OFF_EDGES.len());
+        assert!((t.per_vertex[3][0] - 0.05).abs() < 1e-6 && (t.per_vertex[3][3] - 0.8).abs() < 1e-6);
+        assert!((t.gain(&CurveInstance { off_share: 0.4, ..inst(35.0, 50, 0.0) }) - 40.0).abs() < 1e-4);
     }
 }

@@ -18,18 +18,10 @@ pub mod fit;
 pub mod select;
 
 pub use cost::{BucketTime, CostTable};
-pub use fit::GainTable;
-pub use select::{curve, CurvePoint, Rule};
+pub use fit::{Column, GainTable};
+pub use select::{curve, CurvePoint, Fitted, Rule};
 
-/// How far (metres) from the frustum's median depth a point counts as off
-/// the object for [`CurveInstance::off_share`].
-pub const OFF_MEDIAN_M: f32 = 2.0;
-
-/// [`CurveInstance::off_share`] of a frustum's depths.
-pub fn off_share(depths: &[f32], median: f32) -> f32 {
-    let off = depths.iter().filter(|d| (**d - median).abs() > OFF_MEDIAN_M).count();
-    off as f32 / depths.len().max(1) as f32
-}
+use wysiwyd_core::pipeline::work::InstanceSize;
 
 /// Depth errors of one instance under one method: what pooling needs.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -67,9 +59,7 @@ pub struct CurveInstance {
     pub ifst_points: usize,
     /// MDCNet vertices at most (`InstanceSize::mdc_vertices`).
     pub mdc_vertices: usize,
-    /// Share of the frustum's points more than [`OFF_MEDIAN_M`] from its
-    /// median depth: background or occluders in the mask, what `nearest`
-    /// cannot tell from the object and IFST removes.
+    /// Share of the frustum's points off its median depth (`InstanceSize::off_share`).
     pub off_share: f32,
     /// Model time of its learned path, ms ([`CostTable::ms`]).
     pub cost_ms: f64,
@@ -78,6 +68,17 @@ pub struct CurveInstance {
 }
 
 impl CurveInstance {
+    /// The instance as admission weighs it.
+    pub fn size(&self) -> InstanceSize {
+        InstanceSize {
+            instance: 0,
+            ifst_points: self.ifst_points,
+            mdc_vertices: self.mdc_vertices,
+            depth_m: self.depth_m,
+            off_share: self.off_share,
+        }
+    }
+
     /// One CSV row (see [`INSTANCE_CSV_HEADER`]).
     pub fn csv_row(&self) -> String {
         format!(

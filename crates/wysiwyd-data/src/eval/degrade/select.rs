@@ -16,10 +16,15 @@ use wysiwyd_core::infer::admission::{self, Candidate};
 /// Which instances keep the learned path.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Rule {
-    /// The service's rule: `admission::expected_gain` per cost, `admission::choose`.
+    /// The service's rule: `admission::expected_gain_of` (depth and
+    /// off-median share) per cost, through `admission::choose`.
     Admission,
-    /// The same greedy ratio with a gain table fitted on another split.
+    /// The same with the depth-only `admission::expected_gain`.
+    DepthTable,
+    /// The same greedy ratio with a gain table by depth and vertices fitted on another split.
     Fitted,
+    /// The same with a table by depth and the frustum's off-median share.
+    FittedOff,
     /// Greedy by the true gain per cost (known only in hindsight: the bound).
     Oracle,
     NearestFirst,
@@ -30,9 +35,11 @@ pub enum Rule {
 }
 
 impl Rule {
-    pub const ALL: [Rule; 7] = [
+    pub const ALL: [Rule; 9] = [
         Rule::Admission,
+        Rule::DepthTable,
         Rule::Fitted,
+        Rule::FittedOff,
         Rule::Oracle,
         Rule::NearestFirst,
         Rule::FarFirst,
@@ -43,7 +50,9 @@ impl Rule {
     pub fn name(self) -> &'static str {
         match self {
             Rule::Admission => "admission",
+            Rule::DepthTable => "depth-table",
             Rule::Fitted => "fitted",
+            Rule::FittedOff => "fitted-off",
             Rule::Oracle => "oracle",
             Rule::NearestFirst => "nearest-first",
             Rule::FarFirst => "far-first",
@@ -84,22 +93,35 @@ fn by_ratio(frame: &[CurveInstance], budget_ms: f64, gain: impl Fn(&CurveInstanc
     admission::choose(&candidates, duration_ms(budget_ms))
 }
 
+/// The fitted tables, when there are.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Fitted<'a> {
+    pub by_vertices: Option<&'a GainTable>,
+    pub by_off_share: Option<&'a GainTable>,
+}
+
+impl<'a> Fitted<'a> {
+    fn table(self, rule: Rule) -> Option<&'a GainTable> {
+        match rule {
+            Rule::Fitted => self.by_vertices,
+            Rule::FittedOff => self.by_off_share,
+            _ => None,
+        }
+    }
+}
+
 /// Which instances of `frame` keep the learned path under `rule`.
-/// `fitted` is the table for [`Rule::Fitted`] (none: nothing kept).
-pub fn select(
-    rule: Rule,
-    frame: &[CurveInstance],
-    budget_ms: f64,
-    fitted: Option<&GainTable>,
-    rng: &mut ChaCha8Rng,
-) -> Vec<bool> {
+/// `fitted` are the tables for [`Rule::Fitted`] and [`Rule::FittedOff`]
+/// (none: nothing kept).
+pub fn select(rule: Rule, frame: &[CurveInstance], budget_ms: f64, fitted: Fitted<'_>, rng: &mut ChaCha8Rng) -> Vec<bool> {
     let costs: Vec<f64> = frame.iter().map(|c| c.cost_ms).collect();
     let n = frame.len();
     let at = |i: usize| frame.get(i);
     match rule {
-        Rule::Admission => by_ratio(frame, budget_ms, |c| admission::expected_gain(c.depth_m, c.mdc_vertices)),
-        Rule::Fitted => match fitted {
-            Some(t) => by_ratio(frame, budget_ms, |c| t.gain(c.depth_m, c.mdc_vertices)),
+        Rule::Admission => by_ratio(frame, budget_ms, |c| admission::expected_gain_of(&c.size())),
+        Rule::DepthTable => by_ratio(frame, budget_ms, |c| admission::expected_gain(c.depth_m, c.mdc_vertices)),
+        Rule::Fitted | Rule::FittedOff => match fitted.table(rule) {
+            Some(t) => by_ratio(frame, budget_ms, |c| t.gain(c)),
             None => vec![false; n],
         },
         Rule::Oracle => {
@@ -152,13 +174,13 @@ pub fn curve(
     frames: &[Vec<CurveInstance>],
     budgets_ms: &[f64],
     rules: &[Rule],
-    fitted: Option<&GainTable>,
+    fitted: Fitted<'_>,
     seed: u64,
 ) -> Vec<CurvePoint> {
     let instances: usize = frames.iter().map(Vec::len).sum();
     let mut out = Vec::new();
     for &rule in rules {
-        if rule == Rule::Fitted && fitted.is_none() {
+        if matches!(rule, Rule::Fitted | Rule::FittedOff) && fitted.table(rule).is_none() {
             continue;
         }
         let draws = if rule == Rule::Random { RANDOM_DRAWS } else { 1 };
@@ -261,13 +283,13 @@ mod tests {
             inst(50.0, 4.0, (2.0, 10), (10.0, 10)),
             inst(30.0, 1.0, (1.0, 10), (4.0, 10)),
         ];
-        let s = |r| select(r, &f, 4.0, None, &mut rng());
+        let s = |r| select(r, &f, 4.0, Fitted::default(), &mut rng());
         assert_eq!(s(Rule::NearestFirst), [true, false, true]);
         assert_eq!(s(Rule::FarFirst), [false, true, false]);
         assert_eq!(s(Rule::CheapestFirst), [true, false, true]);
         // Ratios 0.5, 2, 3: the third, then the second does not fit (1 + 4 > 4), the first does.
         assert_eq!(s(Rule::Oracle), [true, false, true]);
-        assert_eq!(select(Rule::Oracle, &f, 5.0, None, &mut rng()), [false, true, true]);
+        assert_eq!(select(Rule::Oracle, &f, 5.0, Fitted::default(), &mut rng()), [false, true, true]);
         // No fitted table: nothing is kept by that rule.
         assert_eq!(s(Rule::Fitted), [false; 3]);
         // The random rule keeps within the budget.
@@ -278,7 +300,7 @@ mod tests {
     #[test]
     fn oracle_leaves_instances_the_model_makes_worse() {
         let f = [inst(10.0, 1.0, (5.0, 10), (2.0, 10)), inst(10.0, 1.0, (1.0, 10), (2.0, 10))];
-        assert_eq!(select(Rule::Oracle, &f, 100.0, None, &mut rng()), [false, true]);
+        assert_eq!(select(Rule::Oracle, &f, 100.0, Fitted::default(), &mut rng()), [false, true]);
     }
 
     #[test]
@@ -287,7 +309,7 @@ mod tests {
             vec![inst(10.0, 2.0, (1.0, 10), (3.0, 10)), inst(50.0, 2.0, (2.0, 20), (12.0, 20))],
             vec![inst(30.0, 2.0, (0.0, 0), (0.0, 0)), inst(30.0, 1.0, (4.0, 10), (6.0, 10))],
         ];
-        let pts = curve(&frames, &[0.0, 2.0, 100.0], &[Rule::NearestFirst], None, 0);
+        let pts = curve(&frames, &[0.0, 2.0, 100.0], &[Rule::NearestFirst], Fitted::default(), 0);
         let mae: Vec<f64> = pts.iter().map(|p| p.mae_m.unwrap()).collect();
         // Budget 0: all nearest, (3 + 12 + 6) / 40. Budget 2: frame 1 keeps the
         // near one (1 + 12), frame 2 the first (empty), then the 1 ms one does not fit: 6.
@@ -303,6 +325,6 @@ mod tests {
         let text = csv(&pts);
         assert!(text.starts_with("rule,budget_ms,mae_m") && text.lines().count() == 4, "{text}");
         // The fitted rule is left out without a table.
-        assert!(curve(&frames, &[1.0], &[Rule::Fitted], None, 0).is_empty());
+        assert!(curve(&frames, &[1.0], &[Rule::Fitted, Rule::FittedOff], Fitted::default(), 0).is_empty());
     }
 }
