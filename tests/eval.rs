@@ -355,7 +355,17 @@ fn degrade_curve_end_to_end() {
     let (learned, nearest) = (mae(0), mae(1));
     let text = std::fs::read_to_string(&csv).unwrap();
     let rows: Vec<Vec<&str>> = text.lines().skip(1).map(|l| l.split(',').collect()).collect();
-    let rules = ["admission", "depth-table", "fitted", "fitted-off", "oracle", "nearest-first", "far-first", "cheapest-first", "random"];
+    let rules = [
+        "admission",
+        "depth-table",
+        "fitted",
+        "fitted-off",
+        "oracle",
+        "nearest-first",
+        "far-first",
+        "cheapest-first",
+        "random",
+    ];
     assert_eq!(rows.len(), rules.len() * 3, "{text}");
     for rule in rules {
         let at = |b: &str| {

@@ -132,12 +132,12 @@ pub async fn run(core: &Core, args: &EvalArgs, out: &Path) -> anyhow::Result<()>
         }
         tables
     });
-    let fitted = Fitted {
-        by_vertices: tables.as_ref().map(|t| &t[0]),
-        by_off_share: tables.as_ref().map(|t| &t[1]),
+    let fitted = Fitted { by_vertices: tables.as_ref().map(|t| &t[0]), by_off_share: tables.as_ref().map(|t| &t[1]) };
+    let budgets = if args.degrade_budgets_ms.is_empty() {
+        default_budgets(&test.frames, 2.0)
+    } else {
+        args.degrade_budgets_ms.clone()
     };
-    let budgets =
-        if args.degrade_budgets_ms.is_empty() { default_budgets(&test.frames, 2.0) } else { args.degrade_budgets_ms.clone() };
     let instances: usize = test.frames.iter().map(Vec::len).sum();
     let full: Vec<f64> = test.frames.iter().map(|f| f.iter().map(|c| c.cost_ms).sum()).collect();
     println!(

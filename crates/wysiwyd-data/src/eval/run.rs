@@ -76,7 +76,13 @@ impl Run<LeaveOutTally> {
 }
 
 /// The pipeline's frame for `points` and one mask per instance.
-pub(crate) fn pipeline_frame(f: &EvalFrame, points: Vec<Point>, masks: &[&Mask], method: Method, pixel_stride: u32) -> Frame {
+pub(crate) fn pipeline_frame(
+    f: &EvalFrame,
+    points: Vec<Point>,
+    masks: &[&Mask],
+    method: Method,
+    pixel_stride: u32,
+) -> Frame {
     let instances = f
         .instances
         .iter()

@@ -55,7 +55,9 @@ impl CostTable {
     }
 
     pub fn from_times(times: &[BucketTime]) -> CostTable {
-        let of = |model: &str| -> Vec<(usize, f64)> { times.iter().filter(|t| t.model == model).map(|t| (t.bucket, t.per_instance_ms)).collect() };
+        let of = |model: &str| -> Vec<(usize, f64)> {
+            times.iter().filter(|t| t.model == model).map(|t| (t.bucket, t.per_instance_ms)).collect()
+        };
         CostTable { ifst: of("ifst"), mdcnet: of("mdcnet") }
     }
 }

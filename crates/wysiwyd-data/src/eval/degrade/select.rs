@@ -113,7 +113,13 @@ impl<'a> Fitted<'a> {
 /// Which instances of `frame` keep the learned path under `rule`.
 /// `fitted` are the tables for [`Rule::Fitted`] and [`Rule::FittedOff`]
 /// (none: nothing kept).
-pub fn select(rule: Rule, frame: &[CurveInstance], budget_ms: f64, fitted: Fitted<'_>, rng: &mut ChaCha8Rng) -> Vec<bool> {
+pub fn select(
+    rule: Rule,
+    frame: &[CurveInstance],
+    budget_ms: f64,
+    fitted: Fitted<'_>,
+    rng: &mut ChaCha8Rng,
+) -> Vec<bool> {
     let costs: Vec<f64> = frame.iter().map(|c| c.cost_ms).collect();
     let n = frame.len();
     let at = |i: usize| frame.get(i);
