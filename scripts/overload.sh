@@ -9,7 +9,11 @@
 #
 # Environment: WYSIWYD_BIN, WYSIWYD_BENCH_BIN (default target/release/...),
 # OUT (default /tmp/overload), DURATION (60), FACTOR (2), DEADLINE_MS (0 =
-# none), BENCH_ARGS (extra wysiwyd-bench flags for the open-loop level).
+# none; `auto` = DEADLINE_X x the unloaded p99 measured at 1 in flight in
+# the same run, so the run means the same on a fast or a slow machine),
+# DEADLINE_X (2), BENCH_ARGS (extra wysiwyd-bench flags for the open-loop
+# level). At the end it prints the server's refusal and degradation
+# counters and its predicted-vs-actual ratio (from /metrics).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=${WYSIWYD_BIN:-target/release/wysiwyd}
@@ -18,6 +22,7 @@ OUT=${OUT:-/tmp/overload}
 DURATION=${DURATION:-60}
 FACTOR=${FACTOR:-2}
 DEADLINE_MS=${DEADLINE_MS:-0}
+DEADLINE_X=${DEADLINE_X:-2}
 [[ "${1:-}" == "--" ]] && shift
 mkdir -p "$OUT"
 
@@ -48,6 +53,11 @@ echo "load average before: $(cut -d' ' -f1-3 /proc/loadavg)"
   --max-windows 3 --json "$OUT/closed.json" | tee "$OUT/closed.txt"
 SAT=$(jq '[.levels[] | select(.concurrency == 8) | .throughput_fps][0]' "$OUT/closed.json")
 RATE=$(python3 -c "print(round($FACTOR * $SAT, 1))")
+if [[ "$DEADLINE_MS" == auto ]]; then
+  P99=$(jq '[.levels[] | select(.concurrency == 1) | .p99_ms][0]' "$OUT/closed.json")
+  DEADLINE_MS=$(python3 -c "print(round($DEADLINE_X * $P99))")
+  echo "deadline $DEADLINE_MS ms = $DEADLINE_X x the unloaded p99 ($P99 ms)"
+fi
 echo "saturation $SAT frames/s -> open loop at $RATE/s for $DURATION s"
 START=$(date +%s%3N)
 # shellcheck disable=SC2086
@@ -68,3 +78,6 @@ if first and last:
     a, b = statistics.median(first) / 1024, statistics.median(last) / 1024
     print(f"RSS open loop: first 10 s median {a:.0f} MB, last 10 s {b:.0f} MB, growth {100 * (b - a) / a:+.1f} %, peak (whole run) {peak / 1024:.0f} MB")
 EOF
+echo "server counters after the run (/metrics):"
+curl -s "http://127.0.0.1:$HTTP/metrics" |
+  grep -E '^wysiwyd_(refusals_total|degraded_instances_total|prediction_ratio(_sum|_count)?|prediction_ratio\{quantile)' || true

@@ -17,11 +17,12 @@ use crate::cpu_pool::CpuPool;
 use crate::error::{ErrorKind, Result};
 use crate::frame::{Deadline, Frame, FrameResult, Method, StageTimings};
 use crate::infer::admission::{self, Candidate, Decision, Forecast};
-use crate::infer::estimate::{Calibration, ServiceRate};
+use crate::infer::estimate::{Calibration, Recent, ServiceRate};
+use crate::infer::late::{self, Sorted};
 use crate::infer::{self, Batcher, Done, IfstModel, MdcnetModel, ModelMeta};
 use crate::metrics;
 use crate::pipeline::budget;
-use crate::pipeline::work::FrameWork;
+use crate::pipeline::work::{FrameWork, Indexed};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -62,6 +63,17 @@ pub struct Core {
     /// forecasts for what they do not model (frames still in CPU stages,
     /// the two models and other processes sharing the cores).
     calibration: Mutex<Calibration>,
+    /// From the start of their last MDCNet batch to their answer, of the
+    /// frames served: how long before the deadline MDCNet must start.
+    mdcnet_tail: Mutex<Recent>,
+}
+
+/// Quantile of the recent MDCNet tails that the start-by time reserves.
+const TAIL_QUANTILE: f64 = 0.95;
+
+/// The latest batch start among a group's `done` items, submitted at `submitted`.
+fn latest_start<'a, T: 'a>(submitted: Instant, done: impl IntoIterator<Item = &'a Done<T>>) -> Option<Instant> {
+    done.into_iter().map(|d| submitted + d.queue).max()
 }
 
 /// Saturating microseconds.
@@ -72,7 +84,7 @@ pub fn us(d: Duration) -> u64 {
 /// One model stage of one frame, its wall time split into compute (the
 /// longest batch run that carried one of the frame's instances) and queue
 /// (the rest), so queue + compute is the stage's wall time for the frame.
-fn stage_split<T>(wall: Duration, done: &[Done<T>]) -> (u64, u64) {
+fn stage_split<T>(wall: Duration, done: &[&Done<T>]) -> (u64, u64) {
     let compute = done.iter().map(|d| d.compute).max().unwrap_or_default().min(wall);
     (us(wall - compute), us(compute))
 }
@@ -103,6 +115,7 @@ impl Core {
             models,
             cpu: Mutex::default(),
             calibration: Mutex::default(),
+            mdcnet_tail: Mutex::new(Recent::new(TAIL_QUANTILE)),
         })
     }
 
@@ -193,9 +206,22 @@ impl Core {
         let deadline = Deadline(frame.options.deadline);
         let (frame_id, method, return_kept) = (frame.frame_id.clone(), frame.options.method, frame.options.return_kept);
         let before_kept = return_kept.then(|| budget::ResponseEstimate::of(&frame).bytes());
+        let may_degrade = self.may_degrade(&frame);
+        let mut mdcnet_started = None;
         let frame = Arc::new(frame);
         let mut clock = Instant::now();
-        let work = self.cpu_pool.run(move || FrameWork::gather(frame)).await?;
+        // A frame whose deadline passed while it waited for a CPU thread
+        // stops before its first stage.
+        let work = self
+            .cpu_pool
+            .run(move || {
+                deadline.check("while the frame waited for a CPU thread")?;
+                #[cfg(feature = "fault-injection")]
+                infer::fault::before_batch("frustum");
+                Ok::<_, crate::error::Error>(FrameWork::gather(frame))
+            })
+            .await?
+            .inspect_err(|_| metrics::record_refusal("DEADLINE_PASSED"))?;
         t.frustum_us = lap(&mut clock);
         if let Some(before_kept) = before_kept {
             budget::check_kept(work.frustum_points(), before_kept, self.config.limits.max_response_bytes)?;
@@ -205,7 +231,7 @@ impl Core {
         let work = match method {
             Method::Wysiwyd => {
                 let work = if decision == Decision::Degrade { self.degrade(work, deadline).await? } else { work };
-                self.learned(work, deadline, &mut t, &mut clock).await?
+                self.learned(work, deadline, may_degrade, &mut t, &mut clock, &mut mdcnet_started).await?
             }
             geometric => {
                 let (work, done) = self.on_cpu(work, move |w| w.geometric(geometric, deadline)).await?;
@@ -228,6 +254,10 @@ impl Core {
             })
             .await??;
         t.unproject_us = lap(&mut clock);
+        if let Some(at) = mdcnet_started {
+            let now = Instant::now();
+            self.mdcnet_tail.lock().unwrap_or_else(|p| p.into_inner()).observe(now, (now - at).as_secs_f64());
+        }
         t.close(timing.received);
         self.observe_cpu(&t, instances.len());
         Ok(FrameResult { frame_id, instances, merged, timings: t })
@@ -266,13 +296,15 @@ impl Core {
     /// The frame's forecast (before any compute) and what it gets.
     fn admit(&self, frame: &Frame) -> (Decision, Forecast) {
         let n = frame.instances.len();
-        let cheap = self.cpu_time(n);
+        // Each hand-off to the CPU pool waits behind the jobs already there.
+        let wait = self.cpu_pool.wait_estimate();
+        let cheap = self.cpu_time(n) + wait * CHEAP_HOPS;
         // The frame's own model work, at the average padded size per item.
         let frame_units = |per_item: Option<f64>| per_item.map(|u| (u * n as f64).ceil() as usize);
         let ifst = frame_units(self.ifst.item_units()).and_then(|u| self.ifst.predict(u));
         let mdc = frame_units(self.mdcnet.item_units()).and_then(|u| self.mdcnet.predict(u));
         let backlog = self.ifst.predict(0).unwrap_or_default() + self.mdcnet.predict(0).unwrap_or_default();
-        let raw_learned = ifst.zip(mdc).map(|(i, m)| cheap + i + m);
+        let raw_learned = ifst.zip(mdc).map(|(i, m)| cheap + wait * (LEARNED_HOPS - CHEAP_HOPS) + i + m);
         let forecast = Forecast {
             remaining: Deadline(frame.options.deadline).remaining(Instant::now()),
             learned: raw_learned.map(|d| self.calibrated(d)),
@@ -284,8 +316,13 @@ impl Core {
         if frame.options.method != Method::Wysiwyd {
             return (Decision::Learned, forecast);
         }
-        let may_degrade = frame.options.allow_degrade || self.config.overload_policy == OverloadPolicy::Degrade;
-        (admission::decide(&forecast, may_degrade), forecast)
+        (admission::decide(&forecast, self.may_degrade(frame)), forecast)
+    }
+
+    /// The frame's instances may be served by a cheaper method when the
+    /// learned path cannot finish them by the deadline.
+    fn may_degrade(&self, frame: &Frame) -> bool {
+        frame.options.allow_degrade || self.config.overload_policy == OverloadPolicy::Degrade
     }
 
     /// Serves by `nearest` the instances the time left cannot carry through
@@ -298,7 +335,7 @@ impl Core {
         let budget = deadline
             .remaining(now)
             .unwrap_or_default()
-            .saturating_sub(self.cpu_time(sizes.len()))
+            .saturating_sub(self.cpu_time(sizes.len()) + self.cpu_pool.wait_estimate() * LEARNED_HOPS)
             .saturating_sub(self.calibrated(backlog));
         let units = |b: Result<usize>| b.unwrap_or(usize::MAX / 4);
         let candidates: Vec<Candidate> = sizes
@@ -332,13 +369,19 @@ impl Core {
     }
 
     /// IFST, then mesh, then MDCNet, with the fallbacks the contract needs;
-    /// the CPU stages between the models run on the CPU pool.
+    /// the CPU stages between the models run on the CPU pool. Each model's
+    /// batches must start early enough for the rest of the frame to finish
+    /// by the deadline (`infer::late`); with `may_degrade` an instance that
+    /// misses that is served by `nearest` (over its IFST-kept points when
+    /// only MDCNet was late) and the frame goes on.
     async fn learned(
         &self,
         work: FrameWork,
         deadline: Deadline,
+        may_degrade: bool,
         t: &mut StageTimings,
         clock: &mut Instant,
+        mdcnet_started: &mut Option<Instant>,
     ) -> Result<FrameWork> {
         let (work, items) = self.on_cpu(work, move |w| w.ifst_inputs(deadline)).await?;
         let items = items?;
@@ -346,16 +389,22 @@ impl Core {
         stage_done(deadline, "split")?;
 
         let started = Instant::now();
-        let ifst_done =
-            self.ifst.submit_group(items.iter().map(|(_, item)| item.clone()).collect(), deadline.0).await?;
-        (t.ifst_queue_us, t.ifst_compute_us) = stage_split(started.elapsed(), &ifst_done);
+        let ifst_by = late::start_by(deadline.0, self.after_ifst(items.len(), may_degrade));
+        let outcomes = self.ifst.submit_group_each(items.iter().map(|(_, item)| item.clone()).collect(), ifst_by).await;
+        let ifst_done = late::sort_out(outcomes, items.len(), may_degrade)?;
+        (t.ifst_queue_us, t.ifst_compute_us) = stage_split(started.elapsed(), &ifst_done.outputs());
         *clock = Instant::now();
+        let late_ifst = late_instances(&items, &ifst_done, "IFST", "LATE_IFST");
+        let served: Vec<Indexed<_>> = ifst_done.served.iter().filter_map(|(k, _)| items.get(*k).cloned()).collect();
 
         let min_kept = self.config.min_kept_points;
         let (work, meshes) = self
             .on_cpu(work, move |w| {
-                let logits: Vec<&[f32]> = ifst_done.iter().map(|d| d.output.as_slice()).collect();
-                let args = w.keep(&items, &logits, min_kept);
+                for (instance, reason) in late_ifst {
+                    w.degrade(instance, reason);
+                }
+                let logits: Vec<&[f32]> = ifst_done.served.iter().map(|(_, d)| d.output.as_slice()).collect();
+                let args = w.keep(&served, &logits, min_kept);
                 w.meshes(&args, deadline)
             })
             .await?;
@@ -363,20 +412,97 @@ impl Core {
         t.mesh_us = lap(clock);
 
         let started = Instant::now();
-        let mdc_done =
-            self.mdcnet.submit_group(meshes.iter().map(|(_, item)| item.clone()).collect(), deadline.0).await?;
-        (t.mdcnet_queue_us, t.mdcnet_compute_us) = stage_split(started.elapsed(), &mdc_done);
+        let mdc_by = late::start_by(deadline.0, self.after_mdcnet(meshes.len(), may_degrade));
+        let outcomes =
+            self.mdcnet.submit_group_each(meshes.iter().map(|(_, item)| item.clone()).collect(), mdc_by).await;
+        let mdc_done = late::sort_out(outcomes, meshes.len(), may_degrade)?;
+        *mdcnet_started = latest_start(started, mdc_done.served.iter().map(|(_, d)| d));
+        (t.mdcnet_queue_us, t.mdcnet_compute_us) = stage_split(started.elapsed(), &mdc_done.outputs());
         *clock = Instant::now();
+        let late_mdc = late_instances(&meshes, &mdc_done, "MDCNet", "LATE_MDCNET");
 
         let (work, ()) = self
             .on_cpu(work, move |w| {
-                let depth2: Vec<&[f32]> = mdc_done.iter().map(|d| d.output.depth2.as_slice()).collect();
-                w.depths(&meshes, &depth2);
+                for (instance, reason) in late_mdc {
+                    w.degrade_kept(instance, reason);
+                }
+                let served: Vec<Indexed<_>> =
+                    mdc_done.served.iter().filter_map(|(k, _)| meshes.get(*k).cloned()).collect();
+                let depth2: Vec<&[f32]> = mdc_done.served.iter().map(|(_, d)| d.output.depth2.as_slice()).collect();
+                w.depths(&served, &depth2);
             })
             .await?;
         Ok(work)
     }
+
+    /// What must still run once a frame's IFST batch starts: that batch,
+    /// the mesh stage, an MDCNet batch and the tail. A batch is the longer
+    /// of the frame's own items and an average recent batch (other frames'
+    /// items share it).
+    fn after_ifst(&self, items: usize, may_degrade: bool) -> Duration {
+        batch_time(&self.ifst, items) + self.cpu_time(items) / 2 + self.after_mdcnet(items, may_degrade)
+    }
+
+    /// What must still run once a frame's MDCNet batch starts: that batch
+    /// and the tail. A degradable frame reserves what recent frames took
+    /// from there, if longer: missing that start costs it only `nearest`
+    /// on a few instances, while running late costs the whole frame. A
+    /// frame that would be stopped reserves only the estimate, so it is
+    /// stopped only when it surely cannot finish.
+    fn after_mdcnet(&self, items: usize, may_degrade: bool) -> Duration {
+        let estimate = batch_time(&self.mdcnet, items) + self.tail();
+        if may_degrade {
+            estimate.max(self.recent_tail())
+        } else {
+            estimate
+        }
+    }
+
+    /// A high quantile of what recent frames took from their MDCNet batch
+    /// start to their answer (zero until enough were served).
+    fn recent_tail(&self) -> Duration {
+        let tail = self.mdcnet_tail.lock().unwrap_or_else(|p| p.into_inner()).get(Instant::now());
+        tail.and_then(|s| Duration::try_from_secs_f64(s).ok()).unwrap_or_default()
+    }
+
+    /// The last hand-off to the CPU pool (fill, unproject) and the answer.
+    fn tail(&self) -> Duration {
+        self.cpu_pool.wait_estimate() + TAIL
+    }
 }
+
+/// How long the batch carrying a frame's `items` may take on `batcher`:
+/// the frame's own items over the live workers, or an average recent batch,
+/// whichever is longer (zero before any batch was measured).
+fn batch_time<M: infer::BatchModel>(batcher: &Batcher<M>, items: usize) -> Duration {
+    let units = batcher.item_units().map(|u| (u * items as f64).ceil() as usize);
+    let own = units.and_then(|u| batcher.compute_time(u)).unwrap_or_default();
+    own.max(batcher.batch_time().unwrap_or_default())
+}
+
+/// The late items of a group as (instance, fallback reason), counted.
+fn late_instances<T, O>(
+    items: &[Indexed<T>],
+    sorted: &Sorted<O>,
+    model: &str,
+    metric: &'static str,
+) -> Vec<(usize, String)> {
+    metrics::record_degraded(metric, sorted.late.len());
+    let reason = format!(
+        "{DEGRADED_PREFIX}: {model} could not start in time to finish by the deadline, so it was not run for this instance"
+    );
+    sorted.late.iter().filter_map(|k| items.get(*k)).map(|(instance, _)| (*instance, reason.clone())).collect()
+}
+
+/// Hand-offs to the CPU pool of a frame served by `nearest` only (frustum,
+/// degrade, fill + unproject) and of one on the learned path (frustum,
+/// split, mesh, depths, fill + unproject).
+const CHEAP_HOPS: u32 = 3;
+const LEARNED_HOPS: u32 = 5;
+
+/// Reserved after the last model batch for unproject, encode and the wire
+/// (on a loaded two-core machine the answer's way back takes milliseconds).
+const TAIL: Duration = Duration::from_millis(5);
 
 /// How a degraded instance's `fallback_reason` starts (clients and the
 /// bench count degraded instances by it).

@@ -328,6 +328,12 @@ impl<M: BatchModel> Batcher<M> {
         Some(compute.saturating_add(self.max_delay.min(Duration::from_secs(1))))
     }
 
+    /// Compute time of an average recent batch on one worker (`None`
+    /// before any batch was measured).
+    pub fn batch_time(&self) -> Option<Duration> {
+        self.shared.rate().batch_time()
+    }
+
     /// Compute time of `units` padded units alone (no backlog, no delay).
     pub fn compute_time(&self, units: usize) -> Option<Duration> {
         self.shared.rate().time_for(units, self.alive_workers())
@@ -368,12 +374,25 @@ impl<M: BatchModel> Batcher<M> {
         items: Vec<M::Item>,
         deadline: Option<std::time::Instant>,
     ) -> Result<Vec<Done<M::Output>>> {
+        self.submit_group_each(items, deadline).await?.into_iter().collect()
+    }
+
+    /// [`Self::submit_group`], with each item's outcome on its own: an item
+    /// whose start-by time passes while it waits is answered
+    /// DEADLINE_EXCEEDED alone and the others are still computed (the core
+    /// then serves that instance by a cheaper method). `Err` only when the
+    /// group could not be queued at all.
+    pub async fn submit_group_each(
+        &self,
+        items: Vec<M::Item>,
+        start_by: Option<std::time::Instant>,
+    ) -> Result<Vec<Result<Done<M::Output>>>> {
         if items.is_empty() {
             return Ok(Vec::new());
         }
         let group = self.shared.groups.fetch_add(1, Ordering::SeqCst).wrapping_add(1).max(1);
-        let answers = self.enqueue(items, deadline, group)?;
-        futures::future::join_all(answers.into_iter().map(|a| Self::wait(self.name, a))).await.into_iter().collect()
+        let answers = self.enqueue(items, start_by, group)?;
+        Ok(futures::future::join_all(answers.into_iter().map(|a| Self::wait(self.name, a))).await)
     }
 
     async fn wait(name: &'static str, answer: Answer<M::Output>) -> Result<Done<M::Output>> {
@@ -594,8 +613,10 @@ impl<M: BatchModel> Scheduler<M> {
                 removed += 1;
                 units += p.units;
                 if !p.reply.is_closed() {
-                    metrics::record_refusal("DEADLINE_PASSED_QUEUED");
-                    let _ = p.reply.send(Err(Error::deadline(format!("{name}: the deadline passed while queued"))));
+                    metrics::record_refusal("LATEST_START_PASSED");
+                    let _ = p.reply.send(Err(Error::deadline(format!(
+                        "{name}: still queued at the latest start that meets the frame's deadline"
+                    ))));
                 }
             }
         }

@@ -20,6 +20,8 @@ pub struct ServiceRate {
     units_per_s: f64,
     /// Padded units per item.
     item_units: f64,
+    /// Padded units per batch.
+    batch_units: f64,
 }
 
 fn ewma(old: f64, new: f64) -> f64 {
@@ -40,6 +42,13 @@ impl ServiceRate {
         }
         self.units_per_s = ewma(self.units_per_s, units as f64 / secs);
         self.item_units = ewma(self.item_units, units as f64 / items as f64);
+        self.batch_units = ewma(self.batch_units, units as f64);
+    }
+
+    /// Compute time of an average recent batch on one worker: how long the
+    /// batch an item joins may take, with other frames' items in it.
+    pub fn batch_time(&self) -> Option<Duration> {
+        self.time_for(self.batch_units.ceil() as usize, 1)
     }
 
     /// Padded units per item, when any batch has run.
@@ -58,31 +67,84 @@ impl ServiceRate {
     }
 }
 
-/// Online correction of a forecast: the EWMA of actual over predicted
-/// duration, clamped to [`Calibration::MIN`, `Calibration::MAX`]; 1 until
-/// anything is observed.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+/// A high quantile of the last [`Recent::WINDOW`] values of something
+/// measured per frame, over those at most [`Recent::MAX_AGE`] old; `None`
+/// with fewer than [`Recent::MIN_SAMPLES`] of them. Old values expire so an
+/// estimate that stops the very thing it measures (a reserve so long that
+/// no batch starts in time, so no new tail is measured) cannot stick.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Recent {
+    values: std::collections::VecDeque<(std::time::Instant, f64)>,
+    quantile: f64,
+}
+
+impl Recent {
+    pub const WINDOW: usize = 64;
+    pub const MIN_SAMPLES: usize = 8;
+    pub const MAX_AGE: Duration = Duration::from_secs(2);
+
+    pub fn new(quantile: f64) -> Recent {
+        Recent { values: std::collections::VecDeque::with_capacity(Self::WINDOW), quantile }
+    }
+
+    pub fn observe(&mut self, at: std::time::Instant, value: f64) {
+        if self.values.len() == Self::WINDOW {
+            self.values.pop_front();
+        }
+        self.values.push_back((at, value));
+    }
+
+    pub fn get(&self, now: std::time::Instant) -> Option<f64> {
+        let mut fresh: Vec<f64> = self
+            .values
+            .iter()
+            .filter(|(at, _)| now.saturating_duration_since(*at) <= Self::MAX_AGE)
+            .map(|(_, v)| *v)
+            .collect();
+        if fresh.len() < Self::MIN_SAMPLES {
+            return None;
+        }
+        fresh.sort_by(f64::total_cmp);
+        let rank = (self.quantile * (fresh.len() - 1) as f64).round() as usize;
+        fresh.get(rank).copied()
+    }
+}
+
+/// Online correction of a forecast: actual over predicted duration of the
+/// last admitted frames, each clamped to [`Calibration::MIN`,
+/// `Calibration::MAX`]; a forecast is scaled by a high quantile of them
+/// ([`Calibration::QUANTILE`]), not their mean. The forecast's error is
+/// wide (what it does not model: frames still in CPU stages, later frames
+/// batched ahead in another bucket, the two models and other processes
+/// sharing the cores), and a frame admitted on the mean ratio misses its
+/// deadline about half the time it is close to it, after the machine has
+/// done its work for nothing. 1 until enough frames were observed.
+#[derive(Clone, Debug, PartialEq)]
 pub struct Calibration {
-    ratio: f64,
+    recent: Recent,
+}
+
+impl Default for Calibration {
+    fn default() -> Self {
+        Calibration { recent: Recent::new(Self::QUANTILE) }
+    }
 }
 
 impl Calibration {
     pub const MIN: f64 = 0.5;
     pub const MAX: f64 = 8.0;
+    pub const QUANTILE: f64 = 0.75;
 
     pub fn observe(&mut self, predicted: Duration, actual: Duration) {
         let p = predicted.as_secs_f64();
         if p > 0.0 {
-            self.ratio = ewma(self.ratio, (actual.as_secs_f64() / p).clamp(Self::MIN, Self::MAX));
+            let ratio = (actual.as_secs_f64() / p).clamp(Self::MIN, Self::MAX);
+            self.recent.observe(std::time::Instant::now(), ratio);
         }
     }
 
     pub fn factor(&self) -> f64 {
-        if self.ratio > 0.0 {
-            self.ratio
-        } else {
-            1.0
-        }
+        self.recent.get(std::time::Instant::now()).unwrap_or(1.0)
     }
 
     pub fn apply(&self, d: Duration) -> Duration {
@@ -95,15 +157,41 @@ mod tests {
     use super::*;
 
     #[test]
-    fn calibration_learns_the_ratio_and_is_clamped() {
+    fn calibration_scales_by_a_high_quantile_of_the_recent_ratios() {
+        let ms = Duration::from_millis;
         let mut c = Calibration::default();
-        assert_eq!(c.apply(Duration::from_millis(40)), Duration::from_millis(40));
-        c.observe(Duration::from_millis(50), Duration::from_millis(100));
-        assert_eq!(c.factor(), 2.0);
-        c.observe(Duration::from_millis(10), Duration::from_secs(10));
-        assert_eq!(c.factor(), 2.0 + 0.2 * (Calibration::MAX - 2.0));
+        assert_eq!(c.apply(ms(40)), ms(40));
+        // Ratios 1.0, 1.1, ..., 1.9: too few until the eighth.
+        for k in 0..10 {
+            c.observe(ms(100), ms(100 + 10 * k));
+            if k < 7 {
+                assert_eq!(c.factor(), 1.0);
+            }
+        }
+        // The 0.75 quantile of ten: rank round(6.75) = 7, i.e. 1.7.
+        assert!((c.factor() - 1.7).abs() < 1e-9, "{}", c.factor());
+        // Clamped, and zero predictions say nothing.
+        c.observe(ms(1), Duration::from_secs(60));
         c.observe(Duration::ZERO, Duration::from_secs(1));
-        assert_eq!(c.factor(), 2.0 + 0.2 * (Calibration::MAX - 2.0));
+        assert_eq!(c.recent.values.len(), 11);
+        assert_eq!(c.recent.values.back().map(|v| v.1), Some(Calibration::MAX));
+        // Only the last WINDOW count.
+        for _ in 0..Recent::WINDOW {
+            c.observe(ms(100), ms(50));
+        }
+        assert_eq!(c.factor(), 0.5);
+    }
+
+    #[test]
+    fn recent_values_expire() {
+        let t0 = std::time::Instant::now();
+        let mut r = Recent::new(0.5);
+        for k in 0..8 {
+            r.observe(t0, f64::from(k));
+        }
+        assert_eq!(r.get(t0), Some(4.0));
+        assert_eq!(r.get(t0 + Recent::MAX_AGE), Some(4.0));
+        assert_eq!(r.get(t0 + Recent::MAX_AGE + Duration::from_millis(1)), None);
     }
 
     #[test]
@@ -125,6 +213,7 @@ mod tests {
         assert_eq!(r.item_units(), Some(128.0));
         assert_eq!(r.time_for(1024, 1), Some(Duration::from_millis(10)));
         assert_eq!(r.time_for(1024, 2), Some(Duration::from_millis(5)));
+        assert_eq!(r.batch_time(), Some(Duration::from_millis(10)));
         // Twice as slow once: the rate moves a fifth of the way.
         r.observe(8, 1024, Duration::from_millis(20));
         let rate = 102_400.0 + 0.2 * (51_200.0 - 102_400.0);

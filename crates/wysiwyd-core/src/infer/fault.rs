@@ -6,10 +6,11 @@
 //!
 //! `WYSIWYD_FAULTS` lists faults, comma-separated, each `<model>:<kind>@<n>`:
 //! the `n`-th batch (1-based, counted per model from process start, warm-up
-//! batches not included) of `ifst` or `mdcnet` does `panic` or `hang`
+//! batches not included) of `ifst` or `mdcnet` does `panic`, `hang`
 //! (sleeps for an hour: a stuck ONNX Runtime call, as far as the batcher
-//! can tell). `<model>:<kind>@<n>+` applies to the `n`-th batch and every
-//! later one.
+//! can tell) or `sleep=<ms>` (a slow batch, then computes). `frustum`
+//! counts frames entering the frustum stage instead (a slow CPU stage).
+//! `<model>:<kind>@<n>+` applies to the `n`-th batch and every later one.
 
 use std::collections::HashMap;
 use std::sync::{Mutex, OnceLock};
@@ -24,6 +25,7 @@ const HANG: Duration = Duration::from_secs(3600);
 enum Kind {
     Panic,
     Hang,
+    Sleep(Duration),
 }
 
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -39,9 +41,10 @@ fn parse(spec: &str) -> Vec<Fault> {
         .filter_map(|one| {
             let (model, rest) = one.trim().split_once(':')?;
             let (kind, n) = rest.split_once('@')?;
-            let kind = match kind {
-                "panic" => Kind::Panic,
-                "hang" => Kind::Hang,
+            let kind = match kind.split_once('=') {
+                None if kind == "panic" => Kind::Panic,
+                None if kind == "hang" => Kind::Hang,
+                Some(("sleep", ms)) => Kind::Sleep(Duration::from_millis(ms.parse().ok()?)),
                 _ => return None,
             };
             let (n, and_later) = n.strip_suffix('+').map_or((n, false), |n| (n, true));
@@ -75,6 +78,10 @@ pub fn before_batch(model: &str) {
             tracing::warn!(model, batch = n, "injected fault: this batch hangs");
             std::thread::sleep(HANG);
         }
+        Some(Kind::Sleep(d)) => {
+            tracing::warn!(model, batch = n, ?d, "injected fault: this batch is slow");
+            std::thread::sleep(d);
+        }
         None => {}
     }
 }
@@ -85,12 +92,18 @@ mod tests {
 
     #[test]
     fn parses_fault_lists() {
-        let got = parse("ifst:panic@3, mdcnet:hang@1+,bad,ifst:melt@2,ifst:hang@x");
+        let got = parse("ifst:panic@3, mdcnet:hang@1+,bad,ifst:melt@2,ifst:hang@x,frustum:sleep=250@2+,ifst:sleep=x@1");
         assert_eq!(
             got,
             vec![
                 Fault { model: "ifst".into(), kind: Kind::Panic, batch: 3, and_later: false },
                 Fault { model: "mdcnet".into(), kind: Kind::Hang, batch: 1, and_later: true },
+                Fault {
+                    model: "frustum".into(),
+                    kind: Kind::Sleep(Duration::from_millis(250)),
+                    batch: 2,
+                    and_later: true
+                },
             ]
         );
     }

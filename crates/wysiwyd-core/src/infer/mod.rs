@@ -5,7 +5,8 @@
 //! padded batches; `ifst` and `mdcnet` pack the pipeline's per-instance items
 //! into the contract's tensors (`pad`) and split the outputs back; `warmup`
 //! runs every bucket shape once before the service reports ready; `start`
-//! puts it together for `serve`.
+//! puts it together for `serve`; `late` gives each batch the latest start
+//! that still meets its frame's deadline.
 
 pub mod admission;
 pub mod batcher;
@@ -13,6 +14,7 @@ pub mod estimate;
 #[cfg(feature = "fault-injection")]
 pub mod fault;
 pub mod ifst;
+pub mod late;
 pub mod mdcnet;
 pub mod pad;
 pub mod runtime;

@@ -29,6 +29,18 @@ impl Frustum {
     pub fn depths(&self) -> Vec<f32> {
         self.cam.iter().map(|c| c[2]).collect()
     }
+    /// The points whose `keep` flag is set (`keep` aligned with the points).
+    pub fn subset(&self, keep: &[bool]) -> Frustum {
+        let mut out = Frustum::default();
+        for (i, _) in keep.iter().enumerate().filter(|(_, k)| **k) {
+            if let (Some(&index), Some(&cam), Some(&pixel)) =
+                (self.point_index.get(i), self.cam.get(i), self.pixel.get(i))
+            {
+                out.push(index, cam, pixel);
+            }
+        }
+        out
+    }
     fn push(&mut self, index: u32, cam: [f32; 3], pixel: [f32; 2]) {
         self.point_index.push(index);
         self.cam.push(cam);

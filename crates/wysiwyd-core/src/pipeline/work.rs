@@ -194,6 +194,21 @@ impl FrameWork {
         }
     }
 
+    /// Serves instance `index` by `nearest` over its IFST-kept points only
+    /// (MDCNet's own starting point, so the background IFST removed stays
+    /// out) when MDCNet could not run in time; `reason` goes in its
+    /// `fallback_reason`. Without kept points it is [`Self::degrade`].
+    pub fn degrade_kept(&mut self, index: usize, reason: String) {
+        let Some((w, mask)) = self.instance(index) else { return };
+        if !w.keep.iter().any(|k| *k) {
+            return w.geometric(mask, Method::Nearest, Some(reason));
+        }
+        let kept = w.frustum.subset(&w.keep);
+        w.result.method = Method::Nearest;
+        w.result.fallback_reason = Some(reason);
+        w.pixels_depth = nearest::nearest(w.grid(mask), &kept);
+    }
+
     /// Stage "split" (Algorithm 1) and the IFST input of every instance with
     /// frustum points that is still on the learned path; the others are
     /// marked as having none. Checks the deadline before each instance.

@@ -1,0 +1,119 @@
+//! Deadlines as a user meets them, on a real `wysiwyd serve` slowed down on
+//! purpose (`WYSIWYD_FAULTS`, test builds only: `wysiwyd_core::infer::fault`):
+//! a deadline that passes inside a CPU stage stops the frame there; a model
+//! that cannot start in time for a frame's deadline either stops the frame
+//! before computing for it, or, with degradation allowed, serves the late
+//! instances by `nearest` and answers on time.
+//!
+//! Nothing here asserts a duration: the injected sleeps are lower bounds
+//! far past the deadlines, and "on time" is the server's own verdict (a
+//! frame it answers OK finished before its deadline, or it would have been
+//! stopped at the next stage boundary).
+
+mod common;
+
+use common::serve_process::ServeProcess;
+use common::*;
+use std::time::Duration;
+use tonic::transport::Channel;
+use wysiwyd_proto as proto;
+use wysiwyd_proto::densifier_client::DensifierClient;
+
+const DEGRADED: &str = "degraded under load";
+
+/// One model worker each, so a slow batch holds the model.
+fn start(faults: &str) -> ServeProcess {
+    let extra = ["--ifst-workers", "1", "--mdcnet-workers", "1"];
+    let mut s = ServeProcess::start(&extra, &[("WYSIWYD_FAULTS", faults)]);
+    s.wait_ready();
+    s
+}
+
+async fn client(server: &ServeProcess) -> DensifierClient<Channel> {
+    let ch = Channel::from_shared(server.grpc_url()).unwrap().connect().await.unwrap();
+    DensifierClient::new(ch).max_decoding_message_size(proto::MAX_MESSAGE_BYTES)
+}
+
+fn frame(id: &str, deadline_ms: u32, allow_degrade: bool) -> TestFrame {
+    let mut f = synthetic_frame(id);
+    let o = f.request.options.as_mut().unwrap();
+    o.deadline_ms = deadline_ms;
+    o.allow_degrade = allow_degrade;
+    f
+}
+
+/// Starts a frame without a deadline whose first model batch then holds
+/// the (only) worker for the injected sleep; returns once it has had time
+/// to get there (the sleep is long enough for that on any machine).
+async fn occupy(server: &ServeProcess) -> tokio::task::JoinHandle<()> {
+    let mut c = client(server).await;
+    let f = frame("occupier", 0, false);
+    let h = tokio::spawn(async move {
+        let resp = c.densify(f.request.clone()).await.unwrap().into_inner();
+        check_response(&f, &resp);
+    });
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    h
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_deadline_that_passes_in_a_cpu_stage_stops_the_frame_there() {
+    let server = tokio::task::spawn_blocking(|| start("frustum:sleep=1500@1+")).await.unwrap();
+    let mut c = client(&server).await;
+    let err = c.densify(frame("slow-frustum", 300, false).request).await.unwrap_err();
+    assert_eq!(err.code(), tonic::Code::DeadlineExceeded, "{err:?}");
+    assert!(err.message().contains("after the frustum stage"), "{err:?}");
+    // Every method stops there: the deadline is checked at every boundary.
+    let mut f = frame("slow-frustum-nearest", 300, true);
+    f.request.options.as_mut().unwrap().method = proto::Method::Nearest as i32;
+    let err = c.densify(f.request).await.unwrap_err();
+    assert_eq!(err.code(), tonic::Code::DeadlineExceeded, "{err:?}");
+    assert!(err.message().contains("after the frustum stage"), "{err:?}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_frame_whose_ifst_cannot_start_in_time_is_stopped_or_degraded() {
+    // The first IFST batch (the occupier's) takes 4 s.
+    let server = tokio::task::spawn_blocking(|| start("ifst:sleep=4000@1")).await.unwrap();
+    let occupier = occupy(&server).await;
+    let mut c = client(&server).await;
+
+    // Without degradation: stopped before IFST computes for it, as DEADLINE_EXCEEDED.
+    let err = c.densify(frame("refused", 1000, false).request).await.unwrap_err();
+    assert_eq!(err.code(), tonic::Code::DeadlineExceeded, "{err:?}");
+    assert!(err.message().contains("latest start"), "{err:?}");
+
+    // With it: every instance by `nearest`, the reason says why, answered OK.
+    let f = frame("degraded", 1000, true);
+    let resp = c.densify(f.request.clone()).await.unwrap().into_inner();
+    check_response(&f, &resp);
+    assert_eq!(resp.instances.len(), 2);
+    for i in &resp.instances {
+        assert_eq!(i.method, proto::Method::Nearest as i32, "{i:?}");
+        assert!(i.fallback_reason.starts_with(DEGRADED) && i.fallback_reason.contains("IFST"), "{i:?}");
+        assert!(!i.virtual_points.is_empty(), "{i:?}");
+    }
+    occupier.await.unwrap();
+    let (_, metrics) = server.get("/metrics").unwrap();
+    assert!(
+        metrics.lines().any(|l| l.starts_with("wysiwyd_degraded_instances_total{reason=\"LATE_IFST\"} 2")),
+        "{metrics}"
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_frame_whose_mdcnet_cannot_start_in_time_keeps_ifst_and_the_nearest_kept_depth() {
+    let server = tokio::task::spawn_blocking(|| start("mdcnet:sleep=4000@1")).await.unwrap();
+    let occupier = occupy(&server).await;
+    let mut c = client(&server).await;
+    let f = frame("late-mdcnet", 1000, true);
+    let resp = c.densify(f.request.clone()).await.unwrap().into_inner();
+    check_response(&f, &resp);
+    for i in &resp.instances {
+        assert_eq!(i.method, proto::Method::Nearest as i32, "{i:?}");
+        assert!(i.fallback_reason.starts_with(DEGRADED) && i.fallback_reason.contains("MDCNet"), "{i:?}");
+        // IFST ran: its kept points are there, and the depths come from them.
+        assert!(i.kept_count > 0 && !i.virtual_points.is_empty(), "{i:?}");
+    }
+    occupier.await.unwrap();
+}
