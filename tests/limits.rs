@@ -95,7 +95,7 @@ async fn a_flooding_connection_cannot_starve_a_second_one() {
         let b_done = b_done.clone();
         async move {
             let (mut refused, mut rounds) = (Vec::new(), 0);
-            while rounds < MAX_ROUNDS && !(b_done.load(Ordering::SeqCst) && !refused.is_empty()) {
+            while rounds < MAX_ROUNDS && (!b_done.load(Ordering::SeqCst) || refused.is_empty()) {
                 refused.extend(burst(&flooder, 32, rounds).await);
                 rounds += 1;
             }

@@ -74,7 +74,7 @@ const TAIL_QUANTILE: f64 = 0.95;
 
 /// The latest batch start among a group's `done` items, submitted at `submitted`.
 fn latest_start<'a, T: 'a>(submitted: Instant, done: impl IntoIterator<Item = &'a Done<T>>) -> Option<Instant> {
-    done.into_iter().map(|d| submitted + d.queue).max()
+    done.into_iter().filter_map(|d| submitted.checked_add(d.queue)).max()
 }
 
 /// Saturating microseconds.
@@ -264,7 +264,10 @@ impl Core {
         t.unproject_us = lap(&mut clock);
         if let Some(at) = mdcnet_started {
             let now = Instant::now();
-            self.mdcnet_tail.lock().unwrap_or_else(|p| p.into_inner()).observe(now, (now - at).as_secs_f64());
+            self.mdcnet_tail
+                .lock()
+                .unwrap_or_else(|p| p.into_inner())
+                .observe(now, now.saturating_duration_since(at).as_secs_f64());
         }
         t.close(timing.received);
         self.observe_cpu(&t, instances.len());
@@ -513,9 +516,9 @@ fn late_instances<T, O>(
 
 /// Hand-offs to the CPU pool of a frame served by `nearest` only (frustum,
 /// degrade, fill + unproject) and of one on the learned path (frustum,
-/// split, mesh, depths, fill + unproject).
+/// split, keep + mesh, depths + fill + unproject).
 const CHEAP_HOPS: u32 = 3;
-const LEARNED_HOPS: u32 = 5;
+const LEARNED_HOPS: u32 = 4;
 
 /// Reserved after the last model batch for unproject, encode and the wire
 /// (on a loaded two-core machine the answer's way back takes milliseconds).

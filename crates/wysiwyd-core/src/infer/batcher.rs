@@ -25,10 +25,13 @@
 //!   rule above holds, and batches fill across frames.
 //! - `queue_capacity` bounds the items waiting (not those computing); a submit
 //!   beyond it is answered RESOURCE_EXHAUSTED at once.
-//! - Deadlines are checked before compute, never after: an item whose deadline
-//!   passes while it waits is answered DEADLINE_EXCEEDED at that moment (the
-//!   scheduler wakes for it) and never computed; one already expired at submit
-//!   is refused at once. Once its batch starts, an item finishes.
+//! - Deadlines are checked before compute, never after: an item's deadline is
+//!   the latest moment its batch may start (the core gives the frame's
+//!   deadline less what must still run after, `super::late`). An item whose
+//!   deadline passes while it waits is answered DEADLINE_EXCEEDED at that
+//!   moment (the scheduler wakes for it) and never computed; one already
+//!   expired at submit is refused at once. Once its batch starts, an item
+//!   finishes. [`Batcher::submit_group_each`] answers each item on its own.
 //! - A caller that drops its `submit` future (client gone) closes its reply
 //!   channel; the item is removed before compute.
 //! - Admission by predicted completion: the batcher keeps a live
