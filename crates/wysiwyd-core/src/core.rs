@@ -355,7 +355,7 @@ impl Core {
                 let ifst = self.ifst.compute_time(units(self.ifst.bucket_for(s.ifst_points)));
                 let mdc = self.mdcnet.compute_time(units(self.mdcnet.bucket_for(s.mdc_vertices)));
                 Candidate {
-                    gain: admission::expected_gain_of(s),
+                    gain: admission::expected_gain_of(s.depth_m, s.off_share, s.mdc_vertices),
                     cost: self.calibrated(ifst.unwrap_or_default() + mdc.unwrap_or_default()),
                 }
             })

@@ -10,7 +10,6 @@
 //! ([`choose`]). `wysiwyd eval --degrade-curve` measures the rules.
 
 use crate::error::Error;
-use crate::pipeline::work::InstanceSize;
 use std::time::Duration;
 
 /// What a frame gets.
@@ -88,7 +87,7 @@ pub fn expected_gain(depth_m: f32, points: usize) -> f32 {
 
 /// Upper edges of [`GAIN_PER_VERTEX`]'s depth rows, metres (median frustum depth).
 pub const GAIN_DEPTH_EDGES: [f32; 6] = [10.0, 20.0, 30.0, 40.0, 50.0, f32::INFINITY];
-/// Upper edges of its columns: the frustum's off-median share ([`InstanceSize::off_share`]).
+/// Upper edges of its columns: the frustum's off-median share (`pipeline::work::InstanceSize::off_share`).
 pub const GAIN_OFF_EDGES: [f32; 4] = [0.05, 0.15, 0.35, f32::INFINITY];
 
 /// The learned path's saving over `nearest`, metres per MDCNet vertex, by
@@ -115,11 +114,13 @@ pub const GAIN_PER_VERTEX: [[f32; 4]; 6] = [
 /// lower than [`expected_gain`] at the same model-time budget (at about a
 /// quarter of the full learned cost), 6-11 % lower averaged over budgets
 /// (README "Under load").
-pub fn expected_gain_of(size: &InstanceSize) -> f32 {
-    let row = GAIN_DEPTH_EDGES.iter().position(|&e| size.depth_m < e).unwrap_or(GAIN_DEPTH_EDGES.len() - 1);
-    let col = GAIN_OFF_EDGES.iter().position(|&e| size.off_share <= e).unwrap_or(GAIN_OFF_EDGES.len() - 1);
+/// (Plain numbers, not `pipeline::work::InstanceSize`: `infer` may not
+/// import `pipeline`, its sibling layer.)
+pub fn expected_gain_of(depth_m: f32, off_share: f32, mdc_vertices: usize) -> f32 {
+    let row = GAIN_DEPTH_EDGES.iter().position(|&e| depth_m < e).unwrap_or(GAIN_DEPTH_EDGES.len() - 1);
+    let col = GAIN_OFF_EDGES.iter().position(|&e| off_share <= e).unwrap_or(GAIN_OFF_EDGES.len() - 1);
     let per_vertex = GAIN_PER_VERTEX.get(row).and_then(|r| r.get(col)).copied().unwrap_or(0.0);
-    per_vertex * size.mdc_vertices as f32
+    per_vertex * mdc_vertices as f32
 }
 
 /// One instance that could keep the learned path.
@@ -205,22 +206,17 @@ mod tests {
 
     #[test]
     fn cluttered_frustums_gain_more_than_clean_ones() {
-        let size = |depth_m, off_share, mdc_vertices| InstanceSize {
-            instance: 0,
-            ifst_points: 500,
-            mdc_vertices,
-            depth_m,
-            off_share,
-        };
+        let size = |depth_m, off_share, mdc_vertices| (depth_m, off_share, mdc_vertices);
+        let expected_gain_of = |(d, o, v): (f32, f32, usize)| expected_gain_of(d, o, v);
         for depth in [5.0, 15.0, 25.0, 35.0, 45.0, 80.0] {
-            let g: Vec<f32> = [0.0, 0.1, 0.3, 0.6].iter().map(|&o| expected_gain_of(&size(depth, o, 100))).collect();
+            let g: Vec<f32> = [0.0, 0.1, 0.3, 0.6].iter().map(|&o| expected_gain_of(size(depth, o, 100))).collect();
             assert!(g.windows(2).all(|w| w[0] <= w[1]), "{depth} m: {g:?}");
             assert!(g[3] > 5.0 * g[0], "{depth} m: {g:?}");
         }
-        assert!((expected_gain_of(&size(25.0, 0.5, 200)) - 1.266 * 200.0).abs() < 1e-3);
+        assert!((expected_gain_of(size(25.0, 0.5, 200)) - 1.266 * 200.0).abs() < 1e-3);
         // Row and column edges: 10 m is the second row, a share of 0.05 the first column.
-        assert_eq!(expected_gain_of(&size(10.0, 0.05, 1)), GAIN_PER_VERTEX[1][0]);
-        assert_eq!(expected_gain_of(&size(10.0, 0.0, 0)), 0.0);
+        assert_eq!(expected_gain_of(size(10.0, 0.05, 1)), GAIN_PER_VERTEX[1][0]);
+        assert_eq!(expected_gain_of(size(10.0, 0.0, 0)), 0.0);
     }
 
     #[test]

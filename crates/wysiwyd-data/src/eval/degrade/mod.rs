@@ -21,8 +21,6 @@ pub use cost::{BucketTime, CostTable};
 pub use fit::{Column, GainTable};
 pub use select::{curve, CurvePoint, Fitted, Rule};
 
-use wysiwyd_core::pipeline::work::InstanceSize;
-
 /// Depth errors of one instance under one method: what pooling needs.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Errors {
@@ -68,17 +66,6 @@ pub struct CurveInstance {
 }
 
 impl CurveInstance {
-    /// The instance as admission weighs it.
-    pub fn size(&self) -> InstanceSize {
-        InstanceSize {
-            instance: 0,
-            ifst_points: self.ifst_points,
-            mdc_vertices: self.mdc_vertices,
-            depth_m: self.depth_m,
-            off_share: self.off_share,
-        }
-    }
-
     /// One CSV row (see [`INSTANCE_CSV_HEADER`]).
     pub fn csv_row(&self) -> String {
         format!(

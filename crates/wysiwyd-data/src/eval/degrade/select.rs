@@ -124,7 +124,9 @@ pub fn select(
     let n = frame.len();
     let at = |i: usize| frame.get(i);
     match rule {
-        Rule::Admission => by_ratio(frame, budget_ms, |c| admission::expected_gain_of(&c.size())),
+        Rule::Admission => {
+            by_ratio(frame, budget_ms, |c| admission::expected_gain_of(c.depth_m, c.off_share, c.mdc_vertices))
+        }
         Rule::DepthTable => by_ratio(frame, budget_ms, |c| admission::expected_gain(c.depth_m, c.mdc_vertices)),
         Rule::Fitted | Rule::FittedOff => match fitted.table(rule) {
             Some(t) => by_ratio(frame, budget_ms, |c| t.gain(c)),
