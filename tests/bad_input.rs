@@ -210,6 +210,18 @@ fn cases() -> Vec<Case> {
             "unknown method",
         ),
         case(
+            "min_confidence above 1",
+            with(|r| r.options = Some(proto::Options { min_confidence: Some(1.5), ..Default::default() })),
+            "options.min_confidence",
+            "not in [0, 1]",
+        ),
+        case(
+            "min_confidence NaN",
+            with(|r| r.options = Some(proto::Options { min_confidence: Some(f32::NAN), ..Default::default() })),
+            "options.min_confidence",
+            "not in [0, 1]",
+        ),
+        case(
             "duplicate instance id",
             with(|r| r.instances[1].id = r.instances[0].id),
             "instances[1].id",
@@ -267,6 +279,7 @@ fn cases() -> Vec<Case> {
             "malformed compressed RLE" => Some("instances[0].mask.rle.countsCompressed"),
             "polygon with two points" => Some("instances[0].mask.polygons.polygons[0].xy"),
             "64 full-width masks at pixel_stride 1 with the merged cloud" => Some("options.returnMerged"),
+            "min_confidence above 1" | "min_confidence NaN" => Some("options.minConfidence"),
             _ => None,
         };
         // JSON spells out the Polygons wrapper that decode's path leaves implicit.

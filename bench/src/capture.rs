@@ -30,7 +30,7 @@ pub async fn capture(core: &Core, frame: &Frame) -> Result<StageInputs> {
     let items = work.ifst_inputs(Deadline::NONE)?;
     let ifst_done = core.ifst_batcher().submit_group(items.iter().map(|(_, i)| i.clone()).collect(), None).await?;
     let logits: Vec<&[f32]> = ifst_done.iter().map(|d| d.output.as_slice()).collect();
-    let mesh_args = work.keep(&items, &logits, core.config().min_kept_points);
+    let mesh_args = work.keep(&items, &logits, core.keep_rule());
     let meshes = work.meshes(&mesh_args, Deadline::NONE)?;
     let mdc_done = core.mdcnet_batcher().submit_group(meshes.iter().map(|(_, m)| m.clone()).collect(), None).await?;
     let depth2: Vec<&[f32]> = mdc_done.iter().map(|d| d.output.depth2.as_slice()).collect();

@@ -105,6 +105,13 @@ pub struct CoreArgs {
     #[arg(long, env = "WYSIWYD_MIN_KEPT_POINTS", default_value_t = CoreConfig::default().min_kept_points)]
     pub min_kept_points: usize,
 
+    /// Learned-path instances whose confidence (IFST's kept points and their foreground probability,
+    /// in [0, 1]) is below this are answered with no virtual points and flagged abstained, unless the
+    /// request sets options.min_confidence; 0 = never abstain.
+    #[arg(long, env = "WYSIWYD_MIN_CONFIDENCE", default_value_t = CoreConfig::default().min_confidence,
+          value_parser = unit_interval)]
+    pub min_confidence: f32,
+
     /// Threads for the CPU stages (frustum, split, mesh, fill, unproject), off the async runtime; 0 = one per core.
     #[arg(long, env = "WYSIWYD_CPU_THREADS", default_value_t = CoreConfig::default().cpu_threads)]
     pub cpu_threads: usize,
@@ -141,6 +148,16 @@ fn default_deadline_ms() -> u64 {
 
 fn default_delay_ms() -> f64 {
     BatchConfig::default().max_queue_delay.as_secs_f64() * 1000.0
+}
+
+/// A number in [0, 1].
+pub fn unit_interval(s: &str) -> Result<f32, String> {
+    let v: f32 = s.parse().map_err(|e| format!("{s:?}: {e}"))?;
+    if (0.0..=1.0).contains(&v) {
+        Ok(v)
+    } else {
+        Err(format!("{v} is not in [0, 1]"))
+    }
 }
 
 fn millis(ms: f64) -> Duration {
@@ -183,6 +200,7 @@ impl CoreArgs {
             },
             virtual_intensity: self.virtual_intensity,
             min_kept_points: self.min_kept_points,
+            min_confidence: self.min_confidence,
             drain_timeout: d.drain_timeout,
             overload_policy: self.overload_policy.into(),
             cpu_threads: self.cpu_threads,

@@ -99,14 +99,16 @@ fn plot(
     };
     let virtual_points: Vec<_> = results.iter().flat_map(|r| r.virtual_points.iter().copied()).collect();
     let fallbacks = results.iter().filter(|r| r.method != method).count();
+    let abstained = results.iter().filter(|r| r.abstained).count();
     let mut title = format!(
-        "frame {}  |  {}: {} real, {} virtual points, {} masks ({} fell back)",
+        "frame {}  |  {}: {} real, {} virtual points, {} masks ({} fell back, {} abstained)",
         frame.frame_id,
         method.name(),
         frame.points.len(),
         virtual_points.len(),
         frame.instances.len(),
-        fallbacks
+        fallbacks,
+        abstained
     );
     if let Some(r) = focused {
         let mut z: Vec<f64> =

@@ -10,10 +10,11 @@ use std::path::{Path, PathBuf};
 use wysiwyd_core::frame::Method;
 use wysiwyd_core::Core;
 use wysiwyd_data::eval::breakdown::{KEPT_BACKGROUND_PRECISION, LOST_FOREGROUND_RECALL};
+use wysiwyd_data::eval::confidence;
 use wysiwyd_data::eval::dataset::frame_ids;
 use wysiwyd_data::eval::leave_out::{LeaveOutMetrics, MATCH_PX};
 use wysiwyd_data::eval::metrics::LEAK_M;
-use wysiwyd_data::eval::score::{DenseMetrics, BOX_MARGIN_M};
+use wysiwyd_data::eval::score::{DenseMetrics, DenseTally, BOX_MARGIN_M};
 use wysiwyd_data::eval::worst::{worst, worst_table, InstanceScore, WORST_MIN_POINTS};
 use wysiwyd_data::eval::{
     band, groups, load_kitti_frame, load_synth_frame, EvalFrame, MaskChoice, Record, Report, Run,
@@ -75,6 +76,20 @@ pub struct EvalArgs {
     /// 0-20m, 20-40m, 40m+, "occl 2"; repeated or comma-separated (default all).
     #[arg(long = "worst-in", value_delimiter = ',', requires = "worst")]
     pub worst_in: Vec<String>,
+
+    /// Also report what each min_confidence level would give (instances abstained, share of the
+    /// object surface still served, MAE, leaks, in-box share, far/occluded/small MAE), from one pass
+    /// with abstaining off: the main tables are then those of min_confidence 0.
+    #[arg(long, conflicts_with = "leave_out")]
+    pub confidence_sweep: bool,
+
+    /// The levels of --confidence-sweep, comma-separated (default 0, 0.05, ... 0.6).
+    #[arg(long, value_delimiter = ',', requires = "confidence_sweep", value_parser = super::core_args::unit_interval)]
+    pub confidence_levels: Vec<f32>,
+
+    /// Write every scored instance (the --worst fields, with confidence) as JSON lines.
+    #[arg(long, conflicts_with = "leave_out")]
+    pub instances: Option<PathBuf>,
 
     /// Use only the first N frames.
     #[arg(long)]
@@ -233,7 +248,10 @@ async fn dense_eval(
     let mut runs: Vec<(MaskChoice, Run<_>)> = choices
         .iter()
         .flat_map(|&c| {
-            methods.iter().map(move |&m| (c, Run::new(m, c.name()).with_pixel_stride(args.stride.pixel_stride)))
+            methods.iter().map(move |&m| {
+                let run = Run::new(m, c.name()).with_pixel_stride(args.stride.pixel_stride);
+                (c, run.with_min_confidence(args.confidence_sweep.then_some(0.0)))
+            })
         })
         .collect();
     let mut scores: Vec<Vec<InstanceScore>> = vec![Vec::new(); runs.len()];
@@ -246,6 +264,10 @@ async fn dense_eval(
     }
     let records: Vec<Record<DenseMetrics>> = runs.iter().map(|(_, r)| r.dense_record(served_by)).collect();
     print!("{}", wysiwyd_data::eval::report::dense_tables(&records));
+    let sweep = args.confidence_sweep.then(|| confidence_sweep(&runs, &args.confidence_levels));
+    if let Some(path) = &args.instances {
+        write_instances(path, &records, &scores)?;
+    }
     let worst = args.worst.map(|n| worst_lists(&records, &scores, &args.worst_in, n));
     let settings = json!({
         "frames": source.ids.len(),
@@ -260,7 +282,49 @@ async fn dense_eval(
         "lost_foreground_below_recall": LOST_FOREGROUND_RECALL,
         "worst_min_points": WORST_MIN_POINTS,
     });
-    write_outputs(args, "dense", &source.root, settings, &records, worst, |m: &DenseMetrics| m.depth.with_truth.mae_m)
+    write_outputs(args, "dense", &source.root, settings, &records, (worst, sweep), |m: &DenseMetrics| {
+        m.depth.with_truth.mae_m
+    })
+}
+
+/// `--confidence-sweep`: prints a table per learned-path run and returns
+/// them for the JSON report, `{"wysiwyd/noisy": [levels]}`.
+fn confidence_sweep(runs: &[(MaskChoice, Run<DenseTally>)], levels: &[f32]) -> serde_json::Value {
+    let levels = if levels.is_empty() { confidence::DEFAULT_LEVELS.to_vec() } else { levels.to_vec() };
+    let mut out = serde_json::Map::new();
+    for (choice, run) in runs.iter().filter(|(_, r)| r.method == Method::Wysiwyd) {
+        let baselines: Vec<(String, confidence::Sweep)> = runs
+            .iter()
+            .filter(|(c, r)| c == choice && r.method != Method::Wysiwyd)
+            .filter_map(|(_, r)| Some((r.method.name().to_string(), r.sweep.with_confidences_of(&run.sweep)?)))
+            .collect();
+        let name = format!("{}/{}", run.method.name(), run.masks);
+        let rows = run.sweep.levels(&levels, &baselines);
+        println!(
+            "== confidence sweep: {name} (instances below a level abstain; one pass, abstaining off; \
+             baselines on the same served instances)"
+        );
+        print!("{}", confidence::levels_table(&rows));
+        out.insert(name, json!(rows));
+    }
+    serde_json::Value::Object(out)
+}
+
+/// `--instances`: one JSON object per scored instance and line, with its run.
+fn write_instances(path: &Path, records: &[Record<DenseMetrics>], scores: &[Vec<InstanceScore>]) -> anyhow::Result<()> {
+    let mut out = String::new();
+    for (r, s) in records.iter().zip(scores) {
+        for i in s {
+            let mut v = json!(i);
+            if let Some(o) = v.as_object_mut() {
+                o.insert("method".into(), json!(r.method));
+                o.insert("masks".into(), json!(r.masks));
+            }
+            out += &v.to_string();
+            out.push('\n');
+        }
+    }
+    std::fs::write(path, out).with_context(|| format!("writing {}", path.display()))
 }
 
 /// `--worst`: prints the lists and returns them for the JSON report,
@@ -325,7 +389,7 @@ async fn leave_out_eval(
         "max_vertices_per_instance": wysiwyd_core::contract::MDC_MAX_VERTICES,
         "pixel_stride": args.stride.pixel_stride,
     });
-    write_outputs(args, "leave_out", &source.root, settings, &records, None, |m: &LeaveOutMetrics| m.mae_m)
+    write_outputs(args, "leave_out", &source.root, settings, &records, (None, None), |m: &LeaveOutMetrics| m.mae_m)
 }
 
 fn write_outputs<M: Serialize + Clone>(
@@ -334,11 +398,12 @@ fn write_outputs<M: Serialize + Clone>(
     root: &Path,
     settings: serde_json::Value,
     records: &[Record<M>],
-    worst: Option<serde_json::Value>,
+    (worst, confidence_sweep): (Option<serde_json::Value>, Option<serde_json::Value>),
     mae: impl Fn(&M) -> Option<f64>,
 ) -> anyhow::Result<()> {
     if let Some(path) = &args.json {
-        let report = Report { kind, source: root.display().to_string(), settings, records: records.to_vec(), worst };
+        let source = root.display().to_string();
+        let report = Report { kind, source, settings, records: records.to_vec(), worst, confidence_sweep };
         let text = serde_json::to_string_pretty(&report).context("encoding the report")?;
         std::fs::write(path, text + "\n").with_context(|| format!("writing {}", path.display()))?;
         println!("wrote {}", path.display());

@@ -49,6 +49,7 @@ impl OutputArgs {
             return_kept: false,
             pixel_stride: self.stride.pixel_stride,
             allow_degrade: false,
+            min_confidence: None,
         }
     }
 

@@ -27,17 +27,26 @@ pub fn print_timings(runs: &[StageTimings]) {
 }
 
 pub fn print_instances(instances: &[InstanceResult]) {
-    println!("{:>4}  {:<12} {:>8} {:>6} {:>8}  {:<8} note", "id", "class", "frustum", "kept", "virtual", "method");
+    println!(
+        "{:>4}  {:<12} {:>8} {:>6} {:>8} {:>5}  {:<8} note",
+        "id", "class", "frustum", "kept", "virtual", "conf", "method"
+    );
     for i in instances {
         println!(
-            "{:>4}  {:<12} {:>8} {:>6} {:>8}  {:<8} {}",
+            "{:>4}  {:<12} {:>8} {:>6} {:>8} {:>5}  {:<8} {}",
             i.id,
             i.class_name,
             i.frustum_count,
             i.kept_count,
             i.virtual_points.len(),
+            confidence_cell(i.confidence.map(|c| c.score)),
             i.method.name(),
             i.fallback_reason.as_deref().unwrap_or("")
         );
     }
+}
+
+/// A confidence score as the instance tables print it (`-` where IFST did not run).
+pub fn confidence_cell(c: Option<f32>) -> String {
+    c.map_or_else(|| "-".to_string(), |c| format!("{c:.2}"))
 }

@@ -21,6 +21,10 @@ pub struct SendArgs {
     #[arg(long, env = "WYSIWYD_METHOD", default_value = Method::default().name())]
     pub method: String,
 
+    /// Ask for this min_confidence (0 = never abstain; default: the server's --min-confidence).
+    #[arg(long, env = "WYSIWYD_SEND_MIN_CONFIDENCE", value_parser = super::core_args::unit_interval)]
+    pub min_confidence: Option<f32>,
+
     /// Send the frame this many times (unary calls one after another, or one stream).
     #[arg(long, env = "WYSIWYD_COUNT", default_value_t = 1)]
     pub count: usize,
@@ -45,7 +49,11 @@ pub struct SendArgs {
 pub async fn run(args: SendArgs) -> anyhow::Result<()> {
     let method = super::output_args::parse_method(&args.method)?;
     let source = args.source.load()?;
-    let options = proto::Options { method: method_to_proto(method) as i32, ..proto::Options::default() };
+    let options = proto::Options {
+        method: method_to_proto(method) as i32,
+        min_confidence: args.min_confidence,
+        ..proto::Options::default()
+    };
     let request = source.to_request(options);
     let credentials = args.credentials.load()?;
     let timeout = Duration::from_secs_f64(args.connect_timeout_s.max(0.0));
@@ -121,17 +129,21 @@ pub async fn run(args: SendArgs) -> anyhow::Result<()> {
 
 fn print_response(r: &proto::DensifyResponse) {
     println!("frame {} served by {}", r.frame_id, r.contract);
-    println!("{:>4}  {:<12} {:>8} {:>6} {:>8}  {:<8} note", "id", "class", "frustum", "kept", "virtual", "method");
+    println!(
+        "{:>4}  {:<12} {:>8} {:>6} {:>8} {:>5}  {:<8} note",
+        "id", "class", "frustum", "kept", "virtual", "conf", "method"
+    );
     let mut total = 0;
     for i in &r.instances {
         let method = proto::Method::try_from(i.method).map(|m| m.as_str_name()).unwrap_or("?");
         println!(
-            "{:>4}  {:<12} {:>8} {:>6} {:>8}  {:<8} {}",
+            "{:>4}  {:<12} {:>8} {:>6} {:>8} {:>5}  {:<8} {}",
             i.id,
             i.class_name,
             i.frustum_count,
             i.kept_count,
             i.virtual_count,
+            super::report::confidence_cell(i.confidence),
             method.trim_start_matches("METHOD_").to_lowercase(),
             i.fallback_reason
         );

@@ -185,6 +185,7 @@ pub fn synthetic_frame(frame_id: &str) -> TestFrame {
             return_kept: true,
             pixel_stride: 0,
             allow_degrade: false,
+            min_confidence: None,
         }),
     };
     TestFrame { request, calib, masks: vec![(1, car_mask), (2, person_mask)] }
@@ -452,6 +453,11 @@ pub fn request_to_json_as(r: &proto::DensifyRequest, names: JsonNames) -> Value 
         put(&mut opts, names, "return_kept", "returnKept", json!(o.return_kept));
         put(&mut opts, names, "pixel_stride", "pixelStride", json!(o.pixel_stride));
         put(&mut opts, names, "allow_degrade", "allowDegrade", json!(o.allow_degrade));
+        if let Some(c) = o.min_confidence {
+            // proto3 JSON spells a non-finite float as a string.
+            let v = if c.is_finite() { json!(c) } else { json!(c.to_string()) };
+            put(&mut opts, names, "min_confidence", "minConfidence", v);
+        }
         body["options"] = opts;
     }
     body

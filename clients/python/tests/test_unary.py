@@ -120,11 +120,20 @@ def test_reference_frame(client, reference_dir):
     assert t.total_us >= t.split_us + t.mesh_us
 
 
-def test_fallback_is_reported(client, frame):
-    """A mask with almost no lidar points in it: IFST keeps too few and the server falls back to nearest."""
+def test_too_little_evidence_abstains_or_falls_back(client, frame):
+    """A mask with almost no lidar points in it: by default the server abstains (no virtual points, the
+    reason and the low confidence given); with min_confidence=0 IFST keeps too few and nearest serves it."""
     in_mask = inside_box(project(frame.points), frame.box_px, slack=0)
     sparse = frame.points[np.r_[np.flatnonzero(~in_mask), np.flatnonzero(in_mask)[:2]]]
     inst = client.densify(sparse, CALIB, [frame.mask], method="wysiwyd").instances[0]
     assert inst.frustum_count == 2
+    assert inst.abstained and inst.method == "wysiwyd" and len(inst.virtual_points) == 0
+    assert inst.confidence is not None and inst.confidence < 0.5
+    assert inst.fallback_reason and "abstained" in inst.fallback_reason and "min_confidence" in inst.fallback_reason
+    inst = client.densify(sparse, CALIB, [frame.mask], method="wysiwyd", min_confidence=0).instances[0]
+    assert not inst.abstained and inst.confidence is not None
     assert inst.method == "nearest" and inst.fallback_reason and "IFST kept" in inst.fallback_reason
     assert len(inst.virtual_points) > 0
+    # A geometric method has no IFST, so no confidence.
+    inst = client.densify(sparse, CALIB, [frame.mask], method="nearest").instances[0]
+    assert inst.confidence is None and not inst.abstained

@@ -124,6 +124,10 @@ pub struct CoreConfig {
     pub virtual_intensity: f32,
     /// Instances with fewer IFST-kept points than this use the fallback method.
     pub min_kept_points: usize,
+    /// Learned-path instances whose confidence (`frame::Confidence`) is
+    /// below this are answered empty and flagged abstained; a request's
+    /// `options.min_confidence` overrides it; 0 = never abstain.
+    pub min_confidence: f32,
     /// How long in-flight frames may take to finish after SIGTERM.
     pub drain_timeout: Duration,
     pub overload_policy: OverloadPolicy,
@@ -141,6 +145,7 @@ impl Default for CoreConfig {
             mdcnet: BatchConfig::default(),
             virtual_intensity: 0.0,
             min_kept_points: 3,
+            min_confidence: 0.5,
             drain_timeout: Duration::from_secs(10),
             overload_policy: OverloadPolicy::default(),
             cpu_threads: 0,

@@ -23,7 +23,7 @@ use crate::infer::{self, Batcher, Done, IfstModel, MdcnetModel, MdcnetOutput, Mo
 use crate::metrics;
 use crate::pipeline::budget;
 use crate::pipeline::mesh::MeshItem;
-use crate::pipeline::work::{FrameWork, Indexed};
+use crate::pipeline::work::{FrameWork, Indexed, KeepRule};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -126,6 +126,11 @@ impl Core {
 
     pub fn config(&self) -> &CoreConfig {
         &self.config
+    }
+
+    /// When IFST's answer on an instance is not meshed (`FrameWork::keep`).
+    pub fn keep_rule(&self) -> KeepRule {
+        KeepRule { min_kept: self.config.min_kept_points, min_confidence: self.config.min_confidence }
     }
 
     /// The two models, IFST first.
@@ -409,14 +414,14 @@ impl Core {
         let late_ifst = late_instances(&items, &ifst_done, "IFST", "LATE_IFST");
         let served: Vec<Indexed<_>> = ifst_done.served.iter().filter_map(|(k, _)| items.get(*k).cloned()).collect();
 
-        let min_kept = self.config.min_kept_points;
+        let rule = self.keep_rule();
         let (work, meshes) = self
             .on_cpu(work, move |w| {
                 for (instance, reason) in late_ifst {
                     w.degrade(instance, reason);
                 }
                 let logits: Vec<&[f32]> = ifst_done.served.iter().map(|(_, d)| d.output.as_slice()).collect();
-                let args = w.keep(&served, &logits, min_kept);
+                let args = w.keep(&served, &logits, rule);
                 w.meshes(&args, deadline)
             })
             .await?;

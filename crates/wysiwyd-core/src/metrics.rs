@@ -16,6 +16,9 @@ pub const INSTANCES_TOTAL: &str = "wysiwyd_instances_total";
 pub const REFUSALS_TOTAL: &str = "wysiwyd_refusals_total";
 /// Instances served by a cheaper method to hold the deadline, by `reason`.
 pub const DEGRADED_INSTANCES_TOTAL: &str = "wysiwyd_degraded_instances_total";
+/// Learned-path instances answered empty for too little lidar evidence
+/// (`frame::Confidence` below the request's `min_confidence`).
+pub const ABSTAINED_INSTANCES_TOTAL: &str = "wysiwyd_abstained_instances_total";
 /// Per item, submit to the start of its batch, by `model` (seconds).
 pub const QUEUE_WAIT: &str = "wysiwyd_queue_wait_seconds";
 /// Admitted frames: the completion predicted at admission (seconds).
@@ -43,6 +46,10 @@ pub fn record_request(transport: &'static str, outcome: &'static str) {
 
 pub fn record_instance(method: &'static str) {
     metrics::counter!(INSTANCES_TOTAL, "method" => method).increment(1);
+}
+
+pub fn record_abstained(instances: usize) {
+    metrics::counter!(ABSTAINED_INSTANCES_TOTAL).increment(instances as u64);
 }
 
 pub fn record_batch(model: &'static str, size: usize) {

@@ -125,6 +125,12 @@ pub fn decode_options(options: Option<proto::Options>, received: Instant, limits
             ))
         }
     };
+    let min_confidence = match o.min_confidence {
+        Some(c) if !(0.0..=1.0).contains(&c) => {
+            return Err(Error::invalid("options.min_confidence", format!("{c} is not in [0, 1]")))
+        }
+        c => c,
+    };
     let after = (o.deadline_ms > 0).then(|| Duration::from_millis(u64::from(o.deadline_ms)));
     let deadline = after.or(limits.default_deadline).map(|d| received + d);
     Ok(Options {
@@ -134,6 +140,7 @@ pub fn decode_options(options: Option<proto::Options>, received: Instant, limits
         return_kept: o.return_kept,
         pixel_stride: o.pixel_stride,
         allow_degrade: o.allow_degrade,
+        min_confidence,
     })
 }
 
@@ -285,6 +292,7 @@ mod tests {
                 return_kept: false,
                 pixel_stride: 3,
                 allow_degrade: false,
+                min_confidence: None,
             }),
         }
     }

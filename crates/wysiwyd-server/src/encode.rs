@@ -35,6 +35,8 @@ fn instance_to_proto(r: InstanceResult) -> proto::InstanceResult {
         kept_points: pack_f32(&r.kept_points),
         kept_count: count(r.kept_count),
         frustum_count: count(r.frustum_count),
+        confidence: r.confidence.map(|c| c.score),
+        abstained: r.abstained,
     }
 }
 
@@ -97,6 +99,8 @@ mod tests {
                 kept_points: vec![],
                 kept_count: 5,
                 frustum_count: 9,
+                confidence: Some(wysiwyd_core::frame::Confidence::of([2.0; 5], 5)),
+                abstained: false,
             }],
             merged: Some(vec![[0.0, 0.0, 0.0, 0.0, 1.0]; 2]),
             timings: StageTimings { decode_us: 11, frustum_us: 22, ..Default::default() },
@@ -106,6 +110,7 @@ mod tests {
         assert_eq!(resp.contract, "wysiwyd-v1 (ifst, mdcnet)");
         let i = &resp.instances[0];
         assert_eq!((i.id, i.virtual_count, i.kept_count, i.frustum_count), (7, 3, 5, 9));
+        assert!(i.confidence.is_some_and(|c| c > 0.70 && c < 0.73) && !i.abstained, "{:?}", i.confidence);
         assert_eq!(i.virtual_points.len(), 3 * 16);
         assert_eq!(i.method, proto::Method::Nearest as i32);
         assert_eq!(i.fallback_reason, "too few kept points");

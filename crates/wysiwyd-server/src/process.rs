@@ -249,12 +249,13 @@ impl Shared {
         crate::otlp::link(&span, ctx);
         let outcome = self.run(received, parse, &span).instrument(span.clone()).await;
         match &outcome {
-            Ok((_, timings, methods)) => {
+            Ok((_, timings, served)) => {
                 wysiwyd_core::metrics::record_request(transport, "ok");
                 wysiwyd_core::metrics::record_frame(transport, timings);
-                for m in methods {
+                for m in &served.methods {
                     wysiwyd_core::metrics::record_instance(m);
                 }
+                wysiwyd_core::metrics::record_abstained(served.abstained);
                 span.record("outcome", "ok");
                 record_timings(&span, timings);
                 crate::otlp::stage_spans(&span, received, timings);
@@ -274,7 +275,7 @@ impl Shared {
         received: Instant,
         parse: impl FnOnce() -> Result<proto::DensifyRequest>,
         span: &tracing::Span,
-    ) -> Result<(proto::DensifyResponse, StageTimings, Vec<&'static str>)> {
+    ) -> Result<(proto::DensifyResponse, StageTimings, Served)> {
         let Attached { core, contract } = self.attached.get().ok_or_else(loading_error)?;
         let decode_start = Instant::now();
         let req = parse()?;
@@ -285,10 +286,20 @@ impl Shared {
         span.record("instances", frame.instances.len());
         span.record("points", frame.points.len());
         let result = core.densify(frame, RequestTiming { received, decode_us }).await?;
-        let methods: Vec<&'static str> = result.instances.iter().map(|i| i.method.name()).collect();
+        let served = Served {
+            methods: result.instances.iter().filter(|i| !i.abstained).map(|i| i.method.name()).collect(),
+            abstained: result.instances.iter().filter(|i| i.abstained).count(),
+        };
         let (resp, timings) = encode::encode_response(result, contract, received);
-        Ok((resp, timings, methods))
+        Ok((resp, timings, served))
     }
+}
+
+/// What a served frame's instances count for in the metrics.
+struct Served {
+    /// The method that served each instance that was not abstained.
+    methods: Vec<&'static str>,
+    abstained: usize,
 }
 
 /// Counts a frame refused before it was taken (draining, a frame limit).

@@ -106,6 +106,7 @@ class AsyncClient:
         deadline_ms: int = 0,
         return_merged: bool = False,
         return_kept: bool = False,
+        min_confidence: Optional[float] = None,
         timeout: Optional[float] = None,
         metadata: Optional[Metadata] = None,
     ) -> DensifyResult:
@@ -121,6 +122,7 @@ class AsyncClient:
             deadline_ms=deadline_ms,
             return_merged=return_merged,
             return_kept=return_kept,
+            min_confidence=min_confidence,
         )
         return await self.densify_request(request, timeout=timeout, metadata=metadata)
 

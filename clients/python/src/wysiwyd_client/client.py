@@ -119,6 +119,7 @@ class Client:
         deadline_ms: int = 0,
         return_merged: bool = False,
         return_kept: bool = False,
+        min_confidence: Optional[float] = None,
         timeout: Optional[float] = None,
         metadata: Optional[Metadata] = None,
     ) -> DensifyResult:
@@ -132,7 +133,10 @@ class Client:
         full-image bitmap mask when omitted. ``method`` ``"wysiwyd"``
         (default), ``"nearest"`` or ``"ipbasic"``; ``pixel_stride`` 0 = one
         virtual point per lattice vertex, k = every k-th mask pixel;
-        ``deadline_ms`` the server-side deadline from receipt (0 = none).
+        ``deadline_ms`` the server-side deadline from receipt (0 = none);
+        ``min_confidence`` in [0, 1]: instances with less lidar evidence come
+        back empty with ``abstained`` set (``None`` = the server's default,
+        0 = never).
 
         Raises :class:`WysiwydError` (``.code``, ``.field``, ...) on failure.
         """
@@ -147,6 +151,7 @@ class Client:
             deadline_ms=deadline_ms,
             return_merged=return_merged,
             return_kept=return_kept,
+            min_confidence=min_confidence,
         )
         return self.densify_request(request, timeout=timeout, metadata=metadata)
 

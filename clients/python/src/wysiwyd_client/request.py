@@ -89,6 +89,7 @@ class Frame:
     deadline_ms: int = 0
     return_merged: bool = False
     return_kept: bool = False
+    min_confidence: Optional[float] = None
 
     def to_proto(self) -> pb.DensifyRequest:
         return build_request(
@@ -102,6 +103,7 @@ class Frame:
             deadline_ms=self.deadline_ms,
             return_merged=self.return_merged,
             return_kept=self.return_kept,
+            min_confidence=self.min_confidence,
         )
 
 
@@ -125,8 +127,14 @@ def build_request(
     deadline_ms: int = 0,
     return_merged: bool = False,
     return_kept: bool = False,
+    min_confidence: Optional[float] = None,
 ) -> pb.DensifyRequest:
-    """Builds the ``DensifyRequest`` (see :class:`Frame` for the arguments)."""
+    """Builds the ``DensifyRequest`` (see :class:`Frame` for the arguments).
+
+    ``min_confidence`` in [0, 1]: instances the server is less sure of come
+    back empty with ``abstained`` set; ``None`` = the server's default
+    (``--min-confidence``), 0 = never abstain.
+    """
     insts = [to_instance(o, i) for i, o in enumerate(instances)]
     if image_size is None:
         for inst in insts:
@@ -157,5 +165,6 @@ def build_request(
             return_merged=bool(return_merged),
             return_kept=bool(return_kept),
             pixel_stride=int(pixel_stride),
+            **({} if min_confidence is None else {"min_confidence": float(min_confidence)}),
         ),
     )

@@ -63,7 +63,10 @@ class InstanceResult:
     when the request did not ask for them (``return_kept``). ``method`` is
     the method that actually served the instance (``"wysiwyd"``,
     ``"nearest"``, ``"ipbasic"``); ``fallback_reason`` says why it differs
-    from the requested one, ``None`` when it does not.
+    from the requested one, ``None`` when it does not. ``confidence`` in
+    [0, 1] is how far the lidar backs the learned answer (``None`` where IFST
+    did not run); ``abstained`` means no virtual points were served because it
+    was below the request's ``min_confidence`` (``fallback_reason`` says why).
     """
 
     id: int
@@ -73,6 +76,8 @@ class InstanceResult:
     virtual_points: np.ndarray
     kept_points: Optional[np.ndarray]
     frustum_count: int
+    confidence: Optional[float] = None
+    abstained: bool = False
 
     @classmethod
     def from_proto(cls, r: pb.InstanceResult, with_kept: bool) -> "InstanceResult":
@@ -88,6 +93,8 @@ class InstanceResult:
             virtual_points=virtual,
             kept_points=kept,
             frustum_count=int(r.frustum_count),
+            confidence=float(r.confidence) if r.HasField("confidence") else None,
+            abstained=bool(r.abstained),
         )
 
 

@@ -6,10 +6,12 @@ use crate::masks::Mask;
 use std::time::Instant;
 
 pub use crate::geometry::Point;
+pub use confidence::Confidence;
 pub use deadline::Deadline;
 pub use method::Method;
 pub use stages::{Stage, StageTimings};
 
+mod confidence;
 mod deadline;
 mod method;
 mod stages;
@@ -37,6 +39,10 @@ pub struct Options {
     /// The frame may be degraded under load (some instances served by
     /// `nearest`) rather than refused; see `config::OverloadPolicy`.
     pub allow_degrade: bool,
+    /// Learned-path instances whose [`Confidence`] score is below this are
+    /// answered with no virtual points (`abstained`); None = the server's
+    /// `CoreConfig::min_confidence`, 0 = never abstain.
+    pub min_confidence: Option<f32>,
 }
 
 /// A decoded, validated frame.
@@ -65,6 +71,12 @@ pub struct InstanceResult {
     pub kept_points: Vec<Point>,
     pub kept_count: usize,
     pub frustum_count: usize,
+    /// How far the lidar backs the learned answer; None where IFST did not
+    /// run on the instance (geometric methods, empty frustums, late IFST).
+    pub confidence: Option<Confidence>,
+    /// Answered with no virtual points because `confidence` was below the
+    /// request's minimum (`fallback_reason` says so).
+    pub abstained: bool,
 }
 
 #[derive(Clone, Debug, Default)]

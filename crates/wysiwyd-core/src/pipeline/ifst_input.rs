@@ -83,14 +83,23 @@ fn self_first(found: &mut Vec<(f32, u32)>, row: u32) {
     }
 }
 
+/// Whether IFST keeps a point with this logit: `sigmoid(logit) > IFST_THRESHOLD`.
+pub fn is_kept(logit: f32) -> bool {
+    // sigmoid(x) > t  <=>  x > ln(t / (1 - t)); 0 for t = 0.5.
+    logit > (IFST_THRESHOLD / (1.0 - IFST_THRESHOLD)).ln()
+}
+
+/// The logits of the scored rows IFST kept (the padding rows excluded).
+pub fn kept_logits<'a>(item: &IfstItem, logits: &'a [f32]) -> impl Iterator<Item = f32> + 'a {
+    logits.iter().take(item.sampled.len()).copied().filter(|&x| is_kept(x))
+}
+
 /// Which frustum points IFST keeps: `sigmoid(logit) > IFST_THRESHOLD` for
 /// the sampled rows (`logits` may be longer, padded); a point left out by
 /// the subsample takes the label of its nearest sampled point in 3D. A
 /// missing or NaN logit is not kept.
 pub fn keep_mask(item: &IfstItem, frustum: &Frustum, logits: &[f32]) -> Vec<bool> {
-    // sigmoid(x) > t  <=>  x > ln(t / (1 - t)); 0 for t = 0.5.
-    let threshold = (IFST_THRESHOLD / (1.0 - IFST_THRESHOLD)).ln();
-    let row_kept: Vec<bool> = (0..item.sampled.len()).map(|r| logits.get(r).is_some_and(|&x| x > threshold)).collect();
+    let row_kept: Vec<bool> = (0..item.sampled.len()).map(|r| logits.get(r).is_some_and(|&x| is_kept(x))).collect();
     let mut keep = vec![false; frustum.len()];
     let mut sampled = vec![false; frustum.len()];
     for (&i, &k) in item.sampled.iter().zip(&row_kept) {

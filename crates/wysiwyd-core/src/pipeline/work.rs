@@ -17,7 +17,7 @@ use super::mesh::{self, MeshItem};
 use super::{fill, split, unproject};
 use crate::contract::{IFST_BINS, IFST_MAX_POINTS, KDE_BANDWIDTH_M, MDC_MAX_VERTICES};
 use crate::error::Result;
-use crate::frame::{Deadline, Frame, InstanceResult, Method};
+use crate::frame::{Confidence, Deadline, Frame, InstanceResult, Method};
 use crate::masks::Mask;
 use rayon::prelude::*;
 use std::sync::Arc;
@@ -54,6 +54,15 @@ pub struct InstanceSize {
 /// How far from the frustum's median depth a point counts as off the
 /// object for [`InstanceSize::off_share`], metres.
 pub const OFF_MEDIAN_M: f32 = 2.0;
+
+/// When IFST's answer on an instance is not used for the mesh.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct KeepRule {
+    /// Fewer kept points than this: `nearest` serves the instance.
+    pub min_kept: usize,
+    /// A confidence score below this abstains, unless the request sets its own.
+    pub min_confidence: f32,
+}
 
 /// A model input and the instance (index in the frame) it belongs to.
 pub type Indexed<T> = (usize, Arc<T>);
@@ -242,18 +251,32 @@ impl FrameWork {
         flatten(items)
     }
 
-    /// IFST's logits back onto each frustum (aligned with `items`). An
-    /// instance with fewer than `min_kept` kept points falls back to
-    /// `nearest`; the others' kept points are returned for the mesh stage.
-    pub fn keep(&mut self, items: &[Indexed<IfstItem>], logits: &[&[f32]], min_kept: usize) -> Vec<MeshArgs> {
+    /// IFST's logits back onto each frustum (aligned with `items`), and each
+    /// instance's [`Confidence`]. An instance scored below `rule`'s minimum
+    /// confidence abstains (no virtual points); one with fewer than its
+    /// minimum of kept points falls back to `nearest`; the others' kept
+    /// points are returned for the mesh stage.
+    pub fn keep(&mut self, items: &[Indexed<IfstItem>], logits: &[&[f32]], rule: KeepRule) -> Vec<MeshArgs> {
+        let min_confidence = self.frame.options.min_confidence.unwrap_or(rule.min_confidence);
         let jobs = items.iter().zip(logits).map(|((index, item), logits)| (*index, (item, *logits))).collect();
         let args = self.par_jobs(jobs, |(index, w, mask), (item, logits)| {
             w.keep = ifst_input::keep_mask(item, &w.frustum, logits);
             let kept: Vec<usize> = w.keep.iter().enumerate().filter(|(_, k)| **k).map(|(i, _)| i).collect();
             w.result.kept_count = kept.len();
-            if kept.len() < min_kept {
-                let reason =
-                    format!("IFST kept {} of {} frustum points (fewer than {min_kept})", kept.len(), w.frustum.len());
+            let confidence = Confidence::of(ifst_input::kept_logits(item, logits), kept.len());
+            w.result.confidence = Some(confidence);
+            if confidence.score < min_confidence {
+                w.result.abstained = true;
+                w.result.fallback_reason = Some(confidence.abstain_reason(min_confidence));
+                return None;
+            }
+            if kept.len() < rule.min_kept {
+                let reason = format!(
+                    "IFST kept {} of {} frustum points (fewer than {})",
+                    kept.len(),
+                    w.frustum.len(),
+                    rule.min_kept
+                );
                 w.geometric(mask, Method::Nearest, Some(reason));
                 return None;
             }

@@ -16,7 +16,9 @@
 //!   0-20, 20-40, 40+ m) and occlusion level, per method and per mask kind;
 //! - each group's depth error split into fallbacks, IFST mistakes (kept
 //!   background, lost foreground) and the depth error of well-segmented
-//!   instances ([`breakdown`]), and the worst instances by MAE ([`worst`]).
+//!   instances ([`breakdown`]), and the worst instances by MAE ([`worst`]);
+//! - what each `min_confidence` level would give, abstained instances and
+//!   the surface left unserved against the error removed ([`confidence`]).
 //!
 //! On frames without dense truth (KITTI with box-derived masks), the
 //! leave-out test ([`leave_out`]).
@@ -26,6 +28,7 @@
 
 pub mod band;
 pub mod breakdown;
+pub mod confidence;
 pub mod dataset;
 pub mod degrade;
 pub mod groups;

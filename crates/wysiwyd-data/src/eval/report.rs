@@ -19,6 +19,9 @@ pub struct Report<M> {
     /// `eval --worst N`: per record (`method/masks`) and group, the worst instances.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub worst: Option<serde_json::Value>,
+    /// `eval --confidence-sweep`: per learned-path record, each level's figures.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub confidence_sweep: Option<serde_json::Value>,
 }
 
 pub fn num(v: Option<f64>, digits: usize) -> String {
@@ -57,10 +60,11 @@ pub fn table(header: &[&str], rows: &[Vec<String>]) -> String {
     out
 }
 
-const DENSE_HEADER: [&str; 14] = [
+const DENSE_HEADER: [&str; 15] = [
     "group",
     "inst",
     "fallbk",
+    "abstain",
     "frustum",
     "mIoU",
     "prec",
@@ -80,6 +84,7 @@ fn dense_row(name: &str, m: &DenseMetrics) -> Vec<String> {
         name.to_string(),
         m.instances.to_string(),
         m.fallbacks.to_string(),
+        m.abstained_instances.to_string(),
         s.frustum_points.to_string(),
         num(s.miou, 3),
         num(s.precision, 3),

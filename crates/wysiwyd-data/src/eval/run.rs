@@ -1,6 +1,7 @@
 //! Running the real pipeline (the service's `Core::densify`, in process) on
 //! evaluation frames and adding up the scores per (method, masks).
 
+use super::confidence::Sweep;
 use super::dataset::{EvalFrame, MaskChoice};
 use super::groups::Grouped;
 use super::leave_out::{leave_out, score_hidden, LeaveOutMetrics, LeaveOutTally, Target};
@@ -24,11 +25,29 @@ pub struct Run<T> {
     pub frames: u64,
     pub total_ms: f64,
     pub tally: Grouped<T>,
+    /// `Options::min_confidence` of every frame (None = the core's default).
+    pub min_confidence: Option<f32>,
+    /// Dense runs: every instance's confidence and tally, for `--confidence-sweep`.
+    pub sweep: Sweep,
 }
 
 impl<T: super::groups::Tally> Run<T> {
     pub fn new(method: Method, masks: &str) -> Self {
-        Run { method, masks: masks.to_string(), pixel_stride: 0, frames: 0, total_ms: 0.0, tally: Grouped::default() }
+        Run {
+            method,
+            masks: masks.to_string(),
+            pixel_stride: 0,
+            frames: 0,
+            total_ms: 0.0,
+            tally: Grouped::default(),
+            min_confidence: None,
+            sweep: Sweep::default(),
+        }
+    }
+
+    /// Every frame asks for `min` as its `min_confidence` (0 serves every instance).
+    pub fn with_min_confidence(self, min: Option<f32>) -> Self {
+        Run { min_confidence: min, ..self }
     }
 
     pub fn with_pixel_stride(self, pixel_stride: u32) -> Self {
@@ -103,6 +122,7 @@ pub(crate) fn pipeline_frame(
             return_kept: true,
             pixel_stride,
             allow_degrade: false,
+            min_confidence: None,
         },
     }
 }
@@ -132,7 +152,9 @@ pub async fn dense_frame(
 ) -> anyhow::Result<Vec<InstanceScore>> {
     let truth = f.truth.as_ref().with_context(|| format!("frame {} has no dense truth", f.id))?;
     let masks = masks_of(f, choice)?;
-    let result = densify(core, pipeline_frame(f, f.points.clone(), &masks, run.method, run.pixel_stride)).await?;
+    let mut frame = pipeline_frame(f, f.points.clone(), &masks, run.method, run.pixel_stride);
+    frame.options.min_confidence = run.min_confidence;
+    let result = densify(core, frame).await?;
     // The same frustums the core gathered: same points, calibration and masks.
     let frustums = frustum::gather(&f.points, &f.calibration, f.image_width, f.image_height, &masks);
     let frame = FrameInput {
@@ -147,7 +169,8 @@ pub async fn dense_frame(
         let input = InstanceInput { id: inst.id, label: &inst.label, mask, frustum: fr };
         let t = score_instance(&frame, &input, res, run.method).with_context(|| format!("frame {}", f.id))?;
         run.tally.add(&inst.label, &t);
-        scores.push(InstanceScore::new(&f.id, inst.id, &inst.label, &t));
+        run.sweep.add(&inst.label, res.confidence.map(|c| c.score), &t);
+        scores.push(InstanceScore::new(&f.id, inst.id, &inst.label, &t).with_confidence(res));
     }
     run.frames += 1;
     run.total_ms += result.timings.total_us as f64 / 1000.0;
@@ -168,7 +191,9 @@ pub async fn leave_out_frame(
     let targets: Vec<Target<'_>> =
         f.instances.iter().zip(&masks).map(|(i, m)| Target { id: i.id, mask: m, label: &i.label }).collect();
     let lo = leave_out(&f.points, &f.calibration, &targets, share, seed, &f.id);
-    let result = densify(core, pipeline_frame(f, lo.points, &masks, run.method, run.pixel_stride)).await?;
+    let mut frame = pipeline_frame(f, lo.points, &masks, run.method, run.pixel_stride);
+    frame.options.min_confidence = run.min_confidence;
+    let result = densify(core, frame).await?;
     for (((inst, hidden), candidates), res) in
         f.instances.iter().zip(&lo.hidden).zip(&lo.candidates).zip(&result.instances)
     {

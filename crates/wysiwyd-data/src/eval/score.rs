@@ -26,6 +26,9 @@ pub struct DenseTally {
     pub fallbacks: u64,
     /// Instances that got no virtual point at all.
     pub empty: u64,
+    /// Of `empty`, those the service abstained on (confidence below the
+    /// request's minimum).
+    pub abstained: u64,
     pub confusion: Confusion,
     pub virtual_points: u64,
     /// Virtual points on a pixel of the instance's clean mask.
@@ -51,6 +54,7 @@ impl Tally for DenseTally {
         self.instances += o.instances;
         self.fallbacks += o.fallbacks;
         self.empty += o.empty;
+        self.abstained += o.abstained;
         self.confusion.merge(&o.confusion);
         self.virtual_points += o.virtual_points;
         self.depth.merge(&o.depth);
@@ -133,6 +137,7 @@ pub fn score_instance(
     let band = boundary_band(inst.mask, BAND_PX, frame.image_width, frame.image_height);
     t.virtual_points = result.virtual_points.len() as u64;
     t.empty = u64::from(result.virtual_points.is_empty());
+    t.abstained = u64::from(result.abstained);
     t.in_box = in_box_count(&result.virtual_points, frame.calib, inst.label, BOX_MARGIN_M);
     for p in &result.virtual_points {
         let cam = frame.calib.lidar_to_camera([p[0], p[1], p[2]]);
@@ -175,6 +180,8 @@ pub struct DenseMetrics {
     pub instances: u64,
     pub fallbacks: u64,
     pub empty_instances: u64,
+    /// Of the empty ones, those abstained on for low confidence.
+    pub abstained_instances: u64,
     pub segmentation: SegmentationMetrics,
     pub depth: DepthMetrics,
     /// The depth error split into fallbacks, IFST mistakes and the rest.
@@ -218,6 +225,7 @@ impl DenseTally {
             instances: self.instances,
             fallbacks: self.fallbacks,
             empty_instances: self.empty,
+            abstained_instances: self.abstained,
             segmentation: SegmentationMetrics {
                 frustum_points: c.total(),
                 foreground_points: c.tp + c.fn_,

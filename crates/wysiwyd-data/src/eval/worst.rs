@@ -7,6 +7,7 @@ use super::groups::distance_bin;
 use super::report::{num, table};
 use super::score::DenseTally;
 use serde::Serialize;
+use wysiwyd_core::frame::InstanceResult;
 use wysiwyd_core::geometry::kitti::Label;
 
 /// Instances with fewer virtual points with truth are not ranked: a mean of
@@ -32,6 +33,10 @@ pub struct InstanceScore {
     pub frustum_points: u64,
     pub kept_points: u64,
     pub foreground_points: u64,
+    /// The service's confidence score and its parts (None where IFST did not run).
+    pub confidence: Option<f32>,
+    pub kept_probability: Option<f32>,
+    pub abstained: bool,
 }
 
 impl InstanceScore {
@@ -53,6 +58,19 @@ impl InstanceScore {
             frustum_points: c.total(),
             kept_points: t.kept,
             foreground_points: c.tp + c.fn_,
+            confidence: None,
+            kept_probability: None,
+            abstained: false,
+        }
+    }
+
+    /// With the confidence the service gave the instance.
+    pub fn with_confidence(self, result: &InstanceResult) -> InstanceScore {
+        InstanceScore {
+            confidence: result.confidence.map(|c| c.score),
+            kept_probability: result.confidence.map(|c| c.kept_probability),
+            abstained: result.abstained,
+            ..self
         }
     }
 
@@ -76,8 +94,21 @@ pub fn worst<'a>(scores: &'a [InstanceScore], group: &str, n: usize) -> Vec<&'a 
     v
 }
 
-const HEADER: [&str; 12] =
-    ["frame", "inst", "class", "z m", "occl", "bucket", "points", "MAE m", "prec", "recall", "kept/frustum", "fg"];
+const HEADER: [&str; 13] = [
+    "frame",
+    "inst",
+    "class",
+    "z m",
+    "occl",
+    "bucket",
+    "points",
+    "MAE m",
+    "prec",
+    "recall",
+    "kept/frustum",
+    "fg",
+    "conf",
+];
 
 pub fn worst_table(rows: &[&InstanceScore]) -> String {
     let rows: Vec<Vec<String>> = rows
@@ -96,6 +127,7 @@ pub fn worst_table(rows: &[&InstanceScore]) -> String {
                 num(s.recall, 3),
                 format!("{}/{}", s.kept_points, s.frustum_points),
                 s.foreground_points.to_string(),
+                num(s.confidence.map(f64::from), 2),
             ]
         })
         .collect();
@@ -122,6 +154,9 @@ mod tests {
             frustum_points: 10,
             kept_points: 10,
             foreground_points: 10,
+            confidence: Some(0.9),
+            kept_probability: Some(0.95),
+            abstained: false,
         }
     }
 

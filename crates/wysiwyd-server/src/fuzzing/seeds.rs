@@ -119,6 +119,7 @@ fn request(kitti: bool) -> proto::DensifyRequest {
             return_kept: true,
             pixel_stride: 2,
             allow_degrade: false,
+            min_confidence: None,
         }),
     }
 }
