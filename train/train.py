@@ -29,7 +29,7 @@ import torch
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from samples import IFST_INPUTS, MDC_INPUTS, Samples  # noqa: E402
 from wysiwyd_models import IFST, IFSTConfig, MDCNet, MDCNetConfig  # noqa: E402
-from wysiwyd_models.losses import LAMBDA_STAGE, OMEGA_CON, OMEGA_EDGE, ifst_loss, mesh_loss  # noqa: E402
+from wysiwyd_models.losses import IFST_REDUCTIONS, LAMBDA_STAGE, LOC_LOSSES, OMEGA_CON, OMEGA_EDGE, ifst_loss, mesh_loss  # noqa: E402
 
 SEED = 20240601
 DEPTH_SCALE = 2.0  # MDC_DEPTH_SCALE_M
@@ -58,6 +58,30 @@ def batches_by_size(sizes: np.ndarray, max_cost: int, max_b: int, rng: np.random
     return out
 
 
+def init_model(a, kind: str, fresh):
+    """The model to train: `fresh()` (seeded init of the --cfg config), or the module
+    rebuilt from an exported file (--init-onnx: its config and weights, e.g. the
+    shipped models/*.onnx) to fine-tune from."""
+    if not a.init_onnx:
+        return fresh(), None
+    import onnx_weights  # noqa: PLC0415
+
+    if a.cfg:
+        raise SystemExit("--cfg and --init-onnx: the config comes from the file")
+    model = onnx_weights.load_from_onnx(a.init_onnx)
+    if not isinstance(model, IFST if kind == "ifst" else MDCNet):
+        raise SystemExit(f"--init-onnx {a.init_onnx}: not an {kind} model")
+    return model, os.path.relpath(a.init_onnx)
+
+
+def save_epoch(a, kind: str, cfg, model, ep: int):
+    """--save-epochs: every epoch's weights beside the best one (to pick by another metric)."""
+    if a.save_epochs:
+        os.makedirs(a.ckpt, exist_ok=True)
+        sd = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
+        torch.save({"config": asdict(cfg), "state_dict": sd, "facts": None}, os.path.join(a.ckpt, f"{kind}_ep{ep}.pt"))
+
+
 def to_t(x: dict, device, names) -> dict:
     return {n: torch.from_numpy(x[n]).to(device) for n in names}
 
@@ -75,11 +99,24 @@ def cosine_lr(opt, base: float, step: int, total: int, warm: int):
 # ---------------------------------------------------------------- IFST
 
 
+# Per item, as `wysiwyd eval`'s breakdown sorts instances (crates/wysiwyd-data/src/eval/breakdown.rs):
+# fewer than MIN_KEPT kept rows -> the service falls back; else kept precision below
+# KEPT_BG_PRECISION -> "kept background". Here over the item's IFST rows (the frustum,
+# subsampled to IFST_MAX_POINTS only for large items), so a val-side proxy of those counts.
+MIN_KEPT = 3
+KEPT_BG_PRECISION = 0.9
+
+
 def eval_ifst(model, s: Samples, device, max_cost: int) -> dict:
-    """Eq. 12 (c = 2) over every real row of the val set, threshold sigmoid > 0.5."""
+    """Eq. 12 (c = 2) over every real row of the val set, threshold sigmoid > 0.5; the
+    item-mean BCE; per-item counts of fallbacks (< 3 kept) and kept background
+    (>= 3 kept, precision < 0.9), also among items whose rows hold < 3 foreground
+    points (where keeping nothing is the right answer)."""
     model.eval()
     tp = fp = fn = tn = 0
     loss_sum = n_sum = 0.0
+    item_bce = 0.0
+    n_fallback = n_kept_bg = n_items = n_fg_lt3 = n_fg_lt3_bg = 0
     sizes = np.array([s.ifst_len(i) for i in range(s.n_ifst)])
     with torch.no_grad():
         for items in batches_by_size(sizes, max_cost, 64, None):
@@ -95,6 +132,17 @@ def eval_ifst(model, s: Samples, device, max_cost: int) -> dict:
             fp += int((pred & ~lab).sum())
             fn += int((~pred & lab & v).sum())
             tn += int((~pred & ~lab & v).sum())
+            item_bce += float(ifst_loss(logit, t["label"], t["valid"], "item")) * len(items)
+            kept = pred.sum(-1)
+            ktp = (pred & lab).sum(-1)
+            nfg = lab.sum(-1)
+            fb = kept < MIN_KEPT
+            bg = ~fb & (ktp.float() < KEPT_BG_PRECISION * kept.float())
+            n_items += len(items)
+            n_fallback += int(fb.sum())
+            n_kept_bg += int(bg.sum())
+            n_fg_lt3 += int((nfg < MIN_KEPT).sum())
+            n_fg_lt3_bg += int((bg & (nfg < MIN_KEPT)).sum())
     iou_fg = tp / max(1, tp + fp + fn)
     iou_bg = tn / max(1, tn + fp + fn)
     return {
@@ -105,6 +153,12 @@ def eval_ifst(model, s: Samples, device, max_cost: int) -> dict:
         "acc": (tp + tn) / max(1, tp + tn + fp + fn),
         "rows": tp + tn + fp + fn,
         "fg_share": (tp + fn) / max(1, tp + tn + fp + fn),
+        "item_bce": item_bce / max(1, n_items),
+        "items": n_items,
+        "fallback": n_fallback,
+        "kept_bg": n_kept_bg,
+        "fg_lt3_items": n_fg_lt3,
+        "fg_lt3_kept_bg": n_fg_lt3_bg,
     }
 
 
@@ -112,7 +166,9 @@ def train_ifst(a, device) -> dict:
     tr, va = Samples(a.train), Samples(a.val)
     cfg = IFSTConfig(**json.loads(a.cfg or "{}"))
     torch.manual_seed(SEED)
-    model = IFST(cfg).to(device)
+    model, init_from = init_model(a, "ifst", lambda: IFST(cfg))
+    cfg = model.cfg
+    model = model.to(device)
     n_params = sum(p.numel() for p in model.parameters())
     log(f"IFST {cfg.to_json()} params {n_params}; train {tr.n_ifst} items / {len(tr.a['ifst_label'])} rows, "
         f"val {va.n_ifst} items / {len(va.a['ifst_label'])} rows, fg share {tr.a['ifst_label'].mean():.3f}")
@@ -122,6 +178,13 @@ def train_ifst(a, device) -> dict:
     steps_per_epoch = len(batches_by_size(sizes, a.max_cost, a.max_b, None))
     total = steps_per_epoch * a.epochs
     best, hist, step, t0 = None, [], 0, time.time()
+    ev0 = None
+    if init_from:
+        ev0 = eval_ifst(model, va, device, a.max_cost)
+        log(f"ifst before training ({init_from}): val bce {ev0['loss']:.4f}  item bce {ev0['item_bce']:.4f}  "
+            f"val mIoU {ev0['miou']:.4f} (fg {ev0['iou_fg']:.4f} bg {ev0['iou_bg']:.4f})  "
+            f"items {ev0['items']}: fallback {ev0['fallback']} kept-bg {ev0['kept_bg']} "
+            f"(fg<3: {ev0['fg_lt3_items']} items, kept-bg {ev0['fg_lt3_kept_bg']})")
     for ep in range(a.epochs):
         model.train()
         tl, tn = 0.0, 0
@@ -129,7 +192,7 @@ def train_ifst(a, device) -> dict:
             x = tr.ifst_batch(items)
             t = to_t(x, device, IFST_INPUTS + ["label"])
             cosine_lr(opt, a.lr, step, total, warm=min(200, total // 10))
-            loss = ifst_loss(model(*[t[n] for n in IFST_INPUTS]), t["label"], t["valid"])
+            loss = ifst_loss(model(*[t[n] for n in IFST_INPUTS]), t["label"], t["valid"], a.ifst_loss, a.focal_gamma)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
@@ -142,16 +205,22 @@ def train_ifst(a, device) -> dict:
         ev = eval_ifst(model, va, device, a.max_cost)
         rec = {"epoch": ep + 1, "train_loss": tl / max(1, tn), **{f"val_{k}": v for k, v in ev.items()}, "elapsed_s": time.time() - t0}
         hist.append(rec)
-        log(f"ifst epoch {ep + 1}: train bce {rec['train_loss']:.4f}  val bce {ev['loss']:.4f}  val mIoU {ev['miou']:.4f} "
-            f"(fg {ev['iou_fg']:.4f} bg {ev['iou_bg']:.4f})  acc {ev['acc']:.4f}  {rec['elapsed_s']:.0f}s")
+        log(f"ifst epoch {ep + 1}: train loss {rec['train_loss']:.4f}  val bce {ev['loss']:.4f}  item bce {ev['item_bce']:.4f}  "
+            f"val mIoU {ev['miou']:.4f} (fg {ev['iou_fg']:.4f} bg {ev['iou_bg']:.4f})  acc {ev['acc']:.4f}  "
+            f"fallback {ev['fallback']} kept-bg {ev['kept_bg']} (fg<3: {ev['fg_lt3_kept_bg']})  {rec['elapsed_s']:.0f}s")
+        save_epoch(a, "ifst", cfg, model, ep + 1)
         if best is None or ev["miou"] > best["val_miou"]:
             best = rec
             best_sd = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
         if a.time_limit and time.time() - t0 > a.time_limit:
             log("time limit reached")
             break
+    loss_name = "eq. 10 BCE" + (" per item" if a.ifst_loss == "item" else "")
+    if a.focal_gamma > 0:
+        loss_name += f", focal gamma {a.focal_gamma}"
     facts = {
-        "loss": "eq. 10 BCE",
+        "loss": loss_name,
+        "init": init_from or "seeded init",
         "train_samples": os.path.relpath(a.train),
         "val_samples": os.path.relpath(a.val),
         "train_source": tr.index.get("source"),
@@ -169,7 +238,8 @@ def train_ifst(a, device) -> dict:
         "val_miou": round(best["val_miou"], 5),
         "params": n_params,
     }
-    return {"model": "ifst", "config": asdict(cfg), "state_dict": best_sd, "facts": facts, "history": hist}
+    return {"model": "ifst", "config": asdict(cfg), "state_dict": best_sd, "facts": facts, "history": hist,
+            "before_training": ev0}  # fmt: skip
 
 
 # ---------------------------------------------------------------- MDCNet
@@ -189,7 +259,7 @@ def mdc_forward(model, t):
 TARGET_CLIP = 4.0
 
 
-def mdc_loss(preds, t):
+def mdc_loss(preds, t, loc_loss: str = "mse", huber_delta: float = 0.2):
     gts = [t[f"v{k}_target"] for k in range(3)]
     masks = [t[f"v{k}_tvalid"] * t[f"v{k}_valid"] * (t[f"v{k}_target"].abs() <= TARGET_CLIP) for k in range(3)]
     return mesh_loss(
@@ -198,21 +268,26 @@ def mdc_loss(preds, t):
         [t[f"v{k}_nbr"] for k in range(3)],
         [t[f"v{k}_nbr_valid"] for k in range(3)],
         pix=[t[f"v{k}_pix"] for k in range(3)], intr=t["intr"], z_ref=t["z_ref"],
+        loc_loss=loc_loss, huber_delta=huber_delta,
     )  # fmt: skip
 
 
-def eval_mdc(model, s: Samples, device, max_cost: int) -> dict:
+def eval_mdc(model, s: Samples, device, max_cost: int, loc_loss: str = "mse", huber_delta: float = 0.2) -> dict:
     """Depth MAE (m) over V2 vertices with truth, boundary ones separately, next to the
-    `nearest` baseline and the nearest-kept-lidar init on the same vertices."""
+    `nearest` baseline and the nearest-kept-lidar init on the same vertices; also per
+    item distance bin (by z_ref, the median kept depth: a proxy of the eval's bins)."""
     model.eval()
     acc = {k: 0.0 for k in ("err", "n", "berr", "bn", "near", "bnear", "nn", "bnn", "init", "loss", "items")}
+    bins = {"0-20m": (0.0, 20.0), "20-40m": (20.0, 40.0), "40m+": (40.0, float("inf"))}
+    for b in bins:
+        acc[f"err_{b}"] = acc[f"n_{b}"] = acc[f"init_{b}"] = 0.0
     sizes = np.array([s.mdc_sizes(j)[3] for j in range(s.n_mdc)])
     with torch.no_grad():
         for items in batches_by_size(sizes, max_cost, 64, None):
             x = s.mdc_batch(items)
             t = to_t(x, device, MDC_INPUTS + MDC_EXTRA)
             preds = mdc_forward(model, t)
-            loss, _ = mdc_loss(preds, t)
+            loss, _ = mdc_loss(preds, t, loc_loss, huber_delta)
             acc["loss"] += float(loss) * len(items)
             acc["items"] += len(items)
             m = t["v2_tvalid"] * t["v2_valid"]
@@ -233,7 +308,13 @@ def eval_mdc(model, s: Samples, device, max_cost: int) -> dict:
             acc["bnn"] += float((nm * t["v2_boundary"]).sum())
             knn0 = t["v2_knn"][:, :, 0]
             init = torch.gather(t["lidar_depth"], 1, knn0)
-            acc["init"] += float(((init - t["v2_target"]).abs() * DEPTH_SCALE * m).sum())
+            ierr = (init - t["v2_target"]).abs() * DEPTH_SCALE
+            acc["init"] += float((ierr * m).sum())
+            for b, (lo, hi) in bins.items():
+                bm_ = m * ((t["z_ref"] >= lo) & (t["z_ref"] < hi)).to(m.dtype)[:, None]
+                acc[f"err_{b}"] += float((err * bm_).sum())
+                acc[f"init_{b}"] += float((ierr * bm_).sum())
+                acc[f"n_{b}"] += float(bm_.sum())
     f = lambda a_, b_: a_ / max(1.0, b_)  # noqa: E731
     return {
         "loss": f(acc["loss"], acc["items"]),
@@ -242,6 +323,8 @@ def eval_mdc(model, s: Samples, device, max_cost: int) -> dict:
         "nearest_mae_m": f(acc["near"], acc["nn"]),
         "nearest_mae_boundary_m": f(acc["bnear"], acc["bnn"]),
         "kept_nearest_mae_m": f(acc["init"], acc["n"]),
+        **{f"mae_{b}_m": f(acc[f"err_{b}"], acc[f"n_{b}"]) for b in bins},
+        **{f"kept_nearest_mae_{b}_m": f(acc[f"init_{b}"], acc[f"n_{b}"]) for b in bins},
         "vertices": int(acc["n"]),
         "boundary_vertices": int(acc["bn"]),
     }
@@ -251,7 +334,9 @@ def train_mdc(a, device) -> dict:
     tr, va = Samples(a.train), Samples(a.val)
     cfg = MDCNetConfig(**json.loads(a.cfg or "{}"))
     torch.manual_seed(SEED + 1)
-    model = MDCNet(cfg).to(device)
+    model, init_from = init_model(a, "mdcnet", lambda: MDCNet(cfg))
+    cfg = model.cfg
+    model = model.to(device)
     n_params = sum(p.numel() for p in model.parameters())
     log(f"MDCNet {cfg.to_json()} params {n_params}; train {tr.n_mdc} items, val {va.n_mdc} items; "
         f"train V2 with truth {tr.a['v2_target_valid'].mean():.3f}")
@@ -261,9 +346,10 @@ def train_mdc(a, device) -> dict:
     steps_per_epoch = len(batches_by_size(sizes, a.max_cost, a.max_b, None))
     total = steps_per_epoch * a.epochs
     best, hist, step, t0 = None, [], 0, time.time()
-    ev0 = eval_mdc(model, va, device, a.max_cost)
-    log(f"mdcnet before training: val MAE {ev0['mae_m']:.4f} m; nearest baseline {ev0['nearest_mae_m']:.4f} m "
-        f"(boundary {ev0['nearest_mae_boundary_m']:.4f}); nearest kept lidar {ev0['kept_nearest_mae_m']:.4f} m")
+    ev0 = eval_mdc(model, va, device, a.max_cost, a.loc_loss, a.huber_delta)
+    log(f"mdcnet before training ({init_from or 'seeded init'}): val MAE {ev0['mae_m']:.4f} m; nearest baseline {ev0['nearest_mae_m']:.4f} m "
+        f"(boundary {ev0['nearest_mae_boundary_m']:.4f}); nearest kept lidar {ev0['kept_nearest_mae_m']:.4f} m; "
+        f"by z_ref 0-20/20-40/40+ {ev0['mae_0-20m_m']:.4f}/{ev0['mae_20-40m_m']:.4f}/{ev0['mae_40m+_m']:.4f} m")
     for ep in range(a.epochs):
         model.train()
         tl, tn, parts_sum = 0.0, 0, {}
@@ -271,7 +357,7 @@ def train_mdc(a, device) -> dict:
             x = tr.mdc_batch(items)
             t = to_t(x, device, MDC_INPUTS + MDC_EXTRA)
             cosine_lr(opt, a.lr, step, total, warm=min(200, total // 10))
-            loss, parts = mdc_loss(mdc_forward(model, t), t)
+            loss, parts = mdc_loss(mdc_forward(model, t), t, a.loc_loss, a.huber_delta)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
@@ -283,22 +369,26 @@ def train_mdc(a, device) -> dict:
             step += 1
             if a.time_limit and time.time() - t0 > a.time_limit:
                 break
-        ev = eval_mdc(model, va, device, a.max_cost)
+        ev = eval_mdc(model, va, device, a.max_cost, a.loc_loss, a.huber_delta)
         parts_mean = {k: v / max(1, tn) for k, v in parts_sum.items()}
         rec = {"epoch": ep + 1, "train_loss": tl / max(1, tn), "train_parts": parts_mean,
                **{f"val_{k}": v for k, v in ev.items()}, "elapsed_s": time.time() - t0}  # fmt: skip
         hist.append(rec)
         log(f"mdcnet epoch {ep + 1}: train L {rec['train_loss']:.4f} (loc {parts_mean['loc']:.4f} edge {parts_mean['edge']:.4f} "
             f"con {parts_mean['con']:.4f})  val L {ev['loss']:.4f}  val MAE {ev['mae_m']:.4f} m (boundary {ev['mae_boundary_m']:.4f}) "
-            f"vs nearest {ev['nearest_mae_m']:.4f} m  {rec['elapsed_s']:.0f}s")
+            f"vs nearest {ev['nearest_mae_m']:.4f} m; by z_ref 0-20/20-40/40+ {ev['mae_0-20m_m']:.4f}/{ev['mae_20-40m_m']:.4f}/"
+            f"{ev['mae_40m+_m']:.4f} m  {rec['elapsed_s']:.0f}s")
+        save_epoch(a, "mdcnet", cfg, model, ep + 1)
         if best is None or ev["mae_m"] < best["val_mae_m"]:
             best = rec
             best_sd = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
         if a.time_limit and time.time() - t0 > a.time_limit:
             log("time limit reached")
             break
+    loc_name = {"mse": "MSE", "huber": f"Huber(delta {a.huber_delta} m)", "l1": "L1"}[a.loc_loss]
     facts = {
-        "loss": f"eq. 11: sum_k lambda_k MSE_k (lambda {list(LAMBDA_STAGE)}) + {OMEGA_EDGE} L_edge + {OMEGA_CON} L_con, lambda_m 1.0",
+        "loss": f"eq. 11: sum_k lambda_k {loc_name}_k (lambda {list(LAMBDA_STAGE)}) + {OMEGA_EDGE} L_edge + {OMEGA_CON} L_con, lambda_m 1.0",
+        "init": init_from or "seeded init",
         "train_samples": os.path.relpath(a.train),
         "val_samples": os.path.relpath(a.val),
         "train_source": tr.index.get("source"),
@@ -334,6 +424,13 @@ def main():
     ap.add_argument("--max-b", type=int, default=32)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--time-limit", type=float, default=0.0, help="stop after this many seconds (0 = none)")
+    ap.add_argument("--init-onnx", metavar="FILE.onnx", help="start from an exported model's config and weights (fine-tune)")
+    ap.add_argument("--ifst-loss", choices=IFST_REDUCTIONS, default="point",
+                    help="IFST BCE: mean over all points of the batch (eq. 10), or per item then over items")  # fmt: skip
+    ap.add_argument("--focal-gamma", type=float, default=0.0, help="IFST: focal term (1 - p_t)^gamma on the BCE (0 = off)")
+    ap.add_argument("--loc-loss", choices=LOC_LOSSES, default="mse", help="MDCNet location term of eq. 11")
+    ap.add_argument("--huber-delta", type=float, default=0.2, help="MDCNet: Huber threshold in metres (--loc-loss huber)")
+    ap.add_argument("--save-epochs", action="store_true", help="also write <ckpt>/<model>_ep<N>.pt after every epoch")
     a = ap.parse_args()
     torch.manual_seed(SEED)
     np.random.seed(SEED)

@@ -18,14 +18,67 @@ LAMBDA_MESH = 1.0
 MDC_DEPTH_SCALE_M = 2.0
 
 
-def ifst_loss(fg_logit: torch.Tensor, label: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
-    """Eq. 10: mean BCE over the real points of the batch (label 1 = foreground)."""
-    bce = F.binary_cross_entropy_with_logits(fg_logit, label.to(fg_logit.dtype), reduction="none")
-    return (bce * valid).sum() / valid.sum().clamp(min=1.0)
+IFST_REDUCTIONS = ("point", "item")
+
+
+def ifst_loss(
+    fg_logit: torch.Tensor,
+    label: torch.Tensor,
+    valid: torch.Tensor,
+    reduction: str = "point",
+    focal_gamma: float = 0.0,
+) -> torch.Tensor:
+    """Eq. 10: BCE over the real points (label 1 = foreground).
+
+    reduction = "point" (the default, eq. 10 as trained so far): mean over all real
+    points of the batch, so an item of 1,000 points weighs 200 times a 5-point one.
+    reduction = "item": each item's mean over its own real points, then the mean over
+    the items that have any: a small far frustum, where IFST keeps background
+    (models/README.md, *Error analysis*), counts as much as a near car.
+    focal_gamma > 0 multiplies each point's BCE by (1 - p_t)^gamma (focal loss), which
+    shrinks the many easy points and leaves the hard ones.
+    """
+    y = label.to(fg_logit.dtype)
+    bce = F.binary_cross_entropy_with_logits(fg_logit, y, reduction="none")
+    if focal_gamma > 0:
+        # p_t = exp(-bce) exactly (the probability given to the true label)
+        bce = bce * (1.0 - torch.exp(-bce)).clamp(min=0.0) ** focal_gamma
+    if reduction == "point":
+        return (bce * valid).sum() / valid.sum().clamp(min=1.0)
+    if reduction == "item":
+        n = valid.sum(-1)
+        per_item = (bce * valid).sum(-1) / n.clamp(min=1.0)
+        has = (n > 0).to(bce.dtype)
+        return (per_item * has).sum() / has.sum().clamp(min=1.0)
+    raise ValueError(f"reduction = {reduction!r}")
+
+
+LOC_LOSSES = ("mse", "huber", "l1")
+HUBER_DELTA_M = 0.2
+
+
+def _masked_loc(pred, gt, mask, kind: str = "mse", delta: float = HUBER_DELTA_M):
+    """Masked mean of the per-vertex location error (inputs in metres).
+
+    mse (default, eq. 11): squared error, dominated by the rare metre-scale errors.
+    huber: 2 * F.huber_loss, i.e. the squared error below `delta` metres (exactly the
+    mse term there, so the balance with the edge/normal terms of eq. 11 is unchanged
+    for the usual centimetre errors) and linear beyond (slope 2 delta), so a rare
+    metre-scale error no longer outweighs the rest. l1: absolute error, the quantity
+    the MAE reports."""
+    if kind == "mse":
+        e = (pred - gt) ** 2
+    elif kind == "huber":
+        e = 2.0 * F.huber_loss(pred, gt, reduction="none", delta=delta)
+    elif kind == "l1":
+        e = (pred - gt).abs()
+    else:
+        raise ValueError(f"loc loss = {kind!r}")
+    return (e * mask).sum() / mask.sum().clamp(min=1.0)
 
 
 def _masked_mse(pred, gt, mask):
-    return (((pred - gt) ** 2) * mask).sum() / mask.sum().clamp(min=1.0)
+    return _masked_loc(pred, gt, mask, "mse")
 
 
 def unproject(
@@ -95,8 +148,11 @@ def mesh_loss(
     intr: torch.Tensor | None = None,
     z_ref: torch.Tensor | None = None,
     shape: str = SHAPE_MODE,
+    loc_loss: str = "mse",
+    huber_delta: float = HUBER_DELTA_M,
 ) -> tuple[torch.Tensor, dict[str, float]]:
-    """Eq. 11: sum_k lambda_k MSE_k + omega1 L_edge + omega2 L_con, on the finest stage's mesh.
+    """Eq. 11: sum_k lambda_k MSE_k + omega1 L_edge + omega2 L_con, on the finest stage's mesh
+    (`loc_loss` = "huber" or "l1" replaces MSE_k by that error; `parts["mse{k}"]` is then it).
 
     preds/gts: normalised depths per stage [B,Vk] (gt in the contract's
     normalisation; the MSE is taken in metres); gt_masks: 1 where the vertex is
@@ -114,9 +170,12 @@ def mesh_loss(
     flips (the long-tail outliers the paper names) but vanish at the truth, so
     they no longer fight the location term.
     """
-    # MSE in metres (the contract's normalised depth times MDC_DEPTH_SCALE_M), the
-    # unit the edge term is in.
-    loc_terms = [_masked_mse(MDC_DEPTH_SCALE_M * p, MDC_DEPTH_SCALE_M * g, m) for p, g, m in zip(preds, gts, gt_masks)]
+    # Location error in metres (the contract's normalised depth times MDC_DEPTH_SCALE_M),
+    # the unit the edge term is in; `loc_loss` picks mse (eq. 11), huber or l1.
+    loc_terms = [
+        _masked_loc(MDC_DEPTH_SCALE_M * p, MDC_DEPTH_SCALE_M * g, m, loc_loss, huber_delta)
+        for p, g, m in zip(preds, gts, gt_masks)
+    ]
     l_loc = sum(lam * t for lam, t in zip(LAMBDA_STAGE, loc_terms))
     k = len(preds) - 1
     valid = gt_masks[k]
