@@ -177,6 +177,12 @@ def train_ifst(a, device) -> dict:
     opt = torch.optim.AdamW(model.parameters(), lr=a.lr, weight_decay=1e-4)
     steps_per_epoch = len(batches_by_size(sizes, a.max_cost, a.max_b, None))
     total = steps_per_epoch * a.epochs
+    # --ifst-loss item: batches hold items of similar size (128 items of <= 10 points, 8 of
+    # 1,000), so a mean per batch, over points or over items alike, gives each step equal
+    # weight and a large item ~15 times a small one's. Scaling the batch's item mean by
+    # its item count over the mean count per batch gives every item of the epoch the
+    # same weight, whatever batch it lands in.
+    items_per_step = tr.n_ifst / max(1, steps_per_epoch)
     best, hist, step, t0 = None, [], 0, time.time()
     ev0 = None
     if init_from:
@@ -193,11 +199,13 @@ def train_ifst(a, device) -> dict:
             t = to_t(x, device, IFST_INPUTS + ["label"])
             cosine_lr(opt, a.lr, step, total, warm=min(200, total // 10))
             loss = ifst_loss(model(*[t[n] for n in IFST_INPUTS]), t["label"], t["valid"], a.ifst_loss, a.focal_gamma)
+            if a.ifst_loss == "item":
+                loss = loss * (len(items) / items_per_step)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
             opt.step()
-            tl += loss.item() * len(items)
+            tl += loss.item() * (items_per_step if a.ifst_loss == "item" else len(items))
             tn += len(items)
             step += 1
             if a.time_limit and time.time() - t0 > a.time_limit:
@@ -215,7 +223,7 @@ def train_ifst(a, device) -> dict:
         if a.time_limit and time.time() - t0 > a.time_limit:
             log("time limit reached")
             break
-    loss_name = "eq. 10 BCE" + (" per item" if a.ifst_loss == "item" else "")
+    loss_name = "eq. 10 BCE" + (", each item's mean, every item weighted equally" if a.ifst_loss == "item" else "")
     if a.focal_gamma > 0:
         loss_name += f", focal gamma {a.focal_gamma}"
     facts = {
@@ -426,7 +434,8 @@ def main():
     ap.add_argument("--time-limit", type=float, default=0.0, help="stop after this many seconds (0 = none)")
     ap.add_argument("--init-onnx", metavar="FILE.onnx", help="start from an exported model's config and weights (fine-tune)")
     ap.add_argument("--ifst-loss", choices=IFST_REDUCTIONS, default="point",
-                    help="IFST BCE: mean over all points of the batch (eq. 10), or per item then over items")  # fmt: skip
+                    help="IFST BCE: mean over all points of the batch (eq. 10), or each item's mean with every "
+                         "item of the epoch weighted equally")  # fmt: skip
     ap.add_argument("--focal-gamma", type=float, default=0.0, help="IFST: focal term (1 - p_t)^gamma on the BCE (0 = off)")
     ap.add_argument("--loc-loss", choices=LOC_LOSSES, default="mse", help="MDCNet location term of eq. 11")
     ap.add_argument("--huber-delta", type=float, default=0.2, help="MDCNet: Huber threshold in metres (--loc-loss huber)")

@@ -34,7 +34,9 @@ def ifst_loss(
     points of the batch, so an item of 1,000 points weighs 200 times a 5-point one.
     reduction = "item": each item's mean over its own real points, then the mean over
     the items that have any: a small far frustum, where IFST keeps background
-    (models/README.md, *Error analysis*), counts as much as a near car.
+    (models/README.md, *Error analysis*), counts as much as a near car in the batch.
+    (train.py batches items of similar size, so it also scales each batch by its item
+    count for equal weight across batches.)
     focal_gamma > 0 multiplies each point's BCE by (1 - p_t)^gamma (focal loss), which
     shrinks the many easy points and leaves the hard ones.
     """
