@@ -165,7 +165,7 @@ def eval_ifst(model, s: Samples, device, max_cost: int) -> dict:
 def train_ifst(a, device) -> dict:
     tr, va = Samples(a.train), Samples(a.val)
     cfg = IFSTConfig(**json.loads(a.cfg or "{}"))
-    torch.manual_seed(SEED)
+    torch.manual_seed(a.seed)
     model, init_from = init_model(a, "ifst", lambda: IFST(cfg))
     cfg = model.cfg
     model = model.to(device)
@@ -173,7 +173,7 @@ def train_ifst(a, device) -> dict:
     log(f"IFST {cfg.to_json()} params {n_params}; train {tr.n_ifst} items / {len(tr.a['ifst_label'])} rows, "
         f"val {va.n_ifst} items / {len(va.a['ifst_label'])} rows, fg share {tr.a['ifst_label'].mean():.3f}")
     sizes = np.array([tr.ifst_len(i) for i in range(tr.n_ifst)])
-    rng = np.random.default_rng(SEED)
+    rng = np.random.default_rng(a.seed)
     opt = torch.optim.AdamW(model.parameters(), lr=a.lr, weight_decay=1e-4)
     steps_per_epoch = len(batches_by_size(sizes, a.max_cost, a.max_b, None))
     total = steps_per_epoch * a.epochs
@@ -217,7 +217,7 @@ def train_ifst(a, device) -> dict:
             f"val mIoU {ev['miou']:.4f} (fg {ev['iou_fg']:.4f} bg {ev['iou_bg']:.4f})  acc {ev['acc']:.4f}  "
             f"fallback {ev['fallback']} kept-bg {ev['kept_bg']} (fg<3: {ev['fg_lt3_kept_bg']})  {rec['elapsed_s']:.0f}s")
         save_epoch(a, "ifst", cfg, model, ep + 1)
-        if best is None or ev["miou"] > best["val_miou"]:
+        if best is None or (ev["miou"] > best["val_miou"] if a.select == "miou" else ev["item_bce"] < best["val_item_bce"]):
             best = rec
             best_sd = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
         if a.time_limit and time.time() - t0 > a.time_limit:
@@ -237,8 +237,9 @@ def train_ifst(a, device) -> dict:
         "train_rows": int(len(tr.a["ifst_label"])),
         "epochs": len(hist),
         "best_epoch": best["epoch"],
+        "selected_by": "val mIoU" if a.select == "miou" else "val item-mean BCE",
         "optimizer": f"AdamW lr {a.lr} cosine, wd 1e-4, clip 1.0, batch <= {a.max_b} items / {a.max_cost} padded points",
-        "seed": SEED,
+        "seed": a.seed,
         "device": str(device),
         "train_seconds": round(time.time() - t0, 1),
         "final_train_loss": round(hist[-1]["train_loss"], 5),
@@ -341,7 +342,7 @@ def eval_mdc(model, s: Samples, device, max_cost: int, loc_loss: str = "mse", hu
 def train_mdc(a, device) -> dict:
     tr, va = Samples(a.train), Samples(a.val)
     cfg = MDCNetConfig(**json.loads(a.cfg or "{}"))
-    torch.manual_seed(SEED + 1)
+    torch.manual_seed(a.seed + 1)
     model, init_from = init_model(a, "mdcnet", lambda: MDCNet(cfg))
     cfg = model.cfg
     model = model.to(device)
@@ -349,7 +350,7 @@ def train_mdc(a, device) -> dict:
     log(f"MDCNet {cfg.to_json()} params {n_params}; train {tr.n_mdc} items, val {va.n_mdc} items; "
         f"train V2 with truth {tr.a['v2_target_valid'].mean():.3f}")
     sizes = np.array([tr.mdc_sizes(j)[3] for j in range(tr.n_mdc)])
-    rng = np.random.default_rng(SEED + 1)
+    rng = np.random.default_rng(a.seed + 1)
     opt = torch.optim.AdamW(model.parameters(), lr=a.lr, weight_decay=1e-4)
     steps_per_epoch = len(batches_by_size(sizes, a.max_cost, a.max_b, None))
     total = steps_per_epoch * a.epochs
@@ -406,7 +407,7 @@ def train_mdc(a, device) -> dict:
         "epochs": len(hist),
         "best_epoch": best["epoch"],
         "optimizer": f"AdamW lr {a.lr} cosine, wd 1e-4, clip 1.0, batch <= {a.max_b} items / {a.max_cost} padded V2",
-        "seed": SEED + 1,
+        "seed": a.seed + 1,
         "device": str(device),
         "train_seconds": round(time.time() - t0, 1),
         "final_train_loss": round(hist[-1]["train_loss"], 5),
@@ -439,10 +440,13 @@ def main():
     ap.add_argument("--focal-gamma", type=float, default=0.0, help="IFST: focal term (1 - p_t)^gamma on the BCE (0 = off)")
     ap.add_argument("--loc-loss", choices=LOC_LOSSES, default="mse", help="MDCNet location term of eq. 11")
     ap.add_argument("--huber-delta", type=float, default=0.2, help="MDCNet: Huber threshold in metres (--loc-loss huber)")
+    ap.add_argument("--select", choices=["miou", "item_bce"], default="miou",
+                    help="IFST: keep the epoch with the best val mIoU over all rows, or the lowest val item-mean BCE")  # fmt: skip
+    ap.add_argument("--seed", type=int, default=SEED, help="init and batch-order seed (MDCNet uses seed + 1)")
     ap.add_argument("--save-epochs", action="store_true", help="also write <ckpt>/<model>_ep<N>.pt after every epoch")
     a = ap.parse_args()
-    torch.manual_seed(SEED)
-    np.random.seed(SEED)
+    torch.manual_seed(a.seed)
+    np.random.seed(a.seed)
     device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
     if device.type == "cpu":
         torch.set_num_threads(a.threads)
