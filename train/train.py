@@ -11,6 +11,17 @@ boundary vertices separately, next to the `nearest` baseline on the same
 vertices), keeps the best epoch and writes `<ckpt>/<model>.pt` =
 {config, state_dict, facts} and `<ckpt>/<model>_log.json`. CUDA is used when
 present, else CPU with `--threads` threads.
+
+Options beyond the first release (defaults = the first release's training):
+- `--init-onnx FILE`: fine-tune from an exported model (e.g. the shipped models/*.onnx).
+- `--ifst-loss item` (default `point`): each item's mean BCE, every item of the epoch
+  weighted equally (the size-sorted batches otherwise give a 1,000-point item about 15
+  times the weight of a 5-point one); `--focal-gamma G`: focal factor (1 - p_t)^G.
+- `--loc-loss huber|l1` (default `mse`): MDCNet's location term; `--huber-delta` (m).
+- `--select item_bce` (IFST), `--seed`, `--save-epochs` (every epoch's weights).
+IFST val also reports per-item fallbacks (< 3 kept rows) and kept background (kept
+precision < 0.9), the `wysiwyd eval` buckets over the IFST rows; MDCNet val reports
+the MAE per z_ref bin (0-20 / 20-40 / 40+ m).
 """
 
 from __future__ import annotations
@@ -29,7 +40,15 @@ import torch
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from samples import IFST_INPUTS, MDC_INPUTS, Samples  # noqa: E402
 from wysiwyd_models import IFST, IFSTConfig, MDCNet, MDCNetConfig  # noqa: E402
-from wysiwyd_models.losses import IFST_REDUCTIONS, LAMBDA_STAGE, LOC_LOSSES, OMEGA_CON, OMEGA_EDGE, ifst_loss, mesh_loss  # noqa: E402
+from wysiwyd_models.losses import (  # noqa: E402
+    IFST_REDUCTIONS,
+    LAMBDA_STAGE,
+    LOC_LOSSES,
+    OMEGA_CON,
+    OMEGA_EDGE,
+    ifst_loss,
+    mesh_loss,
+)
 
 SEED = 20240601
 DEPTH_SCALE = 2.0  # MDC_DEPTH_SCALE_M
@@ -356,7 +375,8 @@ def train_mdc(a, device) -> dict:
     total = steps_per_epoch * a.epochs
     best, hist, step, t0 = None, [], 0, time.time()
     ev0 = eval_mdc(model, va, device, a.max_cost, a.loc_loss, a.huber_delta)
-    log(f"mdcnet before training ({init_from or 'seeded init'}): val MAE {ev0['mae_m']:.4f} m; nearest baseline {ev0['nearest_mae_m']:.4f} m "
+    log(f"mdcnet before training ({init_from or 'seeded init'}): val MAE {ev0['mae_m']:.4f} m; "
+        f"nearest baseline {ev0['nearest_mae_m']:.4f} m "
         f"(boundary {ev0['nearest_mae_boundary_m']:.4f}); nearest kept lidar {ev0['kept_nearest_mae_m']:.4f} m; "
         f"by z_ref 0-20/20-40/40+ {ev0['mae_0-20m_m']:.4f}/{ev0['mae_20-40m_m']:.4f}/{ev0['mae_40m+_m']:.4f} m")
     for ep in range(a.epochs):
@@ -396,7 +416,8 @@ def train_mdc(a, device) -> dict:
             break
     loc_name = {"mse": "MSE", "huber": f"Huber(delta {a.huber_delta} m)", "l1": "L1"}[a.loc_loss]
     facts = {
-        "loss": f"eq. 11: sum_k lambda_k {loc_name}_k (lambda {list(LAMBDA_STAGE)}) + {OMEGA_EDGE} L_edge + {OMEGA_CON} L_con, lambda_m 1.0",
+        "loss": f"eq. 11: sum_k lambda_k {loc_name}_k (lambda {list(LAMBDA_STAGE)}) + {OMEGA_EDGE} L_edge "
+                f"+ {OMEGA_CON} L_con, lambda_m 1.0",
         "init": init_from or "seeded init",
         "train_samples": os.path.relpath(a.train),
         "val_samples": os.path.relpath(a.val),
