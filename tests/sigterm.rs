@@ -61,6 +61,13 @@ fn grpc_refusal(s: &tonic::Status) -> bool {
     draining || s.source().is_some_and(refused_connection)
 }
 
+/// A stream's in-band frame error that says "not taken": the same status a
+/// unary call would get (UNAVAILABLE, reason `DRAINING`).
+fn in_band_refusal(e: &proto::FrameError) -> bool {
+    let details = tonic::codegen::Bytes::from(e.status_details.clone());
+    e.code == "UNAVAILABLE" && grpc_refusal(&tonic::Status::with_details(tonic::Code::Unavailable, &e.message, details))
+}
+
 async fn channel(url: &str) -> DensifierClient<Channel> {
     let ch = Channel::from_shared(url.to_string()).unwrap().connect().await.unwrap();
     DensifierClient::new(ch).max_decoding_message_size(proto::MAX_MESSAGE_BYTES)
@@ -101,15 +108,26 @@ async fn stream_client(mut client: DensifierClient<Channel>, name: String, tally
         Err(s) if grpc_refusal(&s) => return add(&tally, |t| t.refused += outstanding.len()),
         Err(s) => return add(&tally, |t| t.lost.push(format!("stream {name}: open: {:?} {}", s.code(), s.message()))),
     };
+    // After a refusal the client sends nothing more and reads the rest.
+    let mut stopped = false;
     loop {
         match answers.next().await {
             Some(Ok(r)) => {
                 let expected = outstanding.pop_front().unwrap_or_default();
                 match r.outcome {
                     Some(Outcome::Result(_)) if r.frame_id == expected => add(&tally, |t| t.answered += 1),
+                    // Refused in-band: the server was draining when it read this frame.
+                    Some(Outcome::Error(e)) if r.frame_id == expected && in_band_refusal(&e) => {
+                        add(&tally, |t| t.refused += 1);
+                        stopped = true;
+                    }
                     other => add(&tally, |t| t.lost.push(format!("stream {expected}: got {} {other:?}", r.frame_id))),
                 }
-                send(&mut outstanding);
+                if !stopped {
+                    send(&mut outstanding);
+                } else if outstanding.is_empty() {
+                    return;
+                }
             }
             // The trailer of a draining server: the frames not answered were not read.
             Some(Err(s)) if grpc_refusal(&s) => return add(&tally, |t| t.refused += outstanding.len()),
