@@ -115,8 +115,13 @@ fn plot(
             r.virtual_points.iter().map(|p| frame.calib.lidar_to_camera([p[0], p[1], p[2]])[2]).collect();
         z.sort_by(f64::total_cmp);
         let median = z.get(z.len() / 2).map_or_else(|| "-".to_string(), |d| format!("{d:.1} m"));
+        let confidence = match (r.confidence, r.abstained) {
+            (Some(c), true) => format!(", confidence {:.2}: abstained", c.score),
+            (Some(c), false) => format!(", confidence {:.2}", c.score),
+            (None, _) => String::new(),
+        };
         title += &format!(
-            "  |  focus: {} {} ({}, kept {} of {}, virtual depth median {median})",
+            "  |  focus: {} {} ({}, kept {} of {}{confidence}, virtual depth median {median})",
             r.class_name,
             r.id,
             r.method.name(),

@@ -43,8 +43,9 @@ impl Confidence {
 
     /// The `fallback_reason` of an abstained instance.
     pub fn abstain_reason(&self, min: f32) -> String {
+        let points = if self.kept == 1 { "point" } else { "points" };
         format!(
-            "abstained: confidence {:.2} is below min_confidence {min:.2} (IFST kept {} points, mean foreground \
+            "abstained: confidence {:.2} is below min_confidence {min:.2} (IFST kept {} {points}, mean foreground \
              probability {:.2}): too little lidar evidence on the object to place it",
             self.score, self.kept, self.kept_probability
         )
@@ -79,5 +80,6 @@ mod tests {
         let c = Confidence::of([1.0, 2.0], 2);
         let r = c.abstain_reason(0.4);
         assert!(r.contains("kept 2 points") && r.contains("below min_confidence 0.40"), "{r}");
+        assert!(Confidence::of([1.0], 1).abstain_reason(0.5).contains("kept 1 point,"));
     }
 }
