@@ -412,7 +412,7 @@ impl Core {
         (t.ifst_queue_us, t.ifst_compute_us) = stage_split(started.elapsed(), &ifst_done.outputs());
         *clock = Instant::now();
         let late_ifst = late_instances(&items, &ifst_done, "IFST", "LATE_IFST");
-        let served: Vec<Indexed<_>> = ifst_done.served.iter().filter_map(|(k, _)| items.get(*k).cloned()).collect();
+        let served = ifst_done.served_of(&items);
 
         let rule = self.keep_rule();
         let (work, meshes) = self
@@ -489,8 +489,7 @@ impl MdcDepths {
         for (instance, reason) in self.late {
             work.degrade_kept(instance, reason);
         }
-        let served: Vec<Indexed<MeshItem>> =
-            self.done.served.iter().filter_map(|(k, _)| self.meshes.get(*k).cloned()).collect();
+        let served = self.done.served_of(&self.meshes);
         let depth2: Vec<&[f32]> = self.done.served.iter().map(|(_, d)| d.output.depth2.as_slice()).collect();
         work.depths(&served, &depth2);
     }

@@ -236,20 +236,25 @@ fn spawn_http(
 ) -> std::io::Result<JoinHandle<std::io::Result<()>>> {
     let (settings, stop) = (cfg.transport, stop.clone());
     Ok(match tls {
-        Some(tls) => {
-            let listener = tls.listen(listener, accept_until)?;
-            tokio::spawn(async move {
-                transport::serve_http(listener, app, settings, stop).await;
-                Ok::<(), std::io::Error>(())
-            })
-        }
-        None => {
-            let listener = ListenUntilDraining::new(listener, accept_until)?;
-            tokio::spawn(async move {
-                transport::serve_http(listener, app, settings, stop).await;
-                Ok::<(), std::io::Error>(())
-            })
-        }
+        Some(tls) => spawn_serve_http(tls.listen(listener, accept_until)?, app, settings, stop),
+        None => spawn_serve_http(ListenUntilDraining::new(listener, accept_until)?, app, settings, stop),
+    })
+}
+
+/// [`transport::serve_http`] on a task of its own, whatever the listener.
+fn spawn_serve_http<L>(
+    listener: L,
+    app: axum::Router,
+    settings: TransportConfig,
+    stop: CancellationToken,
+) -> JoinHandle<std::io::Result<()>>
+where
+    L: axum::serve::Listener<Addr = SocketAddr>,
+    L::Io: transport::TcpSocket,
+{
+    tokio::spawn(async move {
+        transport::serve_http(listener, app, settings, stop).await;
+        Ok(())
     })
 }
 

@@ -32,6 +32,11 @@ impl<T> Sorted<T> {
     pub fn outputs(&self) -> Vec<&Done<T>> {
         self.served.iter().map(|(_, d)| d).collect()
     }
+
+    /// The entries of `group` (the items submitted, in order) that were served.
+    pub fn served_of<I: Clone>(&self, group: &[I]) -> Vec<I> {
+        self.served.iter().filter_map(|(k, _)| group.get(*k).cloned()).collect()
+    }
 }
 
 /// Sorts out what `submit_group_each` answered for a group of `n` items.
@@ -81,6 +86,7 @@ mod tests {
         let s = sort_out(Ok(vec![done(1), late(), done(3)]), 3, true).unwrap();
         assert_eq!(s.served.iter().map(|(k, d)| (*k, d.output)).collect::<Vec<_>>(), [(0, 1), (2, 3)]);
         assert_eq!(s.late, [1]);
+        assert_eq!(s.served_of(&["a", "b", "c"]), ["a", "c"]);
         let e = sort_out(Ok(vec![done(1), late()]), 2, false).err().unwrap();
         assert_eq!(e.kind, ErrorKind::DeadlineExceeded);
     }

@@ -101,6 +101,7 @@ pub(crate) fn pipeline_frame(
     masks: &[&Mask],
     method: Method,
     pixel_stride: u32,
+    min_confidence: Option<f32>,
 ) -> Frame {
     let instances = f
         .instances
@@ -122,7 +123,7 @@ pub(crate) fn pipeline_frame(
             return_kept: true,
             pixel_stride,
             allow_degrade: false,
-            min_confidence: None,
+            min_confidence,
         },
     }
 }
@@ -152,8 +153,7 @@ pub async fn dense_frame(
 ) -> anyhow::Result<Vec<InstanceScore>> {
     let truth = f.truth.as_ref().with_context(|| format!("frame {} has no dense truth", f.id))?;
     let masks = masks_of(f, choice)?;
-    let mut frame = pipeline_frame(f, f.points.clone(), &masks, run.method, run.pixel_stride);
-    frame.options.min_confidence = run.min_confidence;
+    let frame = pipeline_frame(f, f.points.clone(), &masks, run.method, run.pixel_stride, run.min_confidence);
     let result = densify(core, frame).await?;
     // The same frustums the core gathered: same points, calibration and masks.
     let frustums = frustum::gather(&f.points, &f.calibration, f.image_width, f.image_height, &masks);
@@ -191,8 +191,7 @@ pub async fn leave_out_frame(
     let targets: Vec<Target<'_>> =
         f.instances.iter().zip(&masks).map(|(i, m)| Target { id: i.id, mask: m, label: &i.label }).collect();
     let lo = leave_out(&f.points, &f.calibration, &targets, share, seed, &f.id);
-    let mut frame = pipeline_frame(f, lo.points, &masks, run.method, run.pixel_stride);
-    frame.options.min_confidence = run.min_confidence;
+    let frame = pipeline_frame(f, lo.points, &masks, run.method, run.pixel_stride, run.min_confidence);
     let result = densify(core, frame).await?;
     for (((inst, hidden), candidates), res) in
         f.instances.iter().zip(&lo.hidden).zip(&lo.candidates).zip(&result.instances)

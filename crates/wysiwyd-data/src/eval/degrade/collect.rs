@@ -10,7 +10,7 @@ use crate::eval::worst::InstanceScore;
 use std::sync::Arc;
 use wysiwyd_core::contract::items::{IfstItem, MeshItem};
 use wysiwyd_core::frame::{Deadline, Method};
-use wysiwyd_core::pipeline::work::{FrameWork, KeepRule};
+use wysiwyd_core::pipeline::work::FrameWork;
 use wysiwyd_core::Core;
 
 /// A frame's curve instances (costs not yet set) and its model items.
@@ -25,11 +25,13 @@ fn errors(s: Option<&InstanceScore>) -> Errors {
     s.map_or(Errors::default(), |s| Errors { sum_abs: s.mae_m.unwrap_or(0.0) * s.points as f64, count: s.points })
 }
 
-/// Abstaining is off here: the curve compares every instance's learned and
-/// `nearest` errors, and admission weighs instances before IFST has said
-/// anything about them.
+/// Abstaining is off here (every frame's `min_confidence` is 0): the curve
+/// compares every instance's learned and `nearest` errors, and admission
+/// weighs instances before IFST has said anything about them.
+const NO_ABSTAINING: Option<f32> = Some(0.0);
+
 async fn scores(core: &Core, f: &EvalFrame, choice: MaskChoice, method: Method) -> anyhow::Result<Vec<InstanceScore>> {
-    let mut run = Run::new(method, choice.name()).with_min_confidence(Some(0.0));
+    let mut run = Run::new(method, choice.name()).with_min_confidence(NO_ABSTAINING);
     dense_frame(core, f, choice, &mut run).await
 }
 
@@ -40,7 +42,7 @@ pub async fn collect_frame(core: &Core, f: &EvalFrame, choice: MaskChoice) -> an
     let learned = scores(core, f, choice, Method::Wysiwyd).await?;
     let nearest = scores(core, f, choice, Method::Nearest).await?;
     let masks = masks_of(f, choice)?;
-    let frame = pipeline_frame(f, f.points.clone(), &masks, Method::Wysiwyd, 0);
+    let frame = pipeline_frame(f, f.points.clone(), &masks, Method::Wysiwyd, 0, NO_ABSTAINING);
     let mut work = FrameWork::gather(Arc::new(frame));
     let sizes = work.sizes();
     let err = |e: wysiwyd_core::error::Error| anyhow::anyhow!("frame {}: {e}", f.id);
@@ -49,7 +51,7 @@ pub async fn collect_frame(core: &Core, f: &EvalFrame, choice: MaskChoice) -> an
     let done = core.ifst_batcher().submit_group(items.iter().map(|(_, i)| i.clone()).collect(), None).await;
     let done = done.map_err(err)?;
     let logits: Vec<&[f32]> = done.iter().map(|d| d.output.as_slice()).collect();
-    let mesh_args = work.keep(&items, &logits, KeepRule { min_confidence: 0.0, ..core.keep_rule() });
+    let mesh_args = work.keep(&items, &logits, core.keep_rule());
     let meshes = work.meshes(&mesh_args, Deadline::NONE).map_err(err)?;
     let instances = sizes
         .iter()
