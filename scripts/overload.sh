@@ -41,9 +41,10 @@ cleanup() {
 trap cleanup EXIT
 wait_ready "$PID" "$HTTP" "$OUT/server.log"
 
-# One line a second: unix time (ms) and VmRSS (kB).
+# One line a second: unix time (ms), VmRSS (kB) and the frame limit in force.
 (while kill -0 "$PID" 2>/dev/null; do
-  echo "$(date +%s%3N) $(awk '/VmRSS/ {print $2}' "/proc/$PID/status" 2>/dev/null)"
+  echo "$(date +%s%3N) $(awk '/VmRSS/ {print $2}' "/proc/$PID/status" 2>/dev/null)" \
+    "$(curl -s "http://127.0.0.1:$HTTP/metrics" | awk '/^wysiwyd_in_flight_limit / {print $2}')"
   sleep 1
 done) >"$OUT/rss.txt" &
 SAMPLER=$!
@@ -69,7 +70,9 @@ echo "load average after: $(cut -d' ' -f1-3 /proc/loadavg)"
 python3 - "$OUT/rss.txt" "$START" "$END" <<'EOF'
 import sys, statistics
 path, start, end = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
-rows = [tuple(map(int, l.split())) for l in open(path) if len(l.split()) == 2]
+lines = [l.split() for l in open(path)]
+rows = [(int(f[0]), int(f[1])) for f in lines if len(f) >= 2]
+limits = [(int(f[0]), float(f[2])) for f in lines if len(f) == 3 and start <= int(f[0]) <= end]
 run = [(t, kb) for t, kb in rows if start <= t <= end]
 first = [kb for t, kb in run if t < start + 10_000]
 last = [kb for t, kb in run if t > end - 10_000]
@@ -77,7 +80,11 @@ peak = max(kb for _, kb in rows)
 if first and last:
     a, b = statistics.median(first) / 1024, statistics.median(last) / 1024
     print(f"RSS open loop: first 10 s median {a:.0f} MB, last 10 s {b:.0f} MB, growth {100 * (b - a) / a:+.1f} %, peak (whole run) {peak / 1024:.0f} MB")
+if limits:
+    v = [l for _, l in limits]
+    last = [l for t, l in limits if t > end - 10_000]
+    print(f"frame limit in force during the open loop: min {min(v):.0f}, median {statistics.median(v):.0f}, max {max(v):.0f}, last 10 s median {statistics.median(last) if last else v[-1]:.0f}")
 EOF
 echo "server counters after the run (/metrics):"
 curl -s "http://127.0.0.1:$HTTP/metrics" |
-  grep -E '^wysiwyd_(refusals_total|degraded_instances_total|prediction_ratio(_sum|_count)?|prediction_ratio\{quantile)' || true
+  grep -E '^wysiwyd_(in_flight_limit|refusals_total|degraded_instances_total|prediction_ratio(_sum|_count)?|prediction_ratio\{quantile)' || true

@@ -117,3 +117,73 @@ async fn a_frame_whose_mdcnet_cannot_start_in_time_keeps_ifst_and_the_nearest_ke
     }
     occupier.await.unwrap();
 }
+
+/// The frame limit in force, from `/metrics`.
+fn limit_in_force(server: &ServeProcess) -> usize {
+    let (_, metrics) = server.get("/metrics").unwrap();
+    let line =
+        metrics.lines().find(|l| l.starts_with("wysiwyd_in_flight_limit ")).unwrap_or_else(|| panic!("{metrics}"));
+    line.rsplit(' ').next().unwrap().parse::<f64>().unwrap() as usize
+}
+
+/// `n` cheap frames at once, each on the shared connection, with this deadline (0 = none).
+async fn nearest_frames(
+    c: &DensifierClient<Channel>,
+    n: usize,
+    deadline_ms: u32,
+    round: usize,
+) -> Vec<Result<(), tonic::Status>> {
+    let calls = (0..n).map(|i| {
+        let mut c = c.clone();
+        let mut f = frame(&format!("r{round}-{i}"), deadline_ms, false);
+        f.request.options.as_mut().unwrap().method = proto::Method::Nearest as i32;
+        async move { c.densify(f.request).await.map(|_| ()) }
+    });
+    futures::future::join_all(calls).await
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn frames_that_miss_their_deadlines_lower_the_frame_limit_and_it_then_refuses_the_excess() {
+    // Every frustum stage takes 500 ms on one of two CPU threads: a frame
+    // with a 100 ms deadline always misses it, one without any is slow.
+    let server = tokio::task::spawn_blocking(|| {
+        let mut s = ServeProcess::start(
+            &["--cpu-threads", "2", "--max-in-flight-frames", "64"],
+            &[("WYSIWYD_FAULTS", "frustum:sleep=500@1+")],
+        );
+        s.wait_ready();
+        s
+    })
+    .await
+    .unwrap();
+    let c = client(&server).await;
+    assert_eq!(limit_in_force(&server), 16, "the adaptive limit starts at 16");
+
+    // Rounds of 4 late frames: each round is one generation, so it cuts the
+    // limit by a tenth once however many of its frames are late.
+    const ROUNDS: usize = 5;
+    for round in 0..ROUNDS {
+        for r in nearest_frames(&c, 4, 100, round).await {
+            let s = r.expect_err("a 100 ms deadline cannot be met past a 500 ms stage");
+            // Late (DEADLINE_EXCEEDED), or refused at admission once the CPU pool's queue shows it.
+            assert!(matches!(s.code(), tonic::Code::DeadlineExceeded | tonic::Code::ResourceExhausted), "{s:?}");
+        }
+    }
+    let lowered = limit_in_force(&server);
+    eprintln!("the limit after {ROUNDS} rounds of late frames: {lowered}");
+    // 16 x 0.9^5 = 9.4: one cut per round, never more.
+    assert!((9..16).contains(&lowered), "{ROUNDS} rounds of late frames left the limit at {lowered}");
+
+    // A burst of 16 frames (no deadline: they wait their turn) now gets the
+    // lowered limit's worth of slots; the rest are refused at once, saying why.
+    let results = nearest_frames(&c, 16, 0, ROUNDS).await;
+    let refused: Vec<_> = results.iter().filter_map(|r| r.as_ref().err()).collect();
+    assert_eq!(results.len() - refused.len(), lowered, "{refused:?}");
+    for s in refused {
+        assert_eq!(s.code(), tonic::Code::ResourceExhausted, "{s:?}");
+        assert!(
+            s.message().contains(&format!("limit of {lowered} frames")) && s.message().contains("adaptive"),
+            "{s:?}"
+        );
+    }
+}

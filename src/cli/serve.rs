@@ -6,7 +6,7 @@
 //! service turns ready. A model that fails its checks stops the process.
 
 use super::core_args::CoreArgs;
-use clap::Args;
+use clap::{Args, ValueEnum};
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -53,11 +53,22 @@ pub struct ServeArgs {
     #[arg(long, env = "WYSIWYD_AUTH_EXEMPT_HEALTH", requires = "auth_token_file")]
     pub auth_exempt_health: bool,
 
-    /// Most frames in flight over every transport together; over it a frame is refused at once
-    /// (RESOURCE_EXHAUSTED / 429, reason TOO_MANY_FRAMES, with a retry hint).
+    /// Most frames in flight over every transport together; over the limit in force a frame is refused at
+    /// once (RESOURCE_EXHAUSTED / 429, reason TOO_MANY_FRAMES, with a retry hint).
     #[arg(long, env = "WYSIWYD_MAX_IN_FLIGHT_FRAMES", value_parser = at_least_one(),
           default_value_t = FrameLimits::default().max_in_flight as u64)]
     pub max_in_flight_frames: u64,
+
+    /// The global frame limit: `adaptive` starts at 16 and moves between --min-in-flight-frames and
+    /// --max-in-flight-frames (cut by a tenth when frames miss their deadlines, grown while they are answered
+    /// in time); `fixed` is --max-in-flight-frames.
+    #[arg(long, env = "WYSIWYD_IN_FLIGHT_LIMIT", value_enum, default_value_t = LimitMode::Adaptive)]
+    pub in_flight_limit: LimitMode,
+
+    /// The least the adaptive frame limit falls to.
+    #[arg(long, env = "WYSIWYD_MIN_IN_FLIGHT_FRAMES", value_parser = at_least_one(),
+          default_value_t = FrameLimits::default().min_in_flight as u64)]
+    pub min_in_flight_frames: u64,
 
     /// Most frames in flight from one client connection (HTTP/2: all its calls and streams); over it a
     /// frame is refused at once (RESOURCE_EXHAUSTED / 429, reason TOO_MANY_FRAMES_ON_CONNECTION).
@@ -108,6 +119,13 @@ pub struct ServeArgs {
     pub core: CoreArgs,
 }
 
+/// `--in-flight-limit`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum LimitMode {
+    Adaptive,
+    Fixed,
+}
+
 fn at_least_one() -> clap::builder::RangedU64ValueParser<u64> {
     clap::value_parser!(u64).range(1..)
 }
@@ -135,6 +153,8 @@ impl ServeArgs {
         let n = |v: u64| usize::try_from(v).unwrap_or(usize::MAX);
         FrameLimits {
             max_in_flight: n(self.max_in_flight_frames),
+            min_in_flight: n(self.min_in_flight_frames),
+            adaptive: self.in_flight_limit == LimitMode::Adaptive,
             per_connection: n(self.max_frames_per_connection),
             per_stream: n(self.max_frames_per_stream),
         }

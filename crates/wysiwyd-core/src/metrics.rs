@@ -28,6 +28,8 @@ pub const PREDICTION_RATIO: &str = "wysiwyd_prediction_ratio";
 /// Frames accepted and not yet answered, every transport together (the
 /// autoscaler's signal: unlike a rate it counts work the service holds).
 pub const IN_FLIGHT_FRAMES: &str = "wysiwyd_in_flight_frames";
+/// The frame limit in force now (`--in-flight-limit adaptive` moves it).
+pub const IN_FLIGHT_LIMIT: &str = "wysiwyd_in_flight_limit";
 /// Always 1; its labels say what is running (version, contract, git sha).
 pub const BUILD_INFO: &str = "wysiwyd_build_info";
 
@@ -83,6 +85,11 @@ pub fn record_prediction(predicted: std::time::Duration, actual: std::time::Dura
 /// One more (`+1`) or one fewer (`-1`) frame in flight.
 pub fn add_in_flight(delta: f64) {
     metrics::gauge!(IN_FLIGHT_FRAMES).increment(delta);
+}
+
+/// The frame limit in force now (see [`IN_FLIGHT_LIMIT`]).
+pub fn set_in_flight_limit(frames: usize) {
+    metrics::gauge!(IN_FLIGHT_LIMIT).set(frames as f64);
 }
 
 pub fn set_build_info(version: &'static str, contract: &'static str, git_sha: &'static str) {

@@ -42,12 +42,27 @@ impl DensifierService {
     }
 }
 
+/// When a call's headers reached the server, before its body was read and
+/// decoded (a request extension set by [`stamp_arrival`], a layer under
+/// every gRPC service): a unary frame's clock starts here, so its
+/// `deadline_ms`, its `total_us` and the frame limit's view of lateness
+/// include the time the 2 MB body took to arrive and decode, and any wait
+/// for a runtime thread, which under load is where frames wait first.
+#[derive(Clone, Copy, Debug)]
+pub struct Arrived(pub Instant);
+
+/// Stamps [`Arrived`] on a call as it comes in (`tower::util::MapRequestLayer`).
+pub fn stamp_arrival<B>(mut req: tonic::codegen::http::Request<B>) -> tonic::codegen::http::Request<B> {
+    req.extensions_mut().insert(Arrived(Instant::now()));
+    req
+}
+
 pub type ResponseStream = Pin<Box<dyn Stream<Item = Result<DensifyStreamResponse, Status>> + Send + 'static>>;
 
 #[tonic::async_trait]
 impl Densifier for DensifierService {
     async fn densify(&self, request: Request<DensifyRequest>) -> Result<Response<DensifyResponse>, Status> {
-        let received = Instant::now();
+        let received = request.extensions().get::<Arrived>().map_or_else(Instant::now, |a| a.0);
         let timeout = grpc_timeout(request.metadata());
         let ctx = RequestContext::from_metadata(request.metadata());
         let peer = request.remote_addr();

@@ -17,6 +17,7 @@ pub mod exporter;
 pub mod fuzzing;
 pub mod grpc;
 pub mod http;
+pub mod in_flight_limit;
 pub mod info;
 pub mod json;
 pub mod limits;

@@ -2,10 +2,13 @@
 //! once, in all and per client connection, so one client flooding cannot
 //! take every slot (or fill the model queues) and starve the others.
 //!
-//! - **Global** (`--max-in-flight-frames`): the drain's in-flight count
-//!   ([`crate::process::Shared`]) is the one counter; a frame that would take
-//!   it past the limit is refused at once, RESOURCE_EXHAUSTED (HTTP 429)
-//!   with reason [`TOO_MANY_FRAMES`] and a retry hint, before it is decoded.
+//! - **Global**: the drain's in-flight count ([`crate::process::Shared`])
+//!   is the one counter; a frame that would take it past the limit is
+//!   refused at once, RESOURCE_EXHAUSTED (HTTP 429) with reason
+//!   [`TOO_MANY_FRAMES`] and a retry hint, before it is decoded. The limit
+//!   adapts to the frames answered on time, between
+//!   `--min-in-flight-frames` and `--max-in-flight-frames`
+//!   ([`crate::in_flight_limit`]; `--in-flight-limit fixed`: the max).
 //! - **Per connection** (`--max-frames-per-connection`): frames in flight
 //!   per peer socket address (ip and port: one TCP connection, so one
 //!   HTTP/2 connection with all its gRPC calls and streams; an HTTP/1
@@ -44,8 +47,12 @@ pub const RETRY_AFTER: Duration = Duration::from_millis(50);
 /// The limits on frames in flight (see the module docs).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct FrameLimits {
-    /// Frames in flight over every transport together.
+    /// Frames in flight over every transport together: the most.
     pub max_in_flight: usize,
+    /// ... and the least the adaptive limit falls to.
+    pub min_in_flight: usize,
+    /// Adapt the global limit to frames answered on time (false: `max_in_flight`).
+    pub adaptive: bool,
     /// Frames in flight from one client connection (peer socket address).
     pub per_connection: usize,
     /// Frames of one `DensifyStream` processed at once (more wait).
@@ -54,13 +61,18 @@ pub struct FrameLimits {
 
 impl Default for FrameLimits {
     fn default() -> Self {
-        FrameLimits { max_in_flight: 256, per_connection: 64, per_stream: 4 }
+        FrameLimits { max_in_flight: 256, min_in_flight: 4, adaptive: true, per_connection: 64, per_stream: 4 }
     }
 }
 
-pub fn too_many_frames(limit: usize) -> Error {
+pub fn too_many_frames(limit: usize, adaptive: bool) -> Error {
+    let which = if adaptive {
+        "the adaptive limit, lowered while frames miss their deadlines; at most --max-in-flight-frames"
+    } else {
+        "--max-in-flight-frames"
+    };
     Error::exhausted(format!(
-        "the service holds its limit of {limit} frames in flight (--max-in-flight-frames): \
+        "the service holds its limit of {limit} frames in flight ({which}): \
          this frame was not taken; retry after the RetryInfo delay"
     ))
     .with_reason(TOO_MANY_FRAMES)
@@ -148,7 +160,7 @@ mod tests {
     #[test]
     fn the_refusals_are_resource_exhausted_with_their_reason_and_a_retry_hint() {
         for (e, reason) in
-            [(too_many_frames(8), TOO_MANY_FRAMES), (too_many_on_connection(2), TOO_MANY_FRAMES_ON_CONNECTION)]
+            [(too_many_frames(8, true), TOO_MANY_FRAMES), (too_many_on_connection(2), TOO_MANY_FRAMES_ON_CONNECTION)]
         {
             assert_eq!(e.kind, wysiwyd_core::error::ErrorKind::ResourceExhausted);
             assert_eq!(e.reason(), reason);

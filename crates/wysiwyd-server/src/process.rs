@@ -9,6 +9,7 @@
 //! The frame limits (global and per connection, see [`crate::limits`]) are
 //! checked here, first of all, so every transport refuses alike.
 
+use super::in_flight_limit::{InFlightLimit, Outcome};
 use super::limits::{self, ConnectionSlots, FrameLimits};
 use super::request_context::RequestContext;
 use super::{decode, encode};
@@ -20,7 +21,7 @@ use std::time::{Duration, Instant};
 use tracing::field::Empty;
 use tracing::Instrument as _;
 use wysiwyd_core::config::Limits;
-use wysiwyd_core::error::{Error, Result};
+use wysiwyd_core::error::{Error, ErrorKind, Result};
 use wysiwyd_core::frame::StageTimings;
 use wysiwyd_core::infer::WorkerCounts;
 use wysiwyd_core::{Core, RequestTiming};
@@ -98,27 +99,34 @@ pub struct Shared {
     /// Frames accepted and not yet answered: the drain waits for it to be
     /// 0, and it is the global frame limit's count.
     in_flight: AtomicUsize,
+    /// The global frame limit in force (adaptive or `--max-in-flight-frames`).
+    in_flight_limit: InFlightLimit,
     /// Frames in flight per client connection.
     connections: ConnectionSlots,
 }
 
 /// Counts one frame in flight for as long as it lives (a dropped frame,
 /// client gone, counts out too).
-struct InFlight<'a>(&'a AtomicUsize);
+struct InFlight<'a> {
+    count: &'a AtomicUsize,
+    /// When the frame took its slot, and the frames in flight then (itself included).
+    entered: Instant,
+    held: usize,
+}
 
 impl<'a> InFlight<'a> {
     /// Counts one more frame, unless `max` are in flight already (then
     /// nothing is counted: the frame is refused, not held).
     fn try_enter(n: &'a AtomicUsize, max: usize) -> Option<Self> {
-        n.fetch_update(Ordering::SeqCst, Ordering::SeqCst, |k| (k < max).then_some(k + 1)).ok()?;
+        let before = n.fetch_update(Ordering::SeqCst, Ordering::SeqCst, |k| (k < max).then_some(k + 1)).ok()?;
         wysiwyd_core::metrics::add_in_flight(1.0);
-        Some(InFlight(n))
+        Some(InFlight { count: n, entered: Instant::now(), held: before + 1 })
     }
 }
 
 impl Drop for InFlight<'_> {
     fn drop(&mut self) {
-        self.0.fetch_sub(1, Ordering::SeqCst);
+        self.count.fetch_sub(1, Ordering::SeqCst);
         wysiwyd_core::metrics::add_in_flight(-1.0);
     }
 }
@@ -134,6 +142,11 @@ impl Shared {
             frame_limits,
             draining: AtomicBool::new(false),
             in_flight: AtomicUsize::new(0),
+            in_flight_limit: InFlightLimit::new(
+                frame_limits.min_in_flight,
+                frame_limits.max_in_flight,
+                frame_limits.adaptive,
+            ),
             connections: ConnectionSlots::default(),
         }
     }
@@ -159,6 +172,11 @@ impl Shared {
 
     pub fn frame_limits(&self) -> &FrameLimits {
         &self.frame_limits
+    }
+
+    /// The global frame limit in force now.
+    pub fn in_flight_limit(&self) -> usize {
+        self.in_flight_limit.current()
     }
 
     /// Frames accepted and not yet answered, over every transport.
@@ -225,11 +243,12 @@ impl Shared {
         // Counted before the draining check, so a frame that passes it is
         // seen by the drain's wait for zero (both sides are SeqCst). A frame
         // over the global limit is not counted: it is refused at once.
-        let Some(_in_flight) = InFlight::try_enter(&self.in_flight, self.frame_limits.max_in_flight) else {
+        let limit = self.in_flight_limit.current();
+        let Some(in_flight) = InFlight::try_enter(&self.in_flight, limit) else {
             let err = if self.is_draining() {
                 draining_error()
             } else {
-                limits::too_many_frames(self.frame_limits.max_in_flight)
+                limits::too_many_frames(limit, self.in_flight_limit.is_adaptive())
             };
             return Err(refuse(transport, err));
         };
@@ -247,7 +266,15 @@ impl Shared {
         };
         let span = frame_span(transport, ctx);
         crate::otlp::link(&span, ctx);
-        let outcome = self.run(received, parse, &span).instrument(span.clone()).await;
+        let mut deadline = None;
+        let outcome = self.run(received, parse, &span, &mut deadline).instrument(span.clone()).await;
+        let load = match &outcome {
+            Ok(_) if deadline.is_some_and(|d| Instant::now() > d) => Outcome::Late,
+            Ok(_) => Outcome::OnTime,
+            Err(e) if e.kind == ErrorKind::DeadlineExceeded => Outcome::Late,
+            Err(_) => Outcome::Neutral,
+        };
+        self.in_flight_limit.finished(in_flight.entered, in_flight.held, load);
         match &outcome {
             Ok((_, timings, served)) => {
                 wysiwyd_core::metrics::record_request(transport, "ok");
@@ -270,17 +297,20 @@ impl Shared {
         outcome.map(|(resp, _, _)| resp)
     }
 
+    /// `deadline` is set to the frame's deadline once it is decoded.
     async fn run(
         &self,
         received: Instant,
         parse: impl FnOnce() -> Result<proto::DensifyRequest>,
         span: &tracing::Span,
+        deadline: &mut Option<Instant>,
     ) -> Result<(proto::DensifyResponse, StageTimings, Served)> {
         let Attached { core, contract } = self.attached.get().ok_or_else(loading_error)?;
         let decode_start = Instant::now();
         let req = parse()?;
         span.record("frame_id", req.frame_id.as_str());
         let frame = decode::decode_request(req, core.limits(), received)?;
+        *deadline = frame.options.deadline;
         let decode_us = u64::try_from(decode_start.elapsed().as_micros()).unwrap_or(u64::MAX);
         span.record("method", frame.options.method.name());
         span.record("instances", frame.instances.len());

@@ -313,6 +313,7 @@ pub async fn bind(cfg: ServeConfig) -> anyhow::Result<Servers> {
         .max_encoding_message_size(proto::MAX_MESSAGE_BYTES);
     let guard = |health: bool| auth::interceptor(auth.as_ref(), health);
     let grpc_future = grpc_builder(&cfg, tls.as_ref())?
+        .layer(tower::util::MapRequestLayer::new(crate::grpc::stamp_arrival::<tonic::body::Body>))
         .add_service(InterceptedService::new(health_service, guard(true)))
         .add_service(InterceptedService::new(reflection, guard(false)))
         .add_service(InterceptedService::new(densifier, guard(false)))
