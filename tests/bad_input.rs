@@ -222,6 +222,12 @@ fn cases() -> Vec<Case> {
             "not in [0, 1]",
         ),
         case(
+            "edge_trim_px above 16",
+            with(|r| r.options = Some(proto::Options { edge_trim_px: Some(17), ..Default::default() })),
+            "options.edge_trim_px",
+            "over the maximum of 16",
+        ),
+        case(
             "duplicate instance id",
             with(|r| r.instances[1].id = r.instances[0].id),
             "instances[1].id",
@@ -280,6 +286,7 @@ fn cases() -> Vec<Case> {
             "polygon with two points" => Some("instances[0].mask.polygons.polygons[0].xy"),
             "64 full-width masks at pixel_stride 1 with the merged cloud" => Some("options.returnMerged"),
             "min_confidence above 1" | "min_confidence NaN" => Some("options.minConfidence"),
+            "edge_trim_px above 16" => Some("options.edgeTrimPx"),
             _ => None,
         };
         // JSON spells out the Polygons wrapper that decode's path leaves implicit.

@@ -123,8 +123,13 @@ async fn pixel_stride_fills_the_masks() {
         let mut counts = Vec::new();
         for stride in [0, 2, 1] {
             let mut frame = synthetic_frame(&format!("stride-{stride}-{}", method.as_str_name()));
-            frame.request.options =
-                Some(proto::Options { method: method as i32, pixel_stride: stride, ..Default::default() });
+            // No edge trim: every mask pixel is asked for.
+            frame.request.options = Some(proto::Options {
+                method: method as i32,
+                pixel_stride: stride,
+                edge_trim_px: Some(0),
+                ..Default::default()
+            });
             let resp = client.densify(frame.request.clone()).await.unwrap().into_inner();
             check_response(&frame, &resp);
             counts.push(resp.instances.iter().map(|i| (i.virtual_count, i.id)).collect::<Vec<_>>());
@@ -145,6 +150,43 @@ async fn pixel_stride_fills_the_masks() {
         }
         for ((&(lattice, id), &(half, _)), &(full, _)) in counts[0].iter().zip(&counts[1]).zip(&counts[2]) {
             assert!(lattice <= half && half < full, "{method:?} instance {id}: {lattice} {half} {full}");
+        }
+    }
+}
+
+#[tokio::test]
+async fn edge_trim_drops_the_points_near_the_mask_edge_for_every_method() {
+    let (core, servers) = start_servers().await;
+    wait_ready(&core).await;
+    let mut client = grpc_client(&servers).await;
+    for method in [proto::Method::Wysiwyd, proto::Method::Nearest, proto::Method::Ipbasic] {
+        let mut counts = Vec::new();
+        for trim in [Some(0), None, Some(1), Some(3)] {
+            let mut frame = synthetic_frame(&format!("trim-{trim:?}-{}", method.as_str_name()));
+            frame.request.options = Some(proto::Options {
+                method: method as i32,
+                pixel_stride: 1,
+                edge_trim_px: trim,
+                ..Default::default()
+            });
+            let resp = client.densify(frame.request.clone()).await.unwrap().into_inner();
+            check_response(&frame, &resp);
+            let r = i64::from(trim.unwrap_or(1));
+            for inst in &resp.instances {
+                let mask = &frame.masks.iter().find(|(id, _)| *id == inst.id).unwrap().1;
+                for p in unpack::<4>(&inst.virtual_points) {
+                    let (u, v) = frame.calib.camera_to_pixel(frame.calib.lidar_to_camera([p[0], p[1], p[2]])).unwrap();
+                    let (x, y) = (u.floor() as i64, v.floor() as i64);
+                    // Within r - 1 of the pixel (a point projects back to within a pixel of its own), all is mask.
+                    let inside = (-(r - 1)..r).all(|dx| (-(r - 1)..r).all(|dy| mask.contains(x + dx, y + dy)));
+                    assert!(r == 0 || inside, "{method:?} trim {r}: {p:?} at ({u:.1}, {v:.1}) is at the edge");
+                }
+            }
+            counts.push(resp.instances.iter().map(|i| i.virtual_count).collect::<Vec<_>>());
+        }
+        assert_eq!(counts[1], counts[2], "{method:?}: the server's default trim is 1 pixel");
+        for (k, ((&none, &one), &three)) in counts[0].iter().zip(&counts[2]).zip(&counts[3]).enumerate() {
+            assert!(none > one && one > three && three > 0, "{method:?} instance {k}: {none} {one} {three}");
         }
     }
 }

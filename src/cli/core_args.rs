@@ -5,7 +5,7 @@
 use clap::{Args, ValueEnum};
 use std::path::PathBuf;
 use std::time::Duration;
-use wysiwyd_core::config::{BatchConfig, CoreConfig, Limits, OverloadPolicy};
+use wysiwyd_core::config::{BatchConfig, CoreConfig, Limits, OverloadPolicy, MAX_EDGE_TRIM_PX};
 
 #[derive(Args, Debug, Clone)]
 pub struct CoreArgs {
@@ -112,6 +112,12 @@ pub struct CoreArgs {
           value_parser = unit_interval)]
     pub min_confidence: f32,
 
+    /// Virtual points within this many pixels of their instance mask's edge (where masks are least
+    /// sure) are not returned, unless the request sets options.edge_trim_px; 0 = keep them all.
+    #[arg(long, env = "WYSIWYD_EDGE_TRIM_PX", default_value_t = CoreConfig::default().edge_trim_px,
+          value_parser = clap::value_parser!(u32).range(0..=MAX_EDGE_TRIM_PX as i64))]
+    pub edge_trim_px: u32,
+
     /// Threads for the CPU stages (frustum, split, mesh, fill, unproject), off the async runtime; 0 = one per core.
     #[arg(long, env = "WYSIWYD_CPU_THREADS", default_value_t = CoreConfig::default().cpu_threads)]
     pub cpu_threads: usize,
@@ -201,6 +207,7 @@ impl CoreArgs {
             virtual_intensity: self.virtual_intensity,
             min_kept_points: self.min_kept_points,
             min_confidence: self.min_confidence,
+            edge_trim_px: self.edge_trim_px,
             drain_timeout: d.drain_timeout,
             overload_policy: self.overload_policy.into(),
             cpu_threads: self.cpu_threads,

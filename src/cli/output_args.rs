@@ -50,6 +50,7 @@ impl OutputArgs {
             pixel_stride: self.stride.pixel_stride,
             allow_degrade: false,
             min_confidence: None,
+            edge_trim_px: None,
         }
     }
 

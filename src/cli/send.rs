@@ -25,6 +25,11 @@ pub struct SendArgs {
     #[arg(long, env = "WYSIWYD_SEND_MIN_CONFIDENCE", value_parser = super::core_args::unit_interval)]
     pub min_confidence: Option<f32>,
 
+    /// Ask for this edge_trim_px (0 = keep the points at the mask's edge; default: the server's --edge-trim-px).
+    #[arg(long, env = "WYSIWYD_SEND_EDGE_TRIM_PX",
+          value_parser = clap::value_parser!(u32).range(0..=wysiwyd_core::config::MAX_EDGE_TRIM_PX as i64))]
+    pub edge_trim_px: Option<u32>,
+
     /// Send the frame this many times (unary calls one after another, or one stream).
     #[arg(long, env = "WYSIWYD_COUNT", default_value_t = 1)]
     pub count: usize,
@@ -52,6 +57,7 @@ pub async fn run(args: SendArgs) -> anyhow::Result<()> {
     let options = proto::Options {
         method: method_to_proto(method) as i32,
         min_confidence: args.min_confidence,
+        edge_trim_px: args.edge_trim_px,
         ..proto::Options::default()
     };
     let request = source.to_request(options);

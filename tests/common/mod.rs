@@ -186,6 +186,7 @@ pub fn synthetic_frame(frame_id: &str) -> TestFrame {
             pixel_stride: 0,
             allow_degrade: false,
             min_confidence: None,
+            edge_trim_px: None,
         }),
     };
     TestFrame { request, calib, masks: vec![(1, car_mask), (2, person_mask)] }
@@ -457,6 +458,9 @@ pub fn request_to_json_as(r: &proto::DensifyRequest, names: JsonNames) -> Value 
             // proto3 JSON spells a non-finite float as a string.
             let v = if c.is_finite() { json!(c) } else { json!(c.to_string()) };
             put(&mut opts, names, "min_confidence", "minConfidence", v);
+        }
+        if let Some(r) = o.edge_trim_px {
+            put(&mut opts, names, "edge_trim_px", "edgeTrimPx", json!(r));
         }
         body["options"] = opts;
     }

@@ -87,12 +87,24 @@ def test_methods_and_pixel_stride(client, frame):
         inst = client.densify(frame.points, CALIB, [frame.mask], method=method).instances[0]
         assert inst.method == method and len(inst.virtual_points) > 0
     lattice = client.densify(frame.points, CALIB, [frame.mask]).instances[0]
-    dense = client.densify(frame.points, CALIB, [frame.mask], pixel_stride=2).instances[0]
+    dense = client.densify(frame.points, CALIB, [frame.mask], pixel_stride=2, edge_trim_px=0).instances[0]
     left, top, right, bottom = frame.box_px
     expected = len(range(left, right, 2)) * len(range(top, bottom, 2))
     # One point per 2nd mask pixel in x and y (a pixel whose depth cannot be blended may be missing).
     assert 0.9 * expected <= len(dense.virtual_points) <= expected + (right - left) + (bottom - top)
     assert len(dense.virtual_points) > len(lattice.virtual_points)
+
+
+def test_edge_trim(client, frame):
+    """By default (the server's --edge-trim-px 1) the points at the mask's edge are left out; wider trims leave out more."""
+    counts = [
+        len(client.densify(frame.points, CALIB, [frame.mask], pixel_stride=1, edge_trim_px=r).instances[0].virtual_points)
+        for r in (0, None, 3)
+    ]
+    left, top, right, bottom = frame.box_px
+    assert counts[0] > counts[1] > counts[2] > 0, counts
+    # The box mask loses its outer ring of pixels, at most.
+    assert counts[0] - counts[1] <= 2 * ((right - left) + (bottom - top)), counts
 
 
 def test_reference_frame(client, reference_dir):

@@ -128,12 +128,19 @@ pub struct CoreConfig {
     /// below this are answered empty and flagged abstained; a request's
     /// `options.min_confidence` overrides it; 0 = never abstain.
     pub min_confidence: f32,
+    /// Virtual points within this many pixels of their mask's edge are not
+    /// returned (`options.edge_trim_px` overrides it; 0 = keep them all).
+    pub edge_trim_px: u32,
     /// How long in-flight frames may take to finish after SIGTERM.
     pub drain_timeout: Duration,
     pub overload_policy: OverloadPolicy,
     /// Threads of the CPU-stage pool (frustum, split, mesh, fill, unproject); 0 = one per core.
     pub cpu_threads: usize,
 }
+
+/// The widest `edge_trim_px` a server or request may ask for (the erosion
+/// costs the mask's area times this).
+pub const MAX_EDGE_TRIM_PX: u32 = 16;
 
 impl Default for CoreConfig {
     fn default() -> Self {
@@ -146,6 +153,7 @@ impl Default for CoreConfig {
             virtual_intensity: 0.0,
             min_kept_points: 3,
             min_confidence: 0.5,
+            edge_trim_px: 1,
             drain_timeout: Duration::from_secs(10),
             overload_policy: OverloadPolicy::default(),
             cpu_threads: 0,

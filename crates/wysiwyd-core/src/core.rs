@@ -254,7 +254,7 @@ impl Core {
 
         // MDCNet's depths become pixels in the same pool job as fill and
         // unproject: one hand-off to the pool and back instead of two.
-        let intensity = self.config.virtual_intensity;
+        let (intensity, edge_trim_px) = (self.config.virtual_intensity, self.config.edge_trim_px);
         let (instances, merged) = self
             .cpu_pool
             .run(move || {
@@ -263,6 +263,7 @@ impl Core {
                     depths.apply(&mut work);
                 }
                 work.fill(deadline).inspect_err(|_| metrics::record_refusal("DEADLINE_PASSED"))?;
+                work.trim_edges(edge_trim_px);
                 Ok::<_, crate::error::Error>(work.finish(intensity))
             })
             .await??;

@@ -12,7 +12,7 @@ use crate::proto;
 use crate::proto_map::{method_from_proto, method_to_proto};
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
-use wysiwyd_core::config::Limits;
+use wysiwyd_core::config::{Limits, MAX_EDGE_TRIM_PX};
 use wysiwyd_core::error::{Error, Result};
 use wysiwyd_core::frame::{Frame, Instance, Method, Options, Point};
 use wysiwyd_core::geometry::{kitti, Calibration};
@@ -131,6 +131,15 @@ pub fn decode_options(options: Option<proto::Options>, received: Instant, limits
         }
         c => c,
     };
+    let edge_trim_px = match o.edge_trim_px {
+        Some(r) if r > MAX_EDGE_TRIM_PX => {
+            return Err(Error::invalid(
+                "options.edge_trim_px",
+                format!("{r} is over the maximum of {MAX_EDGE_TRIM_PX}"),
+            ))
+        }
+        r => r,
+    };
     let after = (o.deadline_ms > 0).then(|| Duration::from_millis(u64::from(o.deadline_ms)));
     let deadline = after.or(limits.default_deadline).map(|d| received + d);
     Ok(Options {
@@ -141,6 +150,7 @@ pub fn decode_options(options: Option<proto::Options>, received: Instant, limits
         pixel_stride: o.pixel_stride,
         allow_degrade: o.allow_degrade,
         min_confidence,
+        edge_trim_px,
     })
 }
 
@@ -293,6 +303,7 @@ mod tests {
                 pixel_stride: 3,
                 allow_degrade: false,
                 min_confidence: None,
+                edge_trim_px: None,
             }),
         }
     }

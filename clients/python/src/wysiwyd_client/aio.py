@@ -107,6 +107,7 @@ class AsyncClient:
         return_merged: bool = False,
         return_kept: bool = False,
         min_confidence: Optional[float] = None,
+        edge_trim_px: Optional[int] = None,
         timeout: Optional[float] = None,
         metadata: Optional[Metadata] = None,
     ) -> DensifyResult:
@@ -123,6 +124,7 @@ class AsyncClient:
             return_merged=return_merged,
             return_kept=return_kept,
             min_confidence=min_confidence,
+            edge_trim_px=edge_trim_px,
         )
         return await self.densify_request(request, timeout=timeout, metadata=metadata)
 

@@ -120,6 +120,7 @@ class Client:
         return_merged: bool = False,
         return_kept: bool = False,
         min_confidence: Optional[float] = None,
+        edge_trim_px: Optional[int] = None,
         timeout: Optional[float] = None,
         metadata: Optional[Metadata] = None,
     ) -> DensifyResult:
@@ -136,7 +137,9 @@ class Client:
         ``deadline_ms`` the server-side deadline from receipt (0 = none);
         ``min_confidence`` in [0, 1]: instances with less lidar evidence come
         back empty with ``abstained`` set (``None`` = the server's default,
-        0 = never).
+        0 = never); ``edge_trim_px`` 0..16: no virtual points within that many
+        pixels of their mask's edge (``None`` = the server's default, 1;
+        0 = keep them all).
 
         Raises :class:`WysiwydError` (``.code``, ``.field``, ...) on failure.
         """
@@ -152,6 +155,7 @@ class Client:
             return_merged=return_merged,
             return_kept=return_kept,
             min_confidence=min_confidence,
+            edge_trim_px=edge_trim_px,
         )
         return self.densify_request(request, timeout=timeout, metadata=metadata)
 

@@ -90,6 +90,7 @@ class Frame:
     return_merged: bool = False
     return_kept: bool = False
     min_confidence: Optional[float] = None
+    edge_trim_px: Optional[int] = None
 
     def to_proto(self) -> pb.DensifyRequest:
         return build_request(
@@ -104,6 +105,7 @@ class Frame:
             return_merged=self.return_merged,
             return_kept=self.return_kept,
             min_confidence=self.min_confidence,
+            edge_trim_px=self.edge_trim_px,
         )
 
 
@@ -128,12 +130,17 @@ def build_request(
     return_merged: bool = False,
     return_kept: bool = False,
     min_confidence: Optional[float] = None,
+    edge_trim_px: Optional[int] = None,
 ) -> pb.DensifyRequest:
     """Builds the ``DensifyRequest`` (see :class:`Frame` for the arguments).
 
     ``min_confidence`` in [0, 1]: instances the server is less sure of come
     back empty with ``abstained`` set; ``None`` = the server's default
     (``--min-confidence``), 0 = never abstain.
+
+    ``edge_trim_px`` 0..16: virtual points within that many pixels of their
+    mask's edge are not returned; ``None`` = the server's default
+    (``--edge-trim-px``, 1), 0 = keep them all.
     """
     insts = [to_instance(o, i) for i, o in enumerate(instances)]
     if image_size is None:
@@ -166,5 +173,6 @@ def build_request(
             return_kept=bool(return_kept),
             pixel_stride=int(pixel_stride),
             **({} if min_confidence is None else {"min_confidence": float(min_confidence)}),
+            **({} if edge_trim_px is None else {"edge_trim_px": int(edge_trim_px)}),
         ),
     )

@@ -43,6 +43,10 @@ pub struct Options {
     /// answered with no virtual points (`abstained`); None = the server's
     /// `CoreConfig::min_confidence`, 0 = never abstain.
     pub min_confidence: Option<f32>,
+    /// Virtual points within this many pixels of the instance mask's edge
+    /// are not returned (`masks::erode`); None = the server's
+    /// `CoreConfig::edge_trim_px`, 0 = keep them all.
+    pub edge_trim_px: Option<u32>,
 }
 
 /// A decoded, validated frame.

@@ -2,6 +2,7 @@
 //! (compressed and uncompressed), polygons, or bitmap crops.
 
 pub mod bitmap;
+pub mod erode;
 pub mod polygon;
 pub mod rle;
 mod validate;

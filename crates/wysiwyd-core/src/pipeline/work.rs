@@ -18,7 +18,7 @@ use super::{fill, split, unproject};
 use crate::contract::{IFST_BINS, IFST_MAX_POINTS, KDE_BANDWIDTH_M, MDC_MAX_VERTICES};
 use crate::error::Result;
 use crate::frame::{Confidence, Deadline, Frame, InstanceResult, Method};
-use crate::masks::Mask;
+use crate::masks::{erode, Mask};
 use rayon::prelude::*;
 use std::sync::Arc;
 
@@ -331,6 +331,25 @@ impl FrameWork {
         })
         .into_iter()
         .collect()
+    }
+
+    /// Drops the virtual points within `options.edge_trim_px` (else
+    /// `default_px`) pixels of the instance mask's edge, where they are most
+    /// often off their object (`masks::erode`). After `fill`, so the trim is
+    /// in pixels whatever the stride; the methods' inputs are untouched.
+    pub fn trim_edges(&mut self, default_px: u32) {
+        let r = self.frame.options.edge_trim_px.unwrap_or(default_px);
+        if r == 0 {
+            return;
+        }
+        let (image_w, image_h) = (self.frame.image_width, self.frame.image_height);
+        self.par_all(|(_, w, mask)| {
+            if w.pixels_depth.is_empty() {
+                return;
+            }
+            let interior = erode::interior(mask, r, image_w, image_h);
+            w.pixels_depth.retain(|&(u, v, _)| interior.contains((u - 0.5).round() as i64, (v - 0.5).round() as i64));
+        });
     }
 
     /// The `unproject` input of every instance: (u, v, z) of its virtual points.

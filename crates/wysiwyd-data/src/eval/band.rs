@@ -2,7 +2,7 @@
 //! concentrate there (mixed pixels, silhouette edges, mask noise), so the
 //! band is scored on its own.
 
-use wysiwyd_core::masks::Mask;
+use wysiwyd_core::masks::{erode, Mask};
 
 /// Width of the band in pixels: the erosion is by a (2r+1)x(2r+1) square.
 pub const BAND_PX: u32 = 3;
@@ -12,39 +12,9 @@ pub const BAND_PX: u32 = 3;
 /// do not count as outside the mask: the image border of a truncated object
 /// is not one of its edges. Same crop as `mask`.
 pub fn boundary_band(mask: &Mask, r: u32, image_w: u32, image_h: u32) -> Mask {
-    let (w, h) = (mask.width as usize, mask.height as usize);
-    let r = r as i64;
-    // Whether crop-relative (cx, cy) is "inside" for erosion purposes.
-    let inside = |cx: i64, cy: i64| -> bool {
-        let (ix, iy) = (cx + i64::from(mask.x0), cy + i64::from(mask.y0));
-        if ix < 0 || iy < 0 || ix >= i64::from(image_w) || iy >= i64::from(image_h) {
-            return true;
-        }
-        mask.contains(ix, iy)
-    };
-    // Separable erosion by a square: rows first, then columns. The row pass
-    // covers r pixels beyond the crop vertically, so the column pass can
-    // read it for every crop pixel.
-    let rows = h + 2 * r as usize;
-    let mut row_pass = vec![false; w * rows];
-    for ry in 0..rows {
-        let cy = ry as i64 - r;
-        for cx in 0..w as i64 {
-            let ok = (cx - r..=cx + r).all(|x| inside(x, cy));
-            if let Some(slot) = row_pass.get_mut(ry * w + cx as usize) {
-                *slot = ok;
-            }
-        }
-    }
-    let bits = (0..h)
-        .flat_map(|cy| (0..w).map(move |cx| (cx, cy)))
-        .map(|(cx, cy)| {
-            let set = mask.bits.get(cy * w + cx).copied().unwrap_or(false);
-            let eroded = (cy..=cy + 2 * r as usize).all(|ry| row_pass.get(ry * w + cx).copied().unwrap_or(false));
-            set && !eroded
-        })
-        .collect();
-    Mask { x0: mask.x0, y0: mask.y0, width: mask.width, height: mask.height, bits }
+    let interior = erode::interior(mask, r, image_w, image_h);
+    let bits = mask.bits.iter().zip(&interior.bits).map(|(&set, &inner)| set && !inner).collect();
+    Mask { bits, ..interior }
 }
 
 #[cfg(test)]

@@ -124,6 +124,7 @@ pub(crate) fn pipeline_frame(
             pixel_stride,
             allow_degrade: false,
             min_confidence,
+            edge_trim_px: None,
         },
     }
 }

@@ -120,6 +120,7 @@ fn request(kitti: bool) -> proto::DensifyRequest {
             pixel_stride: 2,
             allow_degrade: false,
             min_confidence: None,
+            edge_trim_px: None,
         }),
     }
 }
