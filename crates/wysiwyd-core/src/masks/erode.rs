@@ -17,37 +17,57 @@ pub fn interior(mask: &Mask, r: u32, image_w: u32, image_h: u32) -> Mask {
         return mask.clone();
     }
     let (w, h) = (mask.width as usize, mask.height as usize);
-    let r = i64::from(r);
-    // Whether crop-relative (cx, cy) is "inside" for erosion purposes.
-    let inside = |cx: i64, cy: i64| -> bool {
-        let (ix, iy) = (cx + i64::from(mask.x0), cy + i64::from(mask.y0));
-        if ix < 0 || iy < 0 || ix >= i64::from(image_w) || iy >= i64::from(image_h) {
-            return true;
-        }
-        mask.contains(ix, iy)
+    let r = r as usize;
+    let (x0, y0) = (i64::from(mask.x0), i64::from(mask.y0));
+    // Off the crop, a pixel is outside the mask, unless it is off the image.
+    let off_image = |cx: i64, cy: i64| -> bool {
+        let (ix, iy) = (cx + x0, cy + y0);
+        ix < 0 || iy < 0 || ix >= i64::from(image_w) || iy >= i64::from(image_h)
     };
-    // Separable erosion by a square: rows first, then columns. The row pass
-    // covers r pixels beyond the crop vertically, so the column pass can
-    // read it for every crop pixel.
-    let rows = h + 2 * r as usize;
+    // Separable erosion by a square: rows first (over the crop's rows and r
+    // more above and below), then columns. The hot loops run on slices:
+    // this is per mask pixel when every pixel gets a point.
+    let span = 2 * r + 1;
+    let rows = h + 2 * r;
     let mut row_pass = vec![false; w * rows];
-    for ry in 0..rows {
-        let cy = ry as i64 - r;
-        for cx in 0..w as i64 {
-            let ok = (cx - r..=cx + r).all(|x| inside(x, cy));
-            if let Some(slot) = row_pass.get_mut(ry * w + cx as usize) {
-                *slot = ok;
+    let mut line = vec![false; w + 2 * r];
+    for (ry, out) in row_pass.chunks_exact_mut(w.max(1)).enumerate().take(rows) {
+        let cy = ry as i64 - r as i64;
+        let crop_row = usize::try_from(cy).ok().filter(|&y| y < h).and_then(|y| mask.bits.get(y * w..(y + 1) * w));
+        for (k, slot) in line.iter_mut().enumerate() {
+            let cx = k as i64 - r as i64;
+            *slot = match crop_row {
+                Some(bits) if cx >= 0 && (cx as usize) < w => bits.get(cx as usize).copied().unwrap_or(false),
+                _ => off_image(cx, cy),
+            };
+        }
+        for (slot, win) in out.iter_mut().zip(line.windows(span)) {
+            *slot = win.iter().all(|&b| b);
+        }
+    }
+    let mut bits = mask.bits.clone();
+    for (cy, out) in bits.chunks_exact_mut(w.max(1)).enumerate().take(h) {
+        for ry in cy..cy + span {
+            if let Some(pass) = row_pass.get(ry * w..(ry + 1) * w) {
+                for (o, &p) in out.iter_mut().zip(pass) {
+                    *o &= p;
+                }
             }
         }
     }
-    let bits = (0..h)
-        .flat_map(|cy| (0..w).map(move |cx| (cx, cy)))
-        .map(|(cx, cy)| {
-            let set = mask.bits.get(cy * w + cx).copied().unwrap_or(false);
-            set && (cy..=cy + 2 * r as usize).all(|ry| row_pass.get(ry * w + cx).copied().unwrap_or(false))
-        })
-        .collect();
     Mask { x0: mask.x0, y0: mask.y0, width: mask.width, height: mask.height, bits }
+}
+
+/// Whether image pixel `(x, y)` is in [`interior`]`(mask, r, ..)`, by
+/// looking at its own (2r+1)x(2r+1) square: cheaper than eroding the whole
+/// mask when only a few pixels are asked about (a lattice of at most 256
+/// vertices in a mask of tens of thousands of pixels).
+pub fn is_interior(mask: &Mask, x: i64, y: i64, r: u32, image_w: u32, image_h: u32) -> bool {
+    let r = i64::from(r);
+    let (w, h) = (i64::from(image_w), i64::from(image_h));
+    mask.contains(x, y)
+        && (y - r..=y + r)
+            .all(|py| (x - r..=x + r).all(|px| px < 0 || py < 0 || px >= w || py >= h || mask.contains(px, py)))
 }
 
 #[cfg(test)]
@@ -74,6 +94,21 @@ mod tests {
         let i = interior(&square(0, 0, 10), 2, 1242, 375);
         assert_eq!(i.pixel_count(), 64, "8x8 left");
         assert!(i.contains(0, 0) && i.contains(7, 7) && !i.contains(8, 0));
+    }
+
+    #[test]
+    fn the_pixel_test_agrees_with_the_whole_erosion() {
+        let mut m = square(0, 5, 12);
+        m.bits[3 * 12 + 7] = false;
+        m.bits[11 * 12] = false;
+        for r in 0..4 {
+            let whole = interior(&m, r, 1242, 375);
+            for y in 0..20 {
+                for x in -2..16 {
+                    assert_eq!(is_interior(&m, x, y, r, 1242, 375), whole.contains(x, y), "r {r} at ({x}, {y})");
+                }
+            }
+        }
     }
 
     #[test]

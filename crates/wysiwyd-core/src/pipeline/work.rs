@@ -347,8 +347,23 @@ impl FrameWork {
             if w.pixels_depth.is_empty() {
                 return;
             }
-            let interior = erode::interior(mask, r, image_w, image_h);
-            w.pixels_depth.retain(|&(u, v, _)| interior.contains((u - 0.5).round() as i64, (v - 0.5).round() as i64));
+            let pixel = |u: f32, v: f32| ((u - 0.5).round() as i64, (v - 0.5).round() as i64);
+            // Per point: (2r+1)^2 bounds-checked lookups; the whole erosion:
+            // a few slice operations per crop pixel (measured ~4x cheaper per
+            // lookup). So per point only for a sparse lattice in a large mask.
+            let side = 2 * r as usize + 1;
+            if w.pixels_depth.len() * side * side * 4 < mask.bits.len() {
+                w.pixels_depth.retain(|&(u, v, _)| {
+                    let (x, y) = pixel(u, v);
+                    erode::is_interior(mask, x, y, r, image_w, image_h)
+                });
+            } else {
+                let interior = erode::interior(mask, r, image_w, image_h);
+                w.pixels_depth.retain(|&(u, v, _)| {
+                    let (x, y) = pixel(u, v);
+                    interior.contains(x, y)
+                });
+            }
         });
     }
 
