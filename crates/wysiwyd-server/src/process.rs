@@ -174,11 +174,6 @@ impl Shared {
         &self.frame_limits
     }
 
-    /// The global frame limit in force now.
-    pub fn in_flight_limit(&self) -> usize {
-        self.in_flight_limit.current()
-    }
-
     /// Frames accepted and not yet answered, over every transport.
     pub fn in_flight(&self) -> usize {
         self.in_flight.load(Ordering::SeqCst)
