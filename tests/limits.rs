@@ -343,3 +343,45 @@ async fn an_old_connection_is_closed_and_the_client_reconnects() {
     assert_eq!(r.frame_id, "late");
     assert!(matches!(r.outcome, Some(Outcome::Result(_))), "{:?}", r.outcome);
 }
+
+/// A connection never holds every global slot: with the global limit at 3
+/// (fixed here; an adaptive limit cut low by a flood's late frames is the
+/// case this is for), a flooding connection gets 2 and a second client the
+/// third. Every frustum stage sleeps 500 ms, so the flood's frames hold
+/// their slots while the second client's frame arrives.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_flooding_connection_leaves_a_slot_for_another_client_however_low_the_global_limit() {
+    let server = tokio::task::spawn_blocking(|| {
+        let mut s = common::serve_process::ServeProcess::start(
+            &["--cpu-threads", "2", "--max-in-flight-frames", "3", "--in-flight-limit", "fixed"],
+            &[("WYSIWYD_FAULTS", "frustum:sleep=500@1+")],
+        );
+        s.wait_ready();
+        s
+    })
+    .await
+    .unwrap();
+    let connect = || async {
+        let ch = Channel::from_shared(server.grpc_url()).unwrap().connect().await.unwrap();
+        DensifierClient::new(ch).max_decoding_message_size(proto::MAX_MESSAGE_BYTES)
+    };
+    let (flooder, other) = (connect().await, connect().await);
+    let flood = tokio::spawn(async move {
+        let calls = (0..6).map(|i| {
+            let mut c = flooder.clone();
+            async move { c.densify(cheap_frame(&format!("flood-{i}"))).await }
+        });
+        futures::future::join_all(calls).await
+    });
+    // The flood's frames are in by now and sleeping in the frustum stage for 500 ms.
+    tokio::time::sleep(Duration::from_millis(150)).await;
+    let mut other = other;
+    other.densify(cheap_frame("other")).await.expect("the second client's frame finds the slot left free");
+    let results = flood.await.unwrap();
+    let served = results.iter().filter(|r| r.is_ok()).count();
+    assert_eq!(served, 2, "the flooding connection holds all but one of the 3 slots");
+    for s in results.iter().filter_map(|r| r.as_ref().err()) {
+        assert_eq!(reason(s), "TOO_MANY_FRAMES_ON_CONNECTION", "{s:?}");
+        assert!(s.message().contains("all but one"), "{s:?}");
+    }
+}

@@ -12,7 +12,8 @@
 //! - **Per connection** (`--max-frames-per-connection`): frames in flight
 //!   per peer socket address (ip and port: one TCP connection, so one
 //!   HTTP/2 connection with all its gRPC calls and streams; an HTTP/1
-//!   connection has at most one request at a time anyway). Over it:
+//!   connection has at most one request at a time anyway), and never all
+//!   of the global limit's slots ([`connection_cap`]). Over it:
 //!   RESOURCE_EXHAUSTED, reason [`TOO_MANY_FRAMES_ON_CONNECTION`]. The peer
 //!   address is what tonic hands each request (`remote_addr`), the same
 //!   with TLS and without; a frame whose peer is unknown is not limited per
@@ -79,9 +80,22 @@ pub fn too_many_frames(limit: usize, adaptive: bool) -> Error {
     .with_retry_after(RETRY_AFTER)
 }
 
-pub fn too_many_on_connection(limit: usize) -> Error {
+/// The most frames one connection may hold: `--max-frames-per-connection`,
+/// and never every slot of the global limit (all but one of them), so a
+/// flood on one connection, whose late frames may have cut the adaptive
+/// limit to a few slots, still leaves a slot for another client.
+pub fn connection_cap(per_connection: usize, global: usize) -> usize {
+    per_connection.min(global.saturating_sub(1).max(1))
+}
+
+pub fn too_many_on_connection(cap: usize, per_connection: usize) -> Error {
+    let which = if cap < per_connection {
+        "all but one of the service's frame slots now (its adaptive limit is low; --max-frames-per-connection is higher)"
+    } else {
+        "--max-frames-per-connection"
+    };
     Error::exhausted(format!(
-        "this connection holds its limit of {limit} frames in flight (--max-frames-per-connection): \
+        "this connection holds its limit of {cap} frames in flight ({which}): \
          this frame was not taken; wait for an answer before sending more, or retry after the RetryInfo delay"
     ))
     .with_reason(TOO_MANY_FRAMES_ON_CONNECTION)
@@ -141,6 +155,16 @@ mod tests {
     use super::*;
 
     #[test]
+    fn a_connection_never_holds_every_global_slot() {
+        assert_eq!(connection_cap(64, 256), 64);
+        assert_eq!(connection_cap(64, 16), 15);
+        assert_eq!(connection_cap(64, 4), 3);
+        assert_eq!(connection_cap(64, 1), 1, "a limit of one frame is one frame");
+        assert!(too_many_on_connection(3, 64).message.contains("all but one"));
+        assert!(too_many_on_connection(4, 4).message.contains("--max-frames-per-connection"));
+    }
+
+    #[test]
     fn a_connection_gets_at_most_its_limit_and_the_slots_come_back() {
         let slots = ConnectionSlots::default();
         let a: SocketAddr = "127.0.0.1:4000".parse().unwrap();
@@ -160,7 +184,7 @@ mod tests {
     #[test]
     fn the_refusals_are_resource_exhausted_with_their_reason_and_a_retry_hint() {
         for (e, reason) in
-            [(too_many_frames(8, true), TOO_MANY_FRAMES), (too_many_on_connection(2), TOO_MANY_FRAMES_ON_CONNECTION)]
+            [(too_many_frames(8, true), TOO_MANY_FRAMES), (too_many_on_connection(2, 2), TOO_MANY_FRAMES_ON_CONNECTION)]
         {
             assert_eq!(e.kind, wysiwyd_core::error::ErrorKind::ResourceExhausted);
             assert_eq!(e.reason(), reason);

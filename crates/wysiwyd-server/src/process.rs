@@ -250,12 +250,12 @@ impl Shared {
         if self.is_draining() {
             return Err(refuse(transport, draining_error()));
         }
+        let per_connection = self.frame_limits.per_connection;
+        let cap = limits::connection_cap(per_connection, limit);
         let _slot = match peer {
-            Some(peer) => match self.connections.try_take(peer, self.frame_limits.per_connection) {
+            Some(peer) => match self.connections.try_take(peer, cap) {
                 Some(slot) => Some(slot),
-                None => {
-                    return Err(refuse(transport, limits::too_many_on_connection(self.frame_limits.per_connection)))
-                }
+                None => return Err(refuse(transport, limits::too_many_on_connection(cap, per_connection))),
             },
             None => None,
         };
