@@ -344,11 +344,13 @@ async fn an_old_connection_is_closed_and_the_client_reconnects() {
     assert!(matches!(r.outcome, Some(Outcome::Result(_))), "{:?}", r.outcome);
 }
 
-/// A connection never holds every global slot: with the global limit at 3
-/// (fixed here; an adaptive limit cut low by a flood's late frames is the
-/// case this is for), a flooding connection gets 2 and a second client the
-/// third. Every frustum stage sleeps 500 ms, so the flood's frames hold
-/// their slots while the second client's frame arrives.
+/// A connection never holds every global slot while another client sends:
+/// with the global limit at 3 (fixed here; an adaptive limit cut low by a
+/// flood's late frames is the case this is for), a connection flooding
+/// without pause holds all 3 until a second client's frame arrives; from
+/// then on it is held to 2, and the second client's retry is served. Every
+/// frustum stage sleeps 500 ms, so the slots free up slowly and the flood
+/// takes each freed one again within milliseconds.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_flooding_connection_leaves_a_slot_for_another_client_however_low_the_global_limit() {
     let server = tokio::task::spawn_blocking(|| {
@@ -365,23 +367,44 @@ async fn a_flooding_connection_leaves_a_slot_for_another_client_however_low_the_
         let ch = Channel::from_shared(server.grpc_url()).unwrap().connect().await.unwrap();
         DensifierClient::new(ch).max_decoding_message_size(proto::MAX_MESSAGE_BYTES)
     };
-    let (flooder, other) = (connect().await, connect().await);
-    let flood = tokio::spawn(async move {
-        let calls = (0..6).map(|i| {
-            let mut c = flooder.clone();
-            async move { c.densify(cheap_frame(&format!("flood-{i}"))).await }
-        });
-        futures::future::join_all(calls).await
-    });
-    // The flood's frames are in by now and sleeping in the frustum stage for 500 ms.
-    tokio::time::sleep(Duration::from_millis(150)).await;
-    let mut other = other;
-    other.densify(cheap_frame("other")).await.expect("the second client's frame finds the slot left free");
-    let results = flood.await.unwrap();
-    let served = results.iter().filter(|r| r.is_ok()).count();
-    assert_eq!(served, 2, "the flooding connection holds all but one of the 3 slots");
-    for s in results.iter().filter_map(|r| r.as_ref().err()) {
-        assert_eq!(reason(s), "TOO_MANY_FRAMES_ON_CONNECTION", "{s:?}");
-        assert!(s.message().contains("all but one"), "{s:?}");
+    let (flooder, mut other) = (connect().await, connect().await);
+    let stop = Arc::new(AtomicBool::new(false));
+    let capped = Arc::new(AtomicUsize::new(0));
+    // Six senders on one connection, each sending again as soon as it is answered or refused.
+    let flood: Vec<_> = (0..6)
+        .map(|k| {
+            let (mut c, stop, capped) = (flooder.clone(), stop.clone(), capped.clone());
+            tokio::spawn(async move {
+                let mut i = 0;
+                while !stop.load(Ordering::SeqCst) {
+                    if let Err(s) = c.densify(cheap_frame(&format!("flood-{k}-{i}"))).await {
+                        if reason(&s) == "TOO_MANY_FRAMES_ON_CONNECTION" && s.message().contains("all but one") {
+                            capped.fetch_add(1, Ordering::SeqCst);
+                        }
+                        tokio::time::sleep(Duration::from_millis(5)).await;
+                    }
+                    i += 1;
+                }
+            })
+        })
+        .collect();
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    // The second client, retrying after each refusal's hint, is served.
+    let mut tries = 0;
+    loop {
+        tries += 1;
+        match other.densify(cheap_frame(&format!("other-{tries}"))).await {
+            Ok(_) => break,
+            Err(s) => {
+                assert_eq!(s.code(), tonic::Code::ResourceExhausted, "{s:?}");
+                assert!(tries < 40, "the second client was refused {tries} times in a row: {s:?}");
+                tokio::time::sleep(s.get_details_retry_info().and_then(|r| r.retry_delay).unwrap_or_default()).await;
+            }
+        }
     }
+    stop.store(true, Ordering::SeqCst);
+    for f in flood {
+        f.await.unwrap();
+    }
+    assert!(capped.load(Ordering::SeqCst) > 0, "the flood was held to all but one slot once the second client sent");
 }

@@ -12,8 +12,9 @@
 //! - **Per connection** (`--max-frames-per-connection`): frames in flight
 //!   per peer socket address (ip and port: one TCP connection, so one
 //!   HTTP/2 connection with all its gRPC calls and streams; an HTTP/1
-//!   connection has at most one request at a time anyway), and never all
-//!   of the global limit's slots ([`connection_cap`]). Over it:
+//!   connection has at most one request at a time anyway), and, while a
+//!   second connection sends, never all of the global limit's slots
+//!   ([`connection_cap`]). Over it:
 //!   RESOURCE_EXHAUSTED, reason [`TOO_MANY_FRAMES_ON_CONNECTION`]. The peer
 //!   address is what tonic hands each request (`remote_addr`), the same
 //!   with TLS and without; a frame whose peer is unknown is not limited per
@@ -33,7 +34,7 @@
 use std::collections::HashMap;
 use std::net::SocketAddr;
 use std::sync::Mutex;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 use wysiwyd_core::error::Error;
 
 /// Reason of a frame refused because the service holds `--max-in-flight-frames` already.
@@ -81,12 +82,23 @@ pub fn too_many_frames(limit: usize, adaptive: bool) -> Error {
 }
 
 /// The most frames one connection may hold: `--max-frames-per-connection`,
-/// and never every slot of the global limit (all but one of them), so a
-/// flood on one connection, whose late frames may have cut the adaptive
-/// limit to a few slots, still leaves a slot for another client.
-pub fn connection_cap(per_connection: usize, global: usize) -> usize {
-    per_connection.min(global.saturating_sub(1).max(1))
+/// and, while the service is `shared` (another connection sent a frame
+/// within [`SHARED_WINDOW`]), never every slot of the global limit (all but
+/// one of them), so a flood on one connection, whose late frames may have
+/// cut the adaptive limit to a few slots, still leaves a slot for another
+/// client. A lone client may use every slot.
+pub fn connection_cap(per_connection: usize, global: usize, shared: bool) -> usize {
+    if shared {
+        per_connection.min(global.saturating_sub(1).max(1))
+    } else {
+        per_connection
+    }
 }
+
+/// How long after a frame from a second connection the service counts as
+/// shared (see [`connection_cap`]): a refused client retries after
+/// [`RETRY_AFTER`], so this covers many retries.
+pub const SHARED_WINDOW: Duration = Duration::from_secs(1);
 
 pub fn too_many_on_connection(cap: usize, per_connection: usize) -> Error {
     let which = if cap < per_connection {
@@ -107,6 +119,15 @@ pub fn too_many_on_connection(cap: usize, per_connection: usize) -> Error {
 #[derive(Debug, Default)]
 pub struct ConnectionSlots {
     counts: Mutex<HashMap<SocketAddr, usize>>,
+    sharing: Mutex<Sharing>,
+}
+
+/// Which connection sent the last frame, and until when the service counts
+/// as shared by more than one.
+#[derive(Debug, Default)]
+struct Sharing {
+    last_peer: Option<SocketAddr>,
+    shared_until: Option<Instant>,
 }
 
 /// One frame's slot on its connection, given back when dropped.
@@ -117,6 +138,20 @@ pub struct ConnectionSlot<'a> {
 }
 
 impl ConnectionSlots {
+    /// Notes a frame from `peer`, before any limit is checked (a frame the
+    /// global limit refuses counts too: that is the client being starved);
+    /// true while the service is shared (see [`connection_cap`]).
+    pub fn note(&self, peer: SocketAddr) -> bool {
+        let now = Instant::now();
+        let others_hold = self.counts.lock().unwrap_or_else(|p| p.into_inner()).keys().any(|p| *p != peer);
+        let mut s = self.sharing.lock().unwrap_or_else(|p| p.into_inner());
+        if others_hold || s.last_peer.is_some_and(|p| p != peer) {
+            s.shared_until = Some(now + SHARED_WINDOW);
+        }
+        s.last_peer = Some(peer);
+        s.shared_until.is_some_and(|until| now < until)
+    }
+
     /// Takes a slot for a frame from `peer`, unless it holds `limit` already.
     pub fn try_take(&self, peer: SocketAddr, limit: usize) -> Option<ConnectionSlot<'_>> {
         // A poisoned lock only means another frame panicked holding it; the counts are still whole.
@@ -155,13 +190,27 @@ mod tests {
     use super::*;
 
     #[test]
-    fn a_connection_never_holds_every_global_slot() {
-        assert_eq!(connection_cap(64, 256), 64);
-        assert_eq!(connection_cap(64, 16), 15);
-        assert_eq!(connection_cap(64, 4), 3);
-        assert_eq!(connection_cap(64, 1), 1, "a limit of one frame is one frame");
+    fn a_connection_never_holds_every_global_slot_while_others_send() {
+        assert_eq!(connection_cap(64, 256, true), 64);
+        assert_eq!(connection_cap(64, 16, true), 15);
+        assert_eq!(connection_cap(64, 4, true), 3);
+        assert_eq!(connection_cap(64, 1, true), 1, "a limit of one frame is one frame");
+        assert_eq!(connection_cap(64, 4, false), 64, "a lone client is held by the global limit alone");
         assert!(too_many_on_connection(3, 64).message.contains("all but one"));
         assert!(too_many_on_connection(4, 4).message.contains("--max-frames-per-connection"));
+    }
+
+    #[test]
+    fn the_service_is_shared_once_a_second_connection_sends() {
+        let slots = ConnectionSlots::default();
+        let a: SocketAddr = "127.0.0.1:4000".parse().unwrap();
+        let b: SocketAddr = "127.0.0.1:4001".parse().unwrap();
+        assert!(!slots.note(a) && !slots.note(a), "one client alone");
+        assert!(slots.note(b), "a second one");
+        assert!(slots.note(a), "and the first one's next frame sees it");
+        let held = slots.try_take(b, 4).unwrap();
+        assert!(slots.note(a), "another connection holds a frame");
+        drop(held);
     }
 
     #[test]

@@ -238,6 +238,7 @@ impl Shared {
         // Counted before the draining check, so a frame that passes it is
         // seen by the drain's wait for zero (both sides are SeqCst). A frame
         // over the global limit is not counted: it is refused at once.
+        let shared = peer.is_some_and(|p| self.connections.note(p));
         let limit = self.in_flight_limit.current();
         let Some(in_flight) = InFlight::try_enter(&self.in_flight, limit) else {
             let err = if self.is_draining() {
@@ -251,7 +252,7 @@ impl Shared {
             return Err(refuse(transport, draining_error()));
         }
         let per_connection = self.frame_limits.per_connection;
-        let cap = limits::connection_cap(per_connection, limit);
+        let cap = limits::connection_cap(per_connection, limit, shared);
         let _slot = match peer {
             Some(peer) => match self.connections.try_take(peer, cap) {
                 Some(slot) => Some(slot),
