@@ -86,11 +86,13 @@ pub const REASONS: &[(&str, &str)] = &[
     ("RESPONSE_OVER_BUDGET", "the answer would be larger than `--max-response-bytes`: refused before it is computed"),
     (
         crate::limits::TOO_MANY_FRAMES,
-        "the service holds `--max-in-flight-frames` frames already: refused at once, retry after the RetryInfo delay",
+        "the service holds its frame limit already (adaptive, at most `--max-in-flight-frames`): refused at once, \
+         retry after the RetryInfo delay",
     ),
     (
         crate::limits::TOO_MANY_FRAMES_ON_CONNECTION,
-        "this client connection holds `--max-frames-per-connection` frames already: wait for answers, or retry later",
+        "this client connection holds `--max-frames-per-connection` frames already (or, while another connection \
+         sends, all but one of the global slots): wait for answers, or retry later",
     ),
     (crate::http::BODY_READ_TIMEOUT, "HTTP body not received within `--http-body-timeout-ms` (408; connection closed)"),
     (TOKEN_MISSING, "no `authorization: Bearer <token>` header, and the server requires one (401)"),
