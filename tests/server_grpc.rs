@@ -182,9 +182,16 @@ async fn edge_trim_drops_the_points_near_the_mask_edge_for_every_method() {
                     assert!(r == 0 || inside, "{method:?} trim {r}: {p:?} at ({u:.1}, {v:.1}) is at the edge");
                 }
             }
-            counts.push(resp.instances.iter().map(|i| i.virtual_count).collect::<Vec<_>>());
+            counts.push(resp.instances.iter().map(|i| (i.virtual_count, i.edge_trimmed_count)).collect::<Vec<_>>());
         }
         assert_eq!(counts[1], counts[2], "{method:?}: the server's default trim is 1 pixel");
+        // The response says how many points the trim left out: untrimmed = served + trimmed.
+        for trimmed in &counts[1..] {
+            for (&(none, zero), &(served, cut)) in counts[0].iter().zip(trimmed) {
+                assert_eq!((zero, served + cut), (0, none), "{method:?}");
+            }
+        }
+        let counts: Vec<Vec<u32>> = counts.iter().map(|c| c.iter().map(|&(n, _)| n).collect()).collect();
         for (k, ((&none, &one), &three)) in counts[0].iter().zip(&counts[2]).zip(&counts[3]).enumerate() {
             assert!(none > one && one > three && three > 0, "{method:?} instance {k}: {none} {one} {three}");
         }

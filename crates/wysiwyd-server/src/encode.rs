@@ -37,6 +37,7 @@ fn instance_to_proto(r: InstanceResult) -> proto::InstanceResult {
         frustum_count: count(r.frustum_count),
         confidence: r.confidence.map(|c| c.score),
         abstained: r.abstained,
+        edge_trimmed_count: count(r.edge_trimmed),
     }
 }
 
@@ -101,6 +102,7 @@ mod tests {
                 frustum_count: 9,
                 confidence: Some(wysiwyd_core::frame::Confidence::of([2.0; 5], 5)),
                 abstained: false,
+                edge_trimmed: 4,
             }],
             merged: Some(vec![[0.0, 0.0, 0.0, 0.0, 1.0]; 2]),
             timings: StageTimings { decode_us: 11, frustum_us: 22, ..Default::default() },
@@ -109,7 +111,7 @@ mod tests {
         assert_eq!(resp.frame_id, "000008");
         assert_eq!(resp.contract, "wysiwyd-v1 (ifst, mdcnet)");
         let i = &resp.instances[0];
-        assert_eq!((i.id, i.virtual_count, i.kept_count, i.frustum_count), (7, 3, 5, 9));
+        assert_eq!((i.id, i.virtual_count, i.kept_count, i.frustum_count, i.edge_trimmed_count), (7, 3, 5, 9, 4));
         assert!(i.confidence.is_some_and(|c| c > 0.70 && c < 0.73) && !i.abstained, "{:?}", i.confidence);
         assert_eq!(i.virtual_points.len(), 3 * 16);
         assert_eq!(i.method, proto::Method::Nearest as i32);

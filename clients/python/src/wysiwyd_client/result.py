@@ -66,7 +66,9 @@ class InstanceResult:
     from the requested one, ``None`` when it does not. ``confidence`` in
     [0, 1] is how far the lidar backs the learned answer (``None`` where IFST
     did not run); ``abstained`` means no virtual points were served because it
-    was below the request's ``min_confidence`` (``fallback_reason`` says why).
+    was below the request's ``min_confidence`` (``fallback_reason`` says why);
+    ``edge_trimmed_count`` is how many virtual points the edge trim left out
+    (``edge_trim_px``).
     """
 
     id: int
@@ -78,6 +80,7 @@ class InstanceResult:
     frustum_count: int
     confidence: Optional[float] = None
     abstained: bool = False
+    edge_trimmed_count: int = 0
 
     @classmethod
     def from_proto(cls, r: pb.InstanceResult, with_kept: bool) -> "InstanceResult":
@@ -95,6 +98,7 @@ class InstanceResult:
             frustum_count=int(r.frustum_count),
             confidence=float(r.confidence) if r.HasField("confidence") else None,
             abstained=bool(r.abstained),
+            edge_trimmed_count=int(r.edge_trimmed_count),
         )
 
 

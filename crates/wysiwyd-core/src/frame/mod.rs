@@ -81,6 +81,9 @@ pub struct InstanceResult {
     /// Answered with no virtual points because `confidence` was below the
     /// request's minimum (`fallback_reason` says so).
     pub abstained: bool,
+    /// Virtual points left out because they were within `edge_trim_px` of
+    /// the mask's edge (`FrameWork::trim_edges`).
+    pub edge_trimmed: usize,
 }
 
 #[derive(Clone, Debug, Default)]

@@ -347,6 +347,7 @@ impl FrameWork {
             if w.pixels_depth.is_empty() {
                 return;
             }
+            let before = w.pixels_depth.len();
             let pixel = |u: f32, v: f32| ((u - 0.5).round() as i64, (v - 0.5).round() as i64);
             // Per point: (2r+1)^2 bounds-checked lookups; the whole erosion:
             // a few slice operations per crop pixel (measured ~4x cheaper per
@@ -364,6 +365,7 @@ impl FrameWork {
                     interior.contains(x, y)
                 });
             }
+            w.result.edge_trimmed = before - w.pixels_depth.len();
         });
     }
 

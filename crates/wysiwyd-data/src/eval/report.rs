@@ -2,6 +2,7 @@
 
 use super::breakdown::{Bucket, COUNT_BINS};
 use super::leave_out::LeaveOutMetrics;
+use super::metrics::ratio;
 use super::run::Record;
 use super::score::DenseMetrics;
 use serde::Serialize;
@@ -168,6 +169,14 @@ fn split_table(r: &Record<DenseMetrics>) -> String {
         COUNT_BINS.join("/"),
         hist(&s.fallback_kept_points),
         hist(&s.fallback_foreground_points)
+    );
+    let d = &r.groups.overall.depth;
+    let before = d.virtual_points + d.edge_trimmed_points;
+    let _ = writeln!(
+        out,
+        "edge trim: {} virtual points left out at mask edges, {} % of the {before} before the trim (not scored)",
+        d.edge_trimmed_points,
+        pct(ratio(d.edge_trimmed_points, before)),
     );
     out
 }

@@ -31,6 +31,8 @@ pub struct DenseTally {
     pub abstained: u64,
     pub confusion: Confusion,
     pub virtual_points: u64,
+    /// Virtual points the service's edge trim left out (not scored).
+    pub edge_trimmed: u64,
     /// Virtual points on a pixel of the instance's clean mask.
     pub depth: ErrorStats,
     /// Those of them also in the boundary band of the mask the method was given.
@@ -57,6 +59,7 @@ impl Tally for DenseTally {
         self.abstained += o.abstained;
         self.confusion.merge(&o.confusion);
         self.virtual_points += o.virtual_points;
+        self.edge_trimmed += o.edge_trimmed;
         self.depth.merge(&o.depth);
         self.band.merge(&o.band);
         self.no_truth += o.no_truth;
@@ -136,6 +139,7 @@ pub fn score_instance(
 
     let band = boundary_band(inst.mask, BAND_PX, frame.image_width, frame.image_height);
     t.virtual_points = result.virtual_points.len() as u64;
+    t.edge_trimmed = result.edge_trimmed as u64;
     t.empty = u64::from(result.virtual_points.is_empty());
     t.abstained = u64::from(result.abstained);
     t.in_box = in_box_count(&result.virtual_points, frame.calib, inst.label, BOX_MARGIN_M);
@@ -205,6 +209,8 @@ pub struct SegmentationMetrics {
 #[derive(Clone, Debug, Serialize, PartialEq)]
 pub struct DepthMetrics {
     pub virtual_points: u64,
+    /// Left out by the edge trim before scoring (`options.edge_trim_px`).
+    pub edge_trimmed_points: u64,
     /// Virtual points with truth at their pixel: MAE, RMSE, leak rate.
     pub with_truth: ErrorSummary,
     /// The same on the mask's boundary band (mask minus its 3 px erosion).
@@ -238,6 +244,7 @@ impl DenseTally {
             },
             depth: DepthMetrics {
                 virtual_points: self.virtual_points,
+                edge_trimmed_points: self.edge_trimmed,
                 with_truth: self.depth.summary(),
                 boundary: self.band.summary(),
                 no_truth_points: self.no_truth,
