@@ -115,7 +115,7 @@ pub struct CoreArgs {
     /// Virtual points within this many pixels of their instance mask's edge (where masks are least
     /// sure) are not returned, unless the request sets options.edge_trim_px; 0 = keep them all.
     #[arg(long, env = "WYSIWYD_EDGE_TRIM_PX", default_value_t = CoreConfig::default().edge_trim_px,
-          value_parser = clap::value_parser!(u32).range(0..=MAX_EDGE_TRIM_PX as i64))]
+          value_parser = edge_trim_px())]
     pub edge_trim_px: u32,
 
     /// Threads for the CPU stages (frustum, split, mesh, fill, unproject), off the async runtime; 0 = one per core.
@@ -154,6 +154,11 @@ fn default_deadline_ms() -> u64 {
 
 fn default_delay_ms() -> f64 {
     BatchConfig::default().max_queue_delay.as_secs_f64() * 1000.0
+}
+
+/// An edge trim width, 0 to `MAX_EDGE_TRIM_PX` pixels (the server's flag and `send`'s).
+pub fn edge_trim_px() -> clap::builder::RangedI64ValueParser<u32> {
+    clap::value_parser!(u32).range(0..=i64::from(MAX_EDGE_TRIM_PX))
 }
 
 /// A number in [0, 1].

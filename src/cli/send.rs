@@ -27,7 +27,7 @@ pub struct SendArgs {
 
     /// Ask for this edge_trim_px (0 = keep the points at the mask's edge; default: the server's --edge-trim-px).
     #[arg(long, env = "WYSIWYD_SEND_EDGE_TRIM_PX",
-          value_parser = clap::value_parser!(u32).range(0..=wysiwyd_core::config::MAX_EDGE_TRIM_PX as i64))]
+          value_parser = super::core_args::edge_trim_px())]
     pub edge_trim_px: Option<u32>,
 
     /// Send the frame this many times (unary calls one after another, or one stream).

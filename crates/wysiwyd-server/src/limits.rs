@@ -118,14 +118,14 @@ pub fn too_many_on_connection(cap: usize, per_connection: usize) -> Error {
 /// so the map holds only the connections with work in flight.
 #[derive(Debug, Default)]
 pub struct ConnectionSlots {
-    counts: Mutex<HashMap<SocketAddr, usize>>,
-    sharing: Mutex<Sharing>,
+    state: Mutex<Slots>,
 }
 
-/// Which connection sent the last frame, and until when the service counts
-/// as shared by more than one.
+/// The counts, and which connection sent the last frame and until when the
+/// service counts as shared by more than one: one lock for all of it.
 #[derive(Debug, Default)]
-struct Sharing {
+struct Slots {
+    counts: HashMap<SocketAddr, usize>,
     last_peer: Option<SocketAddr>,
     shared_until: Option<Instant>,
 }
@@ -143,9 +143,8 @@ impl ConnectionSlots {
     /// true while the service is shared (see [`connection_cap`]).
     pub fn note(&self, peer: SocketAddr) -> bool {
         let now = Instant::now();
-        let others_hold = self.counts.lock().unwrap_or_else(|p| p.into_inner()).keys().any(|p| *p != peer);
-        let mut s = self.sharing.lock().unwrap_or_else(|p| p.into_inner());
-        if others_hold || s.last_peer.is_some_and(|p| p != peer) {
+        let mut s = self.lock();
+        if s.counts.keys().any(|p| *p != peer) || s.last_peer.is_some_and(|p| p != peer) {
             s.shared_until = Some(now + SHARED_WINDOW);
         }
         s.last_peer = Some(peer);
@@ -154,8 +153,7 @@ impl ConnectionSlots {
 
     /// Takes a slot for a frame from `peer`, unless it holds `limit` already.
     pub fn try_take(&self, peer: SocketAddr, limit: usize) -> Option<ConnectionSlot<'_>> {
-        // A poisoned lock only means another frame panicked holding it; the counts are still whole.
-        let mut counts = self.counts.lock().unwrap_or_else(|p| p.into_inner());
+        let counts = &mut self.lock().counts;
         let n = counts.entry(peer).or_insert(0);
         if *n >= limit {
             if *n == 0 {
@@ -169,13 +167,18 @@ impl ConnectionSlots {
 
     /// Frames in flight from `peer`.
     pub fn held(&self, peer: SocketAddr) -> usize {
-        self.counts.lock().unwrap_or_else(|p| p.into_inner()).get(&peer).copied().unwrap_or(0)
+        self.lock().counts.get(&peer).copied().unwrap_or(0)
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, Slots> {
+        // A poisoned lock only means another frame panicked holding it; the counts are still whole.
+        self.state.lock().unwrap_or_else(|p| p.into_inner())
     }
 }
 
 impl Drop for ConnectionSlot<'_> {
     fn drop(&mut self) {
-        let mut counts = self.slots.counts.lock().unwrap_or_else(|p| p.into_inner());
+        let counts = &mut self.slots.lock().counts;
         if let Some(n) = counts.get_mut(&self.peer) {
             *n = n.saturating_sub(1);
             if *n == 0 {
@@ -225,9 +228,9 @@ mod tests {
         drop(held);
         drop(other);
         assert_eq!((slots.held(a), slots.held(b)), (0, 0));
-        assert!(slots.counts.lock().unwrap().is_empty(), "idle connections leave no entry");
+        assert!(slots.lock().counts.is_empty(), "idle connections leave no entry");
         assert!(slots.try_take(a, 0).is_none(), "limit 0 takes nothing");
-        assert!(slots.counts.lock().unwrap().is_empty());
+        assert!(slots.lock().counts.is_empty());
     }
 
     #[test]

@@ -353,18 +353,15 @@ impl FrameWork {
             // a few slice operations per crop pixel (measured ~4x cheaper per
             // lookup). So per point only for a sparse lattice in a large mask.
             let side = 2 * r as usize + 1;
-            if w.pixels_depth.len() * side * side * 4 < mask.bits.len() {
-                w.pixels_depth.retain(|&(u, v, _)| {
-                    let (x, y) = pixel(u, v);
-                    erode::is_interior(mask, x, y, r, image_w, image_h)
-                });
-            } else {
-                let interior = erode::interior(mask, r, image_w, image_h);
-                w.pixels_depth.retain(|&(u, v, _)| {
-                    let (x, y) = pixel(u, v);
-                    interior.contains(x, y)
-                });
-            }
+            let sparse = w.pixels_depth.len() * side * side * 4 < mask.bits.len();
+            let interior = (!sparse).then(|| erode::interior(mask, r, image_w, image_h));
+            w.pixels_depth.retain(|&(u, v, _)| {
+                let (x, y) = pixel(u, v);
+                match &interior {
+                    Some(inner) => inner.contains(x, y),
+                    None => erode::is_interior(mask, x, y, r, image_w, image_h),
+                }
+            });
             w.result.edge_trimmed = before - w.pixels_depth.len();
         });
     }
