@@ -11,9 +11,12 @@
 # OUT (default /tmp/overload), DURATION (60), FACTOR (2), DEADLINE_MS (0 =
 # none; `auto` = DEADLINE_X x the unloaded p99 measured at 1 in flight in
 # the same run, so the run means the same on a fast or a slow machine),
-# DEADLINE_X (2), BENCH_ARGS (extra wysiwyd-bench flags for the open-loop
-# level). At the end it prints the server's refusal and degradation
-# counters and its predicted-vs-actual ratio (from /metrics).
+# DEADLINE_X (2), RATE (frames/s; default FACTOR x the saturation measured
+# in the same run: set it and DEADLINE_MS to compare two binaries at the
+# same load on a machine whose speed drifts), BENCH_ARGS (extra
+# wysiwyd-bench flags for the open-loop level). At the end it prints the
+# server's refusal and degradation counters and its predicted-vs-actual
+# ratio (from /metrics).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=${WYSIWYD_BIN:-target/release/wysiwyd}
@@ -53,13 +56,13 @@ echo "load average before: $(cut -d' ' -f1-3 /proc/loadavg)"
 "$BENCH" --target "grpc://127.0.0.1:$GRPC" --reference --concurrency 1,8 --duration 5 --warmup 1 \
   --max-windows 3 --json "$OUT/closed.json" | tee "$OUT/closed.txt"
 SAT=$(jq '[.levels[] | select(.concurrency == 8) | .throughput_fps][0]' "$OUT/closed.json")
-RATE=$(python3 -c "print(round($FACTOR * $SAT, 1))")
+RATE=${RATE:-$(python3 -c "print(round($FACTOR * $SAT, 1))")}
 if [[ "$DEADLINE_MS" == auto ]]; then
   P99=$(jq '[.levels[] | select(.concurrency == 1) | .p99_ms][0]' "$OUT/closed.json")
   DEADLINE_MS=$(python3 -c "print(round($DEADLINE_X * $P99))")
   echo "deadline $DEADLINE_MS ms = $DEADLINE_X x the unloaded p99 ($P99 ms)"
 fi
-echo "saturation $SAT frames/s -> open loop at $RATE/s for $DURATION s"
+echo "saturation $SAT frames/s -> open loop at $RATE/s ($(python3 -c "print(round($RATE / $SAT, 2))") x) for $DURATION s"
 START=$(date +%s%3N)
 # shellcheck disable=SC2086
 "$BENCH" --target "grpc://127.0.0.1:$GRPC" --reference --rate "$RATE" --arrivals poisson \

@@ -195,14 +195,18 @@ impl Core {
         let admitted = Instant::now();
         let learned = frame.options.method == Method::Wysiwyd;
         let result = self.run_stages(frame, timing, decision).await;
-        // Served frames, and frames stopped by their deadline (their time so
-        // far is a lower bound of what they would have taken), correct the
-        // forecasts; refusals for other reasons say nothing about time.
-        let timed = result.as_ref().map_or_else(|e| e.kind == ErrorKind::DeadlineExceeded, |_| true);
-        if let (Some(predicted), true, true) = (forecast.raw_learned, learned, timed) {
-            let actual = admitted.elapsed();
-            metrics::record_prediction(predicted, actual);
-            self.calibration.lock().unwrap_or_else(|p| p.into_inner()).observe(predicted, actual);
+        // Served frames, and frames stopped by their deadline (as taking at
+        // least the time they had), correct the forecasts; refusals for
+        // other reasons say nothing about time.
+        let stopped = result.as_ref().is_err_and(|e| e.kind == ErrorKind::DeadlineExceeded);
+        if let (Some(predicted), true, true) = (forecast.raw_learned, learned, result.is_ok() || stopped) {
+            let elapsed = admitted.elapsed();
+            metrics::record_prediction(predicted, elapsed);
+            let mut calibration = self.calibration.lock().unwrap_or_else(|p| p.into_inner());
+            match forecast.remaining {
+                Some(remaining) if stopped => calibration.observe_stopped(predicted, elapsed, remaining),
+                _ => calibration.observe(predicted, elapsed),
+            }
         }
         result
     }

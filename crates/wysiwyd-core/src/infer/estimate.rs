@@ -143,6 +143,16 @@ impl Calibration {
         }
     }
 
+    /// A frame stopped by its deadline after `elapsed`, admitted with
+    /// `remaining` left: it would have taken at least `remaining`, so that is
+    /// what it counts as if longer. Counting only its time so far (often
+    /// well short of the deadline, when a model's latest start passed) made
+    /// the frames an optimistic forecast let in and then stopped look like
+    /// good forecasts, and the calibration never caught up.
+    pub fn observe_stopped(&mut self, predicted: Duration, elapsed: Duration, remaining: Duration) {
+        self.observe(predicted, elapsed.max(remaining));
+    }
+
     pub fn factor(&self) -> f64 {
         self.recent.get(std::time::Instant::now()).unwrap_or(1.0)
     }
@@ -180,6 +190,24 @@ mod tests {
             c.observe(ms(100), ms(50));
         }
         assert_eq!(c.factor(), 0.5);
+    }
+
+    #[test]
+    fn a_stopped_frame_counts_as_taking_at_least_its_deadline() {
+        let ms = Duration::from_millis;
+        let mut c = Calibration::default();
+        // Admitted on an 80 ms forecast with 100 ms left, stopped after
+        // 30 ms at a latest start: ratio 100 / 80, not 30 / 80.
+        for _ in 0..8 {
+            c.observe_stopped(ms(80), ms(30), ms(100));
+        }
+        assert!((c.factor() - 1.25).abs() < 1e-9, "{}", c.factor());
+        // One that ran past its deadline before it was stopped counts as it ran.
+        let mut c = Calibration::default();
+        for _ in 0..8 {
+            c.observe_stopped(ms(80), ms(160), ms(100));
+        }
+        assert!((c.factor() - 2.0).abs() < 1e-9, "{}", c.factor());
     }
 
     #[test]
