@@ -235,10 +235,12 @@ impl Shared {
         received: Instant,
         parse: impl FnOnce() -> Result<proto::DensifyRequest>,
     ) -> Result<proto::DensifyResponse> {
+        // Noted before any limit, so a client the global limit refuses still
+        // makes the service count as shared (`limits::connection_cap`).
+        let shared = peer.is_some_and(|p| self.connections.note(p));
         // Counted before the draining check, so a frame that passes it is
         // seen by the drain's wait for zero (both sides are SeqCst). A frame
         // over the global limit is not counted: it is refused at once.
-        let shared = peer.is_some_and(|p| self.connections.note(p));
         let limit = self.in_flight_limit.current();
         let Some(in_flight) = InFlight::try_enter(&self.in_flight, limit) else {
             let err = if self.is_draining() {
