@@ -90,4 +90,4 @@ if limits:
 EOF
 echo "server counters after the run (/metrics):"
 curl -s "http://127.0.0.1:$HTTP/metrics" |
-  grep -E '^wysiwyd_(in_flight_limit|refusals_total|degraded_instances_total|prediction_ratio(_sum|_count)?|prediction_ratio\{quantile)' || true
+  grep -E '^wysiwyd_(in_flight_limit|refusals_total|degraded_instances_total|instances_total|deadline_outcomes_total|late_by_seconds_(sum|count)|prediction_ratio(_sum|_count)?|prediction_ratio\{quantile)' || true

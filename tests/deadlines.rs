@@ -3,7 +3,8 @@
 //! a deadline that passes inside a CPU stage stops the frame there; a model
 //! that cannot start in time for a frame's deadline either stops the frame
 //! before computing for it, or, with degradation allowed, serves the late
-//! instances by `nearest` and answers on time.
+//! instances by `nearest` and answers on time. Each frame with a deadline
+//! is counted by where it ended (`wysiwyd_deadline_outcomes_total`).
 //!
 //! Nothing here asserts a duration: the injected sleeps are lower bounds
 //! far past the deadlines, and "on time" is the server's own verdict (a
@@ -69,6 +70,7 @@ async fn a_deadline_that_passes_in_a_cpu_stage_stops_the_frame_there() {
     let err = c.densify(f.request).await.unwrap_err();
     assert_eq!(err.code(), tonic::Code::DeadlineExceeded, "{err:?}");
     assert!(err.message().contains("after the frustum stage"), "{err:?}");
+    assert_eq!(deadline_outcomes(&server, "stopped"), 2);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -93,12 +95,27 @@ async fn a_frame_whose_ifst_cannot_start_in_time_is_stopped_or_degraded() {
         assert!(i.fallback_reason.starts_with(DEGRADED) && i.fallback_reason.contains("IFST"), "{i:?}");
         assert!(!i.virtual_points.is_empty(), "{i:?}");
     }
+    // A call dropped while its frame waits for IFST counts as cancelled.
+    let mut dropping = client(&server).await;
+    let dropped = tokio::spawn(async move { dropping.densify(frame("dropped", 10_000, false).request).await });
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    dropped.abort();
     occupier.await.unwrap();
     let (_, metrics) = server.get("/metrics").unwrap();
     assert!(
         metrics.lines().any(|l| l.starts_with("wysiwyd_degraded_instances_total{reason=\"LATE_IFST\"} 2")),
         "{metrics}"
     );
+    // The occupier had no deadline, so it is not counted.
+    let outcomes = ["stopped", "on_time", "cancelled", "late_in_pipeline"].map(|o| deadline_outcomes(&server, o));
+    assert_eq!(outcomes, [1, 1, 1, 0], "{metrics}");
+}
+
+/// `wysiwyd_deadline_outcomes_total{outcome}` from `/metrics` (0 when absent).
+fn deadline_outcomes(server: &ServeProcess, outcome: &str) -> u64 {
+    let (_, metrics) = server.get("/metrics").unwrap();
+    let prefix = format!("wysiwyd_deadline_outcomes_total{{outcome=\"{outcome}\"}} ");
+    metrics.lines().find_map(|l| l.strip_prefix(&prefix)).map_or(0, |n| n.trim().parse().unwrap())
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -96,6 +96,22 @@ pub struct ServeArgs {
           default_value_t = TransportConfig::default().http2_max_concurrent_streams)]
     pub http2_max_concurrent_streams: u32,
 
+    /// HTTP/2: flow-control window of a call's request body, bytes (a reference frame's request is ~2 MB).
+    #[arg(long, env = "WYSIWYD_HTTP2_STREAM_WINDOW_BYTES", value_parser = window_bytes(),
+          default_value_t = TransportConfig::default().http2_stream_window)]
+    pub http2_stream_window_bytes: u32,
+
+    /// HTTP/2: flow-control window of a connection, shared by all its calls' request bodies, bytes.
+    #[arg(long, env = "WYSIWYD_HTTP2_CONNECTION_WINDOW_BYTES", value_parser = window_bytes(),
+          default_value_t = TransportConfig::default().http2_connection_window)]
+    pub http2_connection_window_bytes: u32,
+
+    /// HTTP/2: the largest frame a client may send, bytes (16384 .. 16777215).
+    #[arg(long, env = "WYSIWYD_HTTP2_MAX_FRAME_BYTES",
+          value_parser = clap::value_parser!(u32).range(16_384..=16_777_215),
+          default_value_t = TransportConfig::default().http2_max_frame)]
+    pub http2_max_frame_bytes: u32,
+
     /// HTTP/2: seconds between keepalive PINGs on a connection; 0 = none.
     #[arg(long, env = "WYSIWYD_HTTP2_KEEPALIVE_INTERVAL_S",
           default_value_t = secs(TransportConfig::default().http2_keepalive_interval))]
@@ -128,6 +144,11 @@ pub enum LimitMode {
 
 fn at_least_one() -> clap::builder::RangedU64ValueParser<u64> {
     clap::value_parser!(u64).range(1..)
+}
+
+/// An HTTP/2 flow-control window: 64 KiB (the protocol's default) .. 2^31 - 1.
+fn window_bytes() -> clap::builder::RangedI64ValueParser<u32> {
+    clap::value_parser!(u32).range(65_535..=2_147_483_647)
 }
 
 fn millis(d: Option<Duration>) -> u64 {
@@ -165,6 +186,9 @@ impl ServeArgs {
             header_read_timeout: positive_ms(self.http_header_timeout_ms),
             body_read_timeout: positive_ms(self.http_body_timeout_ms),
             http2_max_concurrent_streams: self.http2_max_concurrent_streams.max(1),
+            http2_stream_window: self.http2_stream_window_bytes,
+            http2_connection_window: self.http2_connection_window_bytes,
+            http2_max_frame: self.http2_max_frame_bytes,
             http2_keepalive_interval: positive_s(self.http2_keepalive_interval_s),
             http2_keepalive_timeout: Duration::try_from_secs_f64(self.http2_keepalive_timeout_s)
                 .unwrap_or(TransportConfig::default().http2_keepalive_timeout),

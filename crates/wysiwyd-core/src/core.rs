@@ -195,23 +195,34 @@ impl Core {
         let admitted = Instant::now();
         let learned = frame.options.method == Method::Wysiwyd;
         let result = self.run_stages(frame, timing, decision).await;
-        // Served frames, and frames stopped by their deadline (as taking at
-        // least the time they had), correct the forecasts; refusals for
-        // other reasons say nothing about time.
+        // Served frames, and frames stopped by their deadline, correct the
+        // forecasts; refusals for other reasons say nothing about time. A
+        // frame stopped, or one that kept its time only because a model
+        // could not start in time for some of its instances (they were
+        // served by `nearest`), counts as taking at least the time it had:
+        // its own time says only what the cheaper answer took.
         let stopped = result.as_ref().is_err_and(|e| e.kind == ErrorKind::DeadlineExceeded);
+        let cut_short = stopped || result.as_ref().is_ok_and(|(_, late)| *late > 0);
         if let (Some(predicted), true, true) = (forecast.raw_learned, learned, result.is_ok() || stopped) {
             let elapsed = admitted.elapsed();
             metrics::record_prediction(predicted, elapsed);
             let mut calibration = self.calibration.lock().unwrap_or_else(|p| p.into_inner());
             match forecast.remaining {
-                Some(remaining) if stopped => calibration.observe_stopped(predicted, elapsed, remaining),
+                Some(remaining) if cut_short => calibration.observe_stopped(predicted, elapsed, remaining),
                 _ => calibration.observe(predicted, elapsed),
             }
         }
-        result
+        result.map(|(frame, _)| frame)
     }
 
-    async fn run_stages(&self, frame: Frame, timing: RequestTiming, decision: Decision) -> Result<FrameResult> {
+    /// The served frame, and how many of its instances a model could not
+    /// start in time for.
+    async fn run_stages(
+        &self,
+        frame: Frame,
+        timing: RequestTiming,
+        decision: Decision,
+    ) -> Result<(FrameResult, usize)> {
         let mut t = StageTimings { decode_us: timing.decode_us, ..StageTimings::default() };
         let deadline = Deadline(frame.options.deadline);
         let (frame_id, method, return_kept) = (frame.frame_id.clone(), frame.options.method, frame.options.return_kept);
@@ -255,6 +266,7 @@ impl Core {
             }
         };
         stage_done(deadline, "mesh")?;
+        let late = depths.as_ref().map_or(0, |d| d.late_ifst + d.late.len());
 
         // MDCNet's depths become pixels in the same pool job as fill and
         // unproject: one hand-off to the pool and back instead of two.
@@ -281,7 +293,7 @@ impl Core {
         }
         t.close(timing.received);
         self.observe_cpu(&t, instances.len());
-        Ok(FrameResult { frame_id, instances, merged, timings: t })
+        Ok((FrameResult { frame_id, instances, merged, timings: t }, late))
     }
 
     /// Runs one stage method on `work` in the CPU pool and hands both back.
@@ -417,6 +429,7 @@ impl Core {
         (t.ifst_queue_us, t.ifst_compute_us) = stage_split(started.elapsed(), &ifst_done.outputs());
         *clock = Instant::now();
         let late_ifst = late_instances(&items, &ifst_done, "IFST", "LATE_IFST");
+        let late_ifst_count = late_ifst.len();
         let served = ifst_done.served_of(&items);
 
         let rule = self.keep_rule();
@@ -442,7 +455,7 @@ impl Core {
         (t.mdcnet_queue_us, t.mdcnet_compute_us) = stage_split(started.elapsed(), &mdc_done.outputs());
         *clock = Instant::now();
         let late = late_instances(&meshes, &mdc_done, "MDCNet", "LATE_MDCNET");
-        Ok((work, MdcDepths { meshes, done: mdc_done, late }))
+        Ok((work, MdcDepths { meshes, done: mdc_done, late, late_ifst: late_ifst_count }))
     }
 
     /// What must still run once a frame's IFST batch starts: that batch,
@@ -487,6 +500,8 @@ struct MdcDepths {
     meshes: Vec<Indexed<MeshItem>>,
     done: Sorted<MdcnetOutput>,
     late: Vec<(usize, String)>,
+    /// How many instances IFST could not start in time for.
+    late_ifst: usize,
 }
 
 impl MdcDepths {

@@ -25,6 +25,15 @@ pub const QUEUE_WAIT: &str = "wysiwyd_queue_wait_seconds";
 pub const PREDICTED_DURATION: &str = "wysiwyd_predicted_frame_duration_seconds";
 /// Admitted frames: actual over predicted duration (1 = exact; unitless).
 pub const PREDICTION_RATIO: &str = "wysiwyd_prediction_ratio";
+/// Frames that carried a deadline and were decoded, by `outcome`:
+/// `on_time`, `stopped` (DEADLINE_EXCEEDED), or served late, split by where
+/// the deadline passed (`late_in_pipeline`: before the core handed the
+/// result back; `late_in_encode`: while the response was built), or
+/// `cancelled` (the call was dropped unanswered). A frame on time here but
+/// late at the client lost its time on the wire or in the client.
+pub const DEADLINE_OUTCOMES_TOTAL: &str = "wysiwyd_deadline_outcomes_total";
+/// Served frames answered after their deadline: by how much (seconds).
+pub const LATE_BY: &str = "wysiwyd_late_by_seconds";
 /// Frames accepted and not yet answered, every transport together (the
 /// autoscaler's signal: unlike a rate it counts work the service holds).
 pub const IN_FLIGHT_FRAMES: &str = "wysiwyd_in_flight_frames";
@@ -80,6 +89,16 @@ pub fn record_prediction(predicted: std::time::Duration, actual: std::time::Dura
     if !predicted.is_zero() {
         metrics::histogram!(PREDICTION_RATIO).record(actual.as_secs_f64() / predicted.as_secs_f64());
     }
+}
+
+/// Where a frame with a deadline ended up (see [`DEADLINE_OUTCOMES_TOTAL`]).
+pub fn record_deadline_outcome(outcome: &'static str) {
+    metrics::counter!(DEADLINE_OUTCOMES_TOTAL, "outcome" => outcome).increment(1);
+}
+
+/// A served frame's answer came `by` after its deadline.
+pub fn record_late_by(by: std::time::Duration) {
+    metrics::histogram!(LATE_BY).record(by.as_secs_f64());
 }
 
 /// One more (`+1`) or one fewer (`-1`) frame in flight.

@@ -11,7 +11,7 @@
 
 use metrics_exporter_prometheus::{Matcher, PrometheusBuilder, PrometheusHandle};
 use std::sync::OnceLock;
-use wysiwyd_core::metrics::{BATCH_SIZE, FRAME_DURATION, PREDICTION_RATIO, QUEUE_WAIT, STAGE_DURATION};
+use wysiwyd_core::metrics::{BATCH_SIZE, FRAME_DURATION, LATE_BY, PREDICTION_RATIO, QUEUE_WAIT, STAGE_DURATION};
 
 static HANDLE: OnceLock<Option<PrometheusHandle>> = OnceLock::new();
 
@@ -49,6 +49,7 @@ pub fn install() -> Option<PrometheusHandle> {
                 .and_then(|b| b.set_buckets_for_metric(Matcher::Full(FRAME_DURATION.into()), &FRAME_BUCKETS))
                 .and_then(|b| b.set_buckets_for_metric(Matcher::Full(STAGE_DURATION.into()), &stage_buckets()))
                 .and_then(|b| b.set_buckets_for_metric(Matcher::Full(QUEUE_WAIT.into()), &stage_buckets()))
+                .and_then(|b| b.set_buckets_for_metric(Matcher::Full(LATE_BY.into()), &stage_buckets()))
                 .and_then(|b| b.set_buckets_for_metric(Matcher::Full(PREDICTION_RATIO.into()), &RATIO_BUCKETS))
                 .and_then(|b| b.set_buckets_for_metric(Matcher::Full(BATCH_SIZE.into()), &sizes))
                 .ok()?

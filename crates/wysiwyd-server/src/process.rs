@@ -264,10 +264,13 @@ impl Shared {
         };
         let span = frame_span(transport, ctx);
         crate::otlp::link(&span, ctx);
-        let mut deadline = None;
-        let outcome = self.run(received, parse, &span, &mut deadline).instrument(span.clone()).await;
+        let mut watch = DeadlineWatch::default();
+        let outcome = self.run(received, parse, &span, &mut watch.deadline).instrument(span.clone()).await;
+        let answered = Instant::now();
+        watch.answered(answered, &outcome);
+        let deadline = watch.deadline;
         let load = match &outcome {
-            Ok(_) if deadline.is_some_and(|d| Instant::now() > d) => Outcome::Late,
+            Ok(_) if deadline.is_some_and(|d| answered > d) => Outcome::Late,
             Ok(_) => Outcome::OnTime,
             Err(e) if e.kind == ErrorKind::DeadlineExceeded => Outcome::Late,
             Err(_) => Outcome::Neutral,
@@ -315,6 +318,7 @@ impl Shared {
         span.record("points", frame.points.len());
         let result = core.densify(frame, RequestTiming { received, decode_us }).await?;
         let served = Served {
+            late_in_pipeline: deadline.is_some_and(|d| Instant::now() > d),
             methods: result.instances.iter().filter(|i| !i.abstained).map(|i| i.method.name()).collect(),
             abstained: result.instances.iter().filter(|i| i.abstained).count(),
         };
@@ -323,11 +327,55 @@ impl Shared {
     }
 }
 
-/// What a served frame's instances count for in the metrics.
+/// What a served frame counts for in the metrics.
 struct Served {
+    /// Its deadline had passed when the core handed the result back.
+    late_in_pipeline: bool,
     /// The method that served each instance that was not abstained.
     methods: Vec<&'static str>,
     abstained: usize,
+}
+
+/// Where a frame with a deadline ended up: on time, stopped, or late and
+/// where (`metrics::DEADLINE_OUTCOMES_TOTAL`), so the service's share of
+/// the lateness a client sees can be told from the wire's. A frame whose
+/// call is dropped before it is answered (the client went away, or its
+/// `grpc-timeout` fired in tonic) counts as `cancelled`.
+#[derive(Default)]
+struct DeadlineWatch {
+    /// Set once the frame is decoded, if it has a deadline.
+    deadline: Option<Instant>,
+    recorded: bool,
+}
+
+impl DeadlineWatch {
+    fn answered(&mut self, answered: Instant, outcome: &Result<(proto::DensifyResponse, StageTimings, Served)>) {
+        self.recorded = true;
+        let Some(deadline) = self.deadline else { return };
+        let label = match outcome {
+            Ok((_, _, served)) if answered > deadline => {
+                wysiwyd_core::metrics::record_late_by(answered - deadline);
+                if served.late_in_pipeline {
+                    "late_in_pipeline"
+                } else {
+                    "late_in_encode"
+                }
+            }
+            Ok(_) => "on_time",
+            Err(e) if e.kind == ErrorKind::DeadlineExceeded => "stopped",
+            // Refused (admission, limits, bad input): not a frame that ran.
+            Err(_) => return,
+        };
+        wysiwyd_core::metrics::record_deadline_outcome(label);
+    }
+}
+
+impl Drop for DeadlineWatch {
+    fn drop(&mut self) {
+        if !self.recorded && self.deadline.is_some() {
+            wysiwyd_core::metrics::record_deadline_outcome("cancelled");
+        }
+    }
 }
 
 /// Counts a frame refused before it was taken (draining, a frame limit).

@@ -209,6 +209,9 @@ fn grpc_builder(cfg: &ServeConfig, tls: Option<&Tls>) -> anyhow::Result<tonic::t
     let t = &cfg.transport;
     let mut builder = tonic::transport::Server::builder()
         .max_concurrent_streams(t.http2_max_concurrent_streams)
+        .initial_stream_window_size(t.http2_stream_window)
+        .initial_connection_window_size(t.http2_connection_window)
+        .max_frame_size(t.http2_max_frame)
         .http2_keepalive_interval(t.http2_keepalive_interval)
         .http2_keepalive_timeout(Some(t.http2_keepalive_timeout));
     if let Some(age) = t.max_connection_age {

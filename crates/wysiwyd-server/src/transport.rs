@@ -35,6 +35,17 @@ pub struct TransportConfig {
     pub body_read_timeout: Option<Duration>,
     /// HTTP/2 (gRPC and HTTP): SETTINGS_MAX_CONCURRENT_STREAMS per connection.
     pub http2_max_concurrent_streams: u32,
+    /// HTTP/2: the flow-control window a call's request body starts with,
+    /// bytes. A reference frame's request is ~2 MB: within hyper's default
+    /// of 1 MiB its body stops half-way for a window update.
+    pub http2_stream_window: u32,
+    /// HTTP/2: the flow-control window of a connection, bytes, shared by
+    /// the bodies of all its calls (hyper's default: 1 MiB, half a frame).
+    pub http2_connection_window: u32,
+    /// HTTP/2: the largest frame a client may send, bytes (16 KiB, the
+    /// protocol's default, .. 16 MiB - 1): a 2 MB body in 16 KiB frames is
+    /// 128 frames for the server to take in one by one.
+    pub http2_max_frame: u32,
     /// HTTP/2: PING an idle connection this often; None = never.
     pub http2_keepalive_interval: Option<Duration>,
     /// HTTP/2: a PING not answered within this closes the connection.
@@ -54,6 +65,9 @@ impl Default for TransportConfig {
             header_read_timeout: Some(Duration::from_secs(30)),
             body_read_timeout: Some(Duration::from_secs(30)),
             http2_max_concurrent_streams: 256,
+            http2_stream_window: 4 << 20,
+            http2_connection_window: 16 << 20,
+            http2_max_frame: 1 << 20,
             http2_keepalive_interval: Some(Duration::from_secs(60)),
             http2_keepalive_timeout: Duration::from_secs(20),
             tcp_keepalive: Some(Duration::from_secs(60)),
@@ -96,6 +110,9 @@ fn http_builder(cfg: &TransportConfig) -> auto::Builder<TokioExecutor> {
         .http2()
         .timer(TokioTimer::new())
         .max_concurrent_streams(cfg.http2_max_concurrent_streams)
+        .initial_stream_window_size(cfg.http2_stream_window)
+        .initial_connection_window_size(cfg.http2_connection_window)
+        .max_frame_size(cfg.http2_max_frame)
         .keep_alive_interval(cfg.http2_keepalive_interval)
         .keep_alive_timeout(cfg.http2_keepalive_timeout);
     builder
