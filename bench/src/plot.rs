@@ -18,7 +18,7 @@ pub const PAPER_MS: f64 = 58.0;
 
 /// Stacked segments: (legend, stages summed).
 const SEGMENTS: [(&str, &[&str]); 7] = [
-    ("decode+frustum+split", &["decode", "frustum", "split"]),
+    ("receive+decode+frustum+split", &["receive", "decode", "frustum", "split"]),
     ("IFST queue", &["ifst_queue"]),
     ("IFST compute", &["ifst_compute"]),
     ("mesh", &["mesh"]),

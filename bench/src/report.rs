@@ -270,7 +270,8 @@ pub fn markdown(levels: &[Level]) -> String {
 }
 
 /// Stage columns of the CSV, in pipeline order.
-const CSV_STAGES: [&str; 11] = [
+const CSV_STAGES: [&str; 12] = [
+    "receive",
     "decode",
     "frustum",
     "split",

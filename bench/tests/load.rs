@@ -88,7 +88,7 @@ async fn every_transport_is_measured_and_written() {
         assert!(rec["rate"].is_null(), "a closed-loop level has no rate");
         assert_eq!(rec["errors"], serde_json::json!({}));
         let stages = rec["stages_p50_ms"].as_object().unwrap();
-        for s in ["decode", "ifst_queue", "ifst_compute", "mdcnet_queue", "mdcnet_compute", "total"] {
+        for s in ["receive", "decode", "ifst_queue", "ifst_compute", "mdcnet_queue", "mdcnet_compute", "total"] {
             assert!(stages.get(s).and_then(|x| x.as_f64()).is_some(), "stage {s} missing: {stages:?}");
         }
     }

@@ -296,7 +296,11 @@ pub fn check_response(frame: &TestFrame, resp: &proto::DensifyResponse) {
     assert!(resp.contract.starts_with("wysiwyd-v1"), "contract {:?}", resp.contract);
     let t = resp.timings.expect("timings missing");
     assert!(t.total_us > 0, "total_us is 0: {t:?}");
-    assert!(t.total_us >= t.decode_us && t.total_us >= t.encode_us, "{t:?}");
+    // The stages are disjoint parts of the frame's time, from its arrival
+    // (receive) to the encoded answer: together at most the total.
+    let stages = wysiwyd_server::proto_map::timings_from_proto(t);
+    let sum: u64 = stages.stages().filter(|(s, _)| *s != wysiwyd_core::frame::Stage::Total).map(|(_, us)| us).sum();
+    assert!(sum <= t.total_us, "stages sum to {sum} us, over the total: {t:?}");
     let ids: Vec<u64> = resp.instances.iter().map(|i| i.id).collect();
     let sent: Vec<u64> = frame.masks.iter().map(|(id, _)| *id).collect();
     assert_eq!(ids, sent, "instances come back in request order");

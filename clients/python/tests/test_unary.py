@@ -128,7 +128,7 @@ def test_reference_frame(client, reference_dir):
     t = r.timings
     assert t.total_us > 0 and t.ifst_compute_us > 0 and t.mdcnet_compute_us > 0
     assert t.ms("total") == pytest.approx(t.total_us / 1000)
-    assert set(t.as_ms()) >= {"decode", "ifst_queue", "mdcnet_compute", "total"}
+    assert set(t.as_ms()) >= {"receive", "decode", "ifst_queue", "mdcnet_compute", "total"}
     assert t.total_us >= t.split_us + t.mesh_us
 
 

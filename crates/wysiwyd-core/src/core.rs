@@ -28,17 +28,19 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-/// When the request arrived and how long decoding it took.
+/// When the request arrived, how long it took to arrive whole, and how
+/// long decoding it took.
 #[derive(Clone, Copy, Debug)]
 pub struct RequestTiming {
     pub received: Instant,
+    pub receive_us: u64,
     pub decode_us: u64,
 }
 
 impl RequestTiming {
     /// For callers that hand the core an already-built frame.
     pub fn now() -> Self {
-        RequestTiming { received: Instant::now(), decode_us: 0 }
+        RequestTiming { received: Instant::now(), receive_us: 0, decode_us: 0 }
     }
 }
 
@@ -223,7 +225,8 @@ impl Core {
         timing: RequestTiming,
         decision: Decision,
     ) -> Result<(FrameResult, usize)> {
-        let mut t = StageTimings { decode_us: timing.decode_us, ..StageTimings::default() };
+        let mut t =
+            StageTimings { receive_us: timing.receive_us, decode_us: timing.decode_us, ..StageTimings::default() };
         let deadline = Deadline(frame.options.deadline);
         let (frame_id, method, return_kept) = (frame.frame_id.clone(), frame.options.method, frame.options.return_kept);
         let before_kept = return_kept.then(|| budget::ResponseEstimate::of(&frame).bytes());

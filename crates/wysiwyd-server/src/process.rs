@@ -308,6 +308,7 @@ impl Shared {
     ) -> Result<(proto::DensifyResponse, StageTimings, Served)> {
         let Attached { core, contract } = self.attached.get().ok_or_else(loading_error)?;
         let decode_start = Instant::now();
+        let receive_us = wysiwyd_core::core::us(decode_start.saturating_duration_since(received));
         let req = parse()?;
         span.record("frame_id", req.frame_id.as_str());
         let frame = decode::decode_request(req, core.limits(), received)?;
@@ -316,7 +317,7 @@ impl Shared {
         span.record("method", frame.options.method.name());
         span.record("instances", frame.instances.len());
         span.record("points", frame.points.len());
-        let result = core.densify(frame, RequestTiming { received, decode_us }).await?;
+        let result = core.densify(frame, RequestTiming { received, receive_us, decode_us }).await?;
         let served = Served {
             late_in_pipeline: deadline.is_some_and(|d| Instant::now() > d),
             methods: result.instances.iter().filter(|i| !i.abstained).map(|i| i.method.name()).collect(),

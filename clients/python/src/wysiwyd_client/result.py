@@ -24,11 +24,14 @@ class Timings:
 
     ``ifst_*``/``mdcnet_*``: ``queue`` is the wait in the model's batcher,
     ``compute`` the run time of the longest batch that carried one of the
-    frame's instances; their sum is the stage's wall time. ``total_us`` is
-    the whole frame inside the server. :meth:`ms` gives any of them in
+    frame's instances; their sum is the stage's wall time. ``receive_us``
+    is the request's arrival (unary gRPC: from its headers, so the body's
+    transfer and protobuf decode). ``total_us`` is the whole frame inside
+    the server. :meth:`ms` gives any of them in
     milliseconds.
     """
 
+    receive_us: int = 0
     decode_us: int = 0
     frustum_us: int = 0
     split_us: int = 0

@@ -10,6 +10,7 @@
 macro_rules! with_stages {
     ($callback:ident) => {
         $callback! {
+            Receive receive_us "receive",
             Decode decode_us "decode",
             Frustum frustum_us "frustum",
             Split split_us "split",
