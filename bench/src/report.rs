@@ -395,7 +395,7 @@ mod tests {
         assert_eq!(csv_header().split(',').count(), csv_row(&l).split(',').count());
         assert!(csv_row(&l).contains("DEADLINE_EXCEEDED:1;RESOURCE_EXHAUSTED:2"));
         let json = serde_json::to_string(&l.stages_p50_ms).unwrap();
-        assert!(json.starts_with(r#"{"decode":"#), "{json}");
+        assert!(json.starts_with(r#"{"receive":"#), "{json}");
         // Without a deadline every served frame is on time; with one, those within it.
         assert_eq!((l.on_time, l.deadline_ms), (3, None));
         let l = Level::new("grpc-unary", "grpc://h:1".into(), Some(2), None, &m, 25);

@@ -40,7 +40,8 @@ pub struct TransportConfig {
     /// of 1 MiB its body stops half-way for a window update.
     pub http2_stream_window: u32,
     /// HTTP/2: the flow-control window of a connection, bytes, shared by
-    /// the bodies of all its calls (hyper's default: 1 MiB, half a frame).
+    /// the bodies of all its calls (hyper's default: 1 MiB, half of one
+    /// reference request).
     pub http2_connection_window: u32,
     /// HTTP/2: the largest frame a client may send, bytes (16 KiB, the
     /// protocol's default, .. 16 MiB - 1): a 2 MB body in 16 KiB frames is
