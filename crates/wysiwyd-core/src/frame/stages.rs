@@ -91,6 +91,6 @@ mod tests {
         let read: Vec<(&str, u64)> = t.stages().filter(|(_, us)| *us > 0).map(|(s, us)| (s.name(), us)).collect();
         assert_eq!(read, [("split", 3), ("total", 9)]);
         assert_eq!(Stage::ALL.last(), Some(&Stage::Total));
-        assert_eq!(Stage::ALL.len(), 11);
+        assert_eq!(Stage::ALL.len(), 12);
     }
 }
