@@ -118,6 +118,13 @@ pub struct CoreArgs {
           value_parser = edge_trim_px())]
     pub edge_trim_px: u32,
 
+    /// ms kept free before every deadline for the answer's way back (encode, the wire, the client):
+    /// admission, degradation and the models' latest starts plan to finish this much earlier; the
+    /// deadline itself still decides what is late.
+    #[arg(long, env = "WYSIWYD_ANSWER_MARGIN_MS",
+          default_value_t = u64::try_from(CoreConfig::default().answer_margin.as_millis()).unwrap_or(0))]
+    pub answer_margin_ms: u64,
+
     /// Threads for the CPU stages (frustum, split, mesh, fill, unproject), off the async runtime; 0 = one per core.
     #[arg(long, env = "WYSIWYD_CPU_THREADS", default_value_t = CoreConfig::default().cpu_threads)]
     pub cpu_threads: usize,
@@ -215,6 +222,7 @@ impl CoreArgs {
             edge_trim_px: self.edge_trim_px,
             drain_timeout: d.drain_timeout,
             overload_policy: self.overload_policy.into(),
+            answer_margin: Duration::from_millis(self.answer_margin_ms),
             cpu_threads: self.cpu_threads,
         }
     }

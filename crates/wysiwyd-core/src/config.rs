@@ -134,6 +134,14 @@ pub struct CoreConfig {
     /// How long in-flight frames may take to finish after SIGTERM.
     pub drain_timeout: Duration,
     pub overload_policy: OverloadPolicy,
+    /// Kept free before every deadline for what follows the core's last
+    /// stage (encode, the wire, the client reading the answer): admission,
+    /// degradation and the models' latest starts plan to finish this much
+    /// earlier. The stops (DEADLINE_EXCEEDED) still use the deadline itself.
+    /// 10 ms by default: at twice saturation under `degrade` it raised the
+    /// share answered on time at the client from 89.6-90.4 % to 92.5-93.7 %
+    /// (README "Under load").
+    pub answer_margin: Duration,
     /// Threads of the CPU-stage pool (frustum, split, mesh, fill, unproject); 0 = one per core.
     pub cpu_threads: usize,
 }
@@ -156,6 +164,7 @@ impl Default for CoreConfig {
             edge_trim_px: 1,
             drain_timeout: Duration::from_secs(10),
             overload_policy: OverloadPolicy::default(),
+            answer_margin: Duration::from_millis(10),
             cpu_threads: 0,
         }
     }

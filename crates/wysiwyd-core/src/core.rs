@@ -342,7 +342,7 @@ impl Core {
         let backlog = self.ifst.predict(0).unwrap_or_default() + self.mdcnet.predict(0).unwrap_or_default();
         let raw_learned = ifst.zip(mdc).map(|(i, m)| cheap + wait * (LEARNED_HOPS - CHEAP_HOPS) + i + m);
         let forecast = Forecast {
-            remaining: Deadline(frame.options.deadline).remaining(Instant::now()),
+            remaining: self.planning_remaining(Deadline(frame.options.deadline), Instant::now()),
             learned: raw_learned.map(|d| self.calibrated(d)),
             raw_learned,
             cheap: self.calibrated(cheap),
@@ -368,8 +368,8 @@ impl Core {
         let sizes = work.sizes();
         let now = Instant::now();
         let backlog = self.ifst.predict(0).unwrap_or_default() + self.mdcnet.predict(0).unwrap_or_default();
-        let budget = deadline
-            .remaining(now)
+        let budget = self
+            .planning_remaining(deadline, now)
             .unwrap_or_default()
             .saturating_sub(self.cpu_time(sizes.len()) + self.cpu_pool.wait_estimate() * LEARNED_HOPS)
             .saturating_sub(self.calibrated(backlog));
@@ -478,7 +478,7 @@ impl Core {
     fn after_mdcnet(&self, items: usize, may_degrade: bool) -> Duration {
         let estimate = batch_time(&self.mdcnet, items) + self.tail();
         if may_degrade {
-            estimate.max(self.recent_tail())
+            estimate.max(self.recent_tail() + self.config.answer_margin)
         } else {
             estimate
         }
@@ -493,7 +493,13 @@ impl Core {
 
     /// The last hand-off to the CPU pool (fill, unproject) and the answer.
     fn tail(&self) -> Duration {
-        self.cpu_pool.wait_estimate() + TAIL
+        self.cpu_pool.wait_estimate() + TAIL + self.config.answer_margin
+    }
+
+    /// The time a frame's plans may use: what is left before its deadline,
+    /// less the margin kept for the answer's way back.
+    fn planning_remaining(&self, deadline: Deadline, now: Instant) -> Option<Duration> {
+        deadline.remaining(now).map(|r| r.saturating_sub(self.config.answer_margin))
     }
 }
 
