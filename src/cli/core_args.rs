@@ -122,7 +122,7 @@ pub struct CoreArgs {
     /// admission, degradation and the models' latest starts plan to finish this much earlier; the
     /// deadline itself still decides what is late.
     #[arg(long, env = "WYSIWYD_ANSWER_MARGIN_MS",
-          default_value_t = u64::try_from(CoreConfig::default().answer_margin.as_millis()).unwrap_or(0))]
+          default_value_t = whole_ms(CoreConfig::default().answer_margin))]
     pub answer_margin_ms: u64,
 
     /// Threads for the CPU stages (frustum, split, mesh, fill, unproject), off the async runtime; 0 = one per core.
@@ -156,7 +156,12 @@ impl From<Policy> for OverloadPolicy {
 }
 
 fn default_deadline_ms() -> u64 {
-    Limits::default().default_deadline.map_or(0, |d| u64::try_from(d.as_millis()).unwrap_or(u64::MAX))
+    Limits::default().default_deadline.map_or(0, whole_ms)
+}
+
+/// A default duration as a flag's whole milliseconds (saturating).
+fn whole_ms(d: Duration) -> u64 {
+    u64::try_from(d.as_millis()).unwrap_or(u64::MAX)
 }
 
 fn default_delay_ms() -> f64 {

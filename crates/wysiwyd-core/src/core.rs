@@ -474,14 +474,12 @@ impl Core {
     /// from there, if longer: missing that start costs it only `nearest`
     /// on a few instances, while running late costs the whole frame. A
     /// frame that would be stopped reserves only the estimate, so it is
-    /// stopped only when it surely cannot finish.
+    /// stopped only when it surely cannot finish. Both then keep the
+    /// answer margin free (`CoreConfig::answer_margin`).
     fn after_mdcnet(&self, items: usize, may_degrade: bool) -> Duration {
         let estimate = batch_time(&self.mdcnet, items) + self.tail();
-        if may_degrade {
-            estimate.max(self.recent_tail() + self.config.answer_margin)
-        } else {
-            estimate
-        }
+        let reserve = if may_degrade { estimate.max(self.recent_tail()) } else { estimate };
+        reserve + self.config.answer_margin
     }
 
     /// A high quantile of what recent frames took from their MDCNet batch
@@ -493,7 +491,7 @@ impl Core {
 
     /// The last hand-off to the CPU pool (fill, unproject) and the answer.
     fn tail(&self) -> Duration {
-        self.cpu_pool.wait_estimate() + TAIL + self.config.answer_margin
+        self.cpu_pool.wait_estimate() + TAIL
     }
 
     /// The time a frame's plans may use: what is left before its deadline,

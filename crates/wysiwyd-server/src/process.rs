@@ -21,6 +21,7 @@ use std::time::{Duration, Instant};
 use tracing::field::Empty;
 use tracing::Instrument as _;
 use wysiwyd_core::config::Limits;
+use wysiwyd_core::core::us;
 use wysiwyd_core::error::{Error, ErrorKind, Result};
 use wysiwyd_core::frame::StageTimings;
 use wysiwyd_core::infer::WorkerCounts;
@@ -308,12 +309,12 @@ impl Shared {
     ) -> Result<(proto::DensifyResponse, StageTimings, Served)> {
         let Attached { core, contract } = self.attached.get().ok_or_else(loading_error)?;
         let decode_start = Instant::now();
-        let receive_us = wysiwyd_core::core::us(decode_start.saturating_duration_since(received));
+        let receive_us = us(decode_start.saturating_duration_since(received));
         let req = parse()?;
         span.record("frame_id", req.frame_id.as_str());
         let frame = decode::decode_request(req, core.limits(), received)?;
         *deadline = frame.options.deadline;
-        let decode_us = u64::try_from(decode_start.elapsed().as_micros()).unwrap_or(u64::MAX);
+        let decode_us = us(decode_start.elapsed());
         span.record("method", frame.options.method.name());
         span.record("instances", frame.instances.len());
         span.record("points", frame.points.len());
