@@ -21,8 +21,11 @@
 //!   When a group finds the batcher otherwise idle (no batch computing,
 //!   nothing queued but its own items), nothing can join it, so its buckets
 //!   are ready at once instead of after `max_queue_delay`: at one frame in
-//!   flight no stage waits for company that never comes. Under load the
-//!   rule above holds, and batches fill across frames.
+//!   flight no stage waits for company that never comes. Such a lone group
+//!   is also scheduled for its own finish: its bucket with the most padded
+//!   units first, split so that each idle worker gets a like share of the
+//!   group's padded units. Under load the rule above holds, and batches fill across
+//!   frames.
 //! - `queue_capacity` bounds the items waiting (not those computing); a submit
 //!   beyond it is answered RESOURCE_EXHAUSTED at once.
 //! - Deadlines are checked before compute, never after: an item's deadline is
@@ -662,15 +665,41 @@ impl<M: BatchModel> Scheduler<M> {
                 .filter_map(|i| self.ready(i, now).map(|t| (t, i)))
                 .min_by_key(|&(t, _)| t)
                 .map(|(_, i)| i);
-            let Some(index) = oldest_ready else { return };
+            let Some(oldest) = oldest_ready else { return };
+            let (index, take) = self.alone_plan(oldest).unwrap_or_else(|| {
+                let bucket = self.buckets.get(oldest).copied().unwrap_or(1);
+                (oldest, self.queues.get(oldest).map_or(0, VecDeque::len).min(self.cap(bucket)))
+            });
             let bucket = self.buckets.get(index).copied().unwrap_or(1);
-            let cap = self.cap(bucket);
             let Some(q) = self.queues.get_mut(index) else { return };
-            let take = q.len().min(cap);
+            let take = take.min(q.len());
             let batch: Vec<Pending<M>> = q.drain(..take).collect();
             self.shared.dequeue(batch.len(), batch.iter().map(|p| p.units).sum());
             self.start_batch(worker, bucket, batch, now);
         }
+    }
+
+    /// When one group holds the batcher alone (`ready` found `oldest`'s head
+    /// in it), nothing can join its batches, so their order and sizes decide
+    /// only when the whole group is done: the bucket with the most padded
+    /// units goes first (longest first), and it takes only this worker's
+    /// share of the group's padded units when other workers are idle. At one
+    /// frame in flight the reference frame's 11 MDCNet instances of the
+    /// largest bucket run as 6 + 5 on the two workers instead of 11 on one.
+    /// Returns the bucket and how many of its items to take; `None` when the
+    /// group is not alone.
+    fn alone_plan(&self, oldest: usize) -> Option<(usize, usize)> {
+        let group = self.queues.get(oldest)?.front()?.group;
+        if !self.alone(group) {
+            return None;
+        }
+        let units = |i: usize, q: &VecDeque<Pending<M>>| q.len() * self.buckets.get(i).copied().unwrap_or(1);
+        let (index, q) = self.queues.iter().enumerate().max_by_key(|&(i, q)| (units(i, q), i))?;
+        let bucket = self.buckets.get(index).copied().unwrap_or(1).max(1);
+        let total: usize = self.queues.iter().enumerate().map(|(i, q)| units(i, q)).sum();
+        let idle = self.slots.iter().filter(|s| matches!(s, Slot::Idle(_))).count().max(1);
+        let share = total.div_ceil(idle).div_ceil(bucket);
+        Some((index, share.clamp(1, q.len().max(1)).min(self.cap(bucket))))
     }
 
     /// How long a batch of `units` padded units may run before it counts as stalled.

@@ -486,9 +486,85 @@ async fn a_group_on_an_idle_batcher_does_not_wait_for_company() {
     let dones = b.submit_group(vec![item(1, 50), item(2, 100), item(3, 60)], None).await.unwrap();
     assert!(t0.elapsed() < Duration::from_millis(2), "waited {:?}", t0.elapsed());
     assert_eq!(dones.iter().map(|d| d.output).collect::<Vec<_>>(), vec![10, 20, 30]);
-    // Still one batch per bucket, the group's items of a bucket together.
-    assert_eq!(batches(&log), vec![(64, vec![1, 3]), (128, vec![2])]);
+    // Still one batch per bucket, the group's items of a bucket together;
+    // with one worker the bucket with the most padded units goes first
+    // (a tie, 2 x 64 against 1 x 128: the larger bucket).
+    assert_eq!(batches(&log), vec![(128, vec![2]), (64, vec![1, 3])]);
     assert_eq!(b.queue_depth(), 0);
+}
+
+fn two_workers(max_batch_cost: usize) -> BatchConfig {
+    BatchConfig { workers: 2, ..cfg(max_batch_cost, 2, 64) }
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_lone_group_is_split_over_idle_workers() {
+    let (b, log) = fake(&two_workers(1 << 20), &[256]);
+    let t0 = Instant::now();
+    let dones = b.submit_group((0..13).map(|id| item(id, 200)).collect(), None).await.unwrap();
+    assert!(t0.elapsed() < Duration::from_millis(2), "waited {:?}", t0.elapsed());
+    assert_eq!(dones.iter().map(|d| d.output).collect::<Vec<_>>(), (0..13).map(|id| id * 10).collect::<Vec<_>>());
+    // Two batches, one per worker, the first 7 items and the last 6.
+    assert_eq!(dones.iter().map(|d| d.batch_size).collect::<Vec<_>>(), [[7; 7].as_slice(), &[6; 6]].concat());
+    let mut got = batches(&log);
+    got.sort();
+    assert_eq!(got, vec![(256, (0..7).collect()), (256, (7..13).collect())]);
+}
+
+/// A frame-like group: 8 items of bucket 128, 3 of 512, 2 of 1024.
+fn uneven_group() -> Vec<Item> {
+    let mut items: Vec<Item> = (0..8).map(|id| item(id, 100)).collect();
+    items.extend((8..11).map(|id| item(id, 400)));
+    items.extend((11..13).map(|id| item(id, 900)));
+    items
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_lone_group_shares_its_padded_units_over_idle_workers() {
+    // The reference frame's MDCNet group: 11 x 256 and 2 x 128 vertices.
+    let (b, log) = fake(&two_workers(1 << 20), &[64, 128, 256]);
+    let mut items: Vec<Item> = (0..11).map(|id| item(id, 200)).collect();
+    items.extend([item(11, 100), item(12, 90)]);
+    assert_eq!(b.submit_group(items, None).await.unwrap().len(), 13);
+    let mut got = batches(&log);
+    got.sort();
+    // Half of the 3,072 units (6 x 256) on one worker, 5 x 256 on the
+    // other, then the small bucket on whichever is free first.
+    assert_eq!(got, vec![(128, vec![11, 12]), (256, (0..6).collect()), (256, (6..11).collect())]);
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_lone_group_runs_its_largest_bucket_first() {
+    let (b, log) = fake(&cfg(1 << 20, 2, 64), &[128, 512, 1024]);
+    assert_eq!(b.submit_group(uneven_group(), None).await.unwrap().len(), 13);
+    // 2 x 1024, then 3 x 512, then 8 x 128 padded units.
+    assert_eq!(batches(&log), vec![(1024, vec![11, 12]), (512, vec![8, 9, 10]), (128, (0..8).collect())]);
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_lone_group_is_not_split_when_its_buckets_balance() {
+    // 2,048 + 1,536 + 1,024 units on two workers: each bucket is one batch.
+    let (b, log) = fake(&two_workers(1 << 20), &[128, 512, 1024]);
+    assert_eq!(b.submit_group(uneven_group(), None).await.unwrap().len(), 13);
+    let mut got = batches(&log);
+    got.sort();
+    assert_eq!(got, vec![(128, (0..8).collect()), (512, vec![8, 9, 10]), (1024, vec![11, 12])]);
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_group_that_meets_other_work_is_not_split() {
+    let (b, log) = fake(&two_workers(1 << 20), &[128]);
+    let lone = tokio::spawn({
+        let b = b.clone();
+        async move { b.submit(item(9, 10), None).await }
+    });
+    while b.queue_depth() < 1 {
+        tokio::task::yield_now().await;
+    }
+    let dones = b.submit_group((1..5).map(|id| item(id, 10)).collect(), None).await.unwrap();
+    assert_eq!(lone.await.unwrap().unwrap().batch_size, 5);
+    assert!(dones.iter().all(|d| d.batch_size == 5));
+    assert_eq!(batches(&log), vec![(128, vec![9, 1, 2, 3, 4])]);
 }
 
 #[tokio::test(start_paused = true)]
