@@ -117,6 +117,64 @@ async fn a_flooding_connection_cannot_starve_a_second_one() {
     assert!(refused.iter().all(|r| r == "TOO_MANY_FRAMES_ON_CONNECTION"), "{refused:?}");
 }
 
+/// A unary Densify call's headers alone, on a raw HTTP/2 connection: the
+/// body is never sent (the stream stays open until it is reset).
+fn headers_only(
+    client: &mut h2::client::SendRequest<bytes::Bytes>,
+    addr: SocketAddr,
+) -> (h2::client::ResponseFuture, h2::SendStream<bytes::Bytes>) {
+    let req = tonic::codegen::http::Request::post(format!("http://{addr}/wysiwyd.v1.Densifier/Densify"))
+        .header("content-type", "application/grpc")
+        .header("te", "trailers")
+        .header("x-request-id", "headers-only")
+        .body(())
+        .unwrap();
+    client.send_request(req, false).unwrap()
+}
+
+#[tokio::test]
+async fn a_unary_call_takes_its_frame_slot_at_its_headers_and_is_refused_before_its_body() {
+    let frames = FrameLimits { max_in_flight: 1, ..FrameLimits::default() };
+    let (_core, servers) = serve(frames, TransportConfig::default()).await;
+    let tcp = tokio::net::TcpStream::connect(servers.grpc).await.unwrap();
+    let (client, connection) = h2::client::handshake(tcp).await.unwrap();
+    tokio::spawn(connection);
+    let mut client = client.ready().await.unwrap();
+
+    // The first call's headers take the only slot; no byte of its body is sent.
+    let (first, mut first_body) = headers_only(&mut client, servers.grpc);
+    tokio::time::timeout(PATIENCE, async {
+        while servers.in_flight() == 0 {
+            tokio::time::sleep(Duration::from_millis(2)).await;
+        }
+    })
+    .await
+    .expect("the call's headers took a frame slot");
+
+    // A second call is refused at its headers: the answer comes although
+    // its body never will, trailers-only, with the reason and request id.
+    let mut client = client.ready().await.unwrap();
+    let (second, _second_body) = headers_only(&mut client, servers.grpc);
+    let answer = tokio::time::timeout(PATIENCE, second).await.expect("answered without its body").unwrap();
+    let status = tonic::Status::from_header_map(answer.headers()).expect("a gRPC status in the headers");
+    assert_eq!(status.code(), tonic::Code::ResourceExhausted, "{status:?}");
+    assert_eq!(reason(&status), "TOO_MANY_FRAMES");
+    assert_eq!(answer.headers().get("x-request-id").and_then(|v| v.to_str().ok()), Some("headers-only"));
+
+    // The first call given up: its slot comes back and a whole frame is served.
+    first_body.send_reset(h2::Reason::CANCEL);
+    drop(first);
+    tokio::time::timeout(PATIENCE, async {
+        while servers.in_flight() > 0 {
+            tokio::time::sleep(Duration::from_millis(2)).await;
+        }
+    })
+    .await
+    .expect("the reset call gave its slot back");
+    let mut grpc = own_connection(&servers).await;
+    grpc.densify(cheap_frame("after")).await.expect("served once the slot is free");
+}
+
 #[tokio::test]
 async fn the_global_limit_refuses_on_every_transport() {
     let frames = FrameLimits { max_in_flight: 1, ..FrameLimits::default() };

@@ -463,10 +463,10 @@ impl Core {
 
     /// What must still run once a frame's IFST batch starts: that batch,
     /// the mesh stage, an MDCNet batch and the tail. A batch is the longer
-    /// of the frame's own items and an average recent batch (other frames'
-    /// items share it).
+    /// of the frame's own items and, while other frames' items are there to
+    /// share it, an average recent batch (`Batcher::batch_time_for`).
     fn after_ifst(&self, items: usize, may_degrade: bool) -> Duration {
-        batch_time(&self.ifst, items) + self.cpu_time(items) / 2 + self.after_mdcnet(items, may_degrade)
+        self.ifst.batch_time_for(items) + self.cpu_time(items) / 2 + self.after_mdcnet(items, may_degrade)
     }
 
     /// What must still run once a frame's MDCNet batch starts: that batch
@@ -477,7 +477,7 @@ impl Core {
     /// stopped only when it surely cannot finish. Both then keep the
     /// answer margin free (`CoreConfig::answer_margin`).
     fn after_mdcnet(&self, items: usize, may_degrade: bool) -> Duration {
-        let estimate = batch_time(&self.mdcnet, items) + self.tail();
+        let estimate = self.mdcnet.batch_time_for(items) + self.tail();
         let reserve = if may_degrade { estimate.max(self.recent_tail()) } else { estimate };
         reserve + self.config.answer_margin
     }
@@ -520,15 +520,6 @@ impl MdcDepths {
         let depth2: Vec<&[f32]> = self.done.served.iter().map(|(_, d)| d.output.depth2.as_slice()).collect();
         work.depths(&served, &depth2);
     }
-}
-
-/// How long the batch carrying a frame's `items` may take on `batcher`:
-/// the frame's own items over the live workers, or an average recent batch,
-/// whichever is longer (zero before any batch was measured).
-fn batch_time<M: infer::BatchModel>(batcher: &Batcher<M>, items: usize) -> Duration {
-    let units = batcher.item_units().map(|u| (u * items as f64).ceil() as usize);
-    let own = units.and_then(|u| batcher.compute_time(u)).unwrap_or_default();
-    own.max(batcher.batch_time().unwrap_or_default())
 }
 
 /// The late items of a group as (instance, fallback reason), counted.

@@ -12,6 +12,7 @@
 //! the client goes away the response stream is dropped, which aborts the
 //! frames still in flight (their model work is withdrawn with them).
 
+use super::admit_on_arrival::Ticket;
 use super::process::{Shared, GRPC_STREAM, GRPC_UNARY};
 use super::request_context::RequestContext;
 use super::status;
@@ -66,9 +67,16 @@ impl Densifier for DensifierService {
         let timeout = grpc_timeout(request.metadata());
         let ctx = RequestContext::from_metadata(request.metadata());
         let peer = request.remote_addr();
+        let ticket = request.extensions().get::<Ticket>().cloned();
         let mut req = request.into_inner();
         fold_timeout(&mut req, timeout);
-        match self.shared.densify(GRPC_UNARY, peer, &ctx, received, || Ok(req)).await {
+        // Admitted at its headers (`admit_on_arrival`); a service built
+        // without that layer checks the limits here.
+        let outcome = match ticket.and_then(|t| t.take()) {
+            Some(admitted) => self.shared.densify_admitted(admitted, GRPC_UNARY, &ctx, received, || Ok(req)).await,
+            None => self.shared.densify(GRPC_UNARY, peer, &ctx, received, || Ok(req)).await,
+        };
+        match outcome {
             Ok(resp) => {
                 let mut resp = Response::new(resp);
                 ctx.echo(resp.metadata_mut());

@@ -9,6 +9,7 @@
 //! [`status`], so both transports reject the same input with the same words.
 #![forbid(unsafe_code)]
 
+pub mod admit_on_arrival;
 pub mod auth;
 pub mod decode;
 pub mod drain;

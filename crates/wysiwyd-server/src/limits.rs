@@ -33,7 +33,7 @@
 
 use std::collections::HashMap;
 use std::net::SocketAddr;
-use std::sync::Mutex;
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use wysiwyd_core::error::Error;
 
@@ -132,8 +132,8 @@ struct Slots {
 
 /// One frame's slot on its connection, given back when dropped.
 #[derive(Debug)]
-pub struct ConnectionSlot<'a> {
-    slots: &'a ConnectionSlots,
+pub struct ConnectionSlot {
+    slots: Arc<ConnectionSlots>,
     peer: SocketAddr,
 }
 
@@ -152,7 +152,7 @@ impl ConnectionSlots {
     }
 
     /// Takes a slot for a frame from `peer`, unless it holds `limit` already.
-    pub fn try_take(&self, peer: SocketAddr, limit: usize) -> Option<ConnectionSlot<'_>> {
+    pub fn try_take(self: &Arc<Self>, peer: SocketAddr, limit: usize) -> Option<ConnectionSlot> {
         let counts = &mut self.lock().counts;
         let n = counts.entry(peer).or_insert(0);
         if *n >= limit {
@@ -162,7 +162,7 @@ impl ConnectionSlots {
             return None;
         }
         *n += 1;
-        Some(ConnectionSlot { slots: self, peer })
+        Some(ConnectionSlot { slots: self.clone(), peer })
     }
 
     /// Frames in flight from `peer`.
@@ -176,7 +176,7 @@ impl ConnectionSlots {
     }
 }
 
-impl Drop for ConnectionSlot<'_> {
+impl Drop for ConnectionSlot {
     fn drop(&mut self) {
         let counts = &mut self.slots.lock().counts;
         if let Some(n) = counts.get_mut(&self.peer) {
@@ -205,7 +205,7 @@ mod tests {
 
     #[test]
     fn the_service_is_shared_once_a_second_connection_sends() {
-        let slots = ConnectionSlots::default();
+        let slots = Arc::new(ConnectionSlots::default());
         let a: SocketAddr = "127.0.0.1:4000".parse().unwrap();
         let b: SocketAddr = "127.0.0.1:4001".parse().unwrap();
         assert!(!slots.note(a) && !slots.note(a), "one client alone");
@@ -218,7 +218,7 @@ mod tests {
 
     #[test]
     fn a_connection_gets_at_most_its_limit_and_the_slots_come_back() {
-        let slots = ConnectionSlots::default();
+        let slots = Arc::new(ConnectionSlots::default());
         let a: SocketAddr = "127.0.0.1:4000".parse().unwrap();
         let b: SocketAddr = "127.0.0.1:4001".parse().unwrap();
         let held: Vec<_> = (0..3).map(|_| slots.try_take(a, 3).unwrap()).collect();

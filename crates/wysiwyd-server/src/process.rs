@@ -99,37 +99,44 @@ pub struct Shared {
     draining: AtomicBool,
     /// Frames accepted and not yet answered: the drain waits for it to be
     /// 0, and it is the global frame limit's count.
-    in_flight: AtomicUsize,
+    in_flight: Arc<AtomicUsize>,
     /// The global frame limit in force (adaptive or `--max-in-flight-frames`).
     in_flight_limit: InFlightLimit,
     /// Frames in flight per client connection.
-    connections: ConnectionSlots,
+    connections: Arc<ConnectionSlots>,
 }
 
 /// Counts one frame in flight for as long as it lives (a dropped frame,
 /// client gone, counts out too).
-struct InFlight<'a> {
-    count: &'a AtomicUsize,
+struct InFlight {
+    count: Arc<AtomicUsize>,
     /// When the frame took its slot, and the frames in flight then (itself included).
     entered: Instant,
     held: usize,
 }
 
-impl<'a> InFlight<'a> {
+impl InFlight {
     /// Counts one more frame, unless `max` are in flight already (then
     /// nothing is counted: the frame is refused, not held).
-    fn try_enter(n: &'a AtomicUsize, max: usize) -> Option<Self> {
+    fn try_enter(n: &Arc<AtomicUsize>, max: usize) -> Option<Self> {
         let before = n.fetch_update(Ordering::SeqCst, Ordering::SeqCst, |k| (k < max).then_some(k + 1)).ok()?;
         wysiwyd_core::metrics::add_in_flight(1.0);
-        Some(InFlight { count: n, entered: Instant::now(), held: before + 1 })
+        Some(InFlight { count: n.clone(), entered: Instant::now(), held: before + 1 })
     }
 }
 
-impl Drop for InFlight<'_> {
+impl Drop for InFlight {
     fn drop(&mut self) {
         self.count.fetch_sub(1, Ordering::SeqCst);
         wysiwyd_core::metrics::add_in_flight(-1.0);
     }
+}
+
+/// A frame's slots in the frame limits, held until it is answered (or
+/// dropped: a client gone counts out too).
+pub struct Admitted {
+    in_flight: InFlight,
+    _connection: Option<limits::ConnectionSlot>,
 }
 
 impl Shared {
@@ -142,13 +149,13 @@ impl Shared {
             limits,
             frame_limits,
             draining: AtomicBool::new(false),
-            in_flight: AtomicUsize::new(0),
+            in_flight: Arc::default(),
             in_flight_limit: InFlightLimit::new(
                 frame_limits.min_in_flight,
                 frame_limits.max_in_flight,
                 frame_limits.adaptive,
             ),
-            connections: ConnectionSlots::default(),
+            connections: Arc::default(),
         }
     }
 
@@ -236,6 +243,16 @@ impl Shared {
         received: Instant,
         parse: impl FnOnce() -> Result<proto::DensifyRequest>,
     ) -> Result<proto::DensifyResponse> {
+        let admitted = self.admit(transport, peer)?;
+        self.densify_admitted(admitted, transport, ctx, received, parse).await
+    }
+
+    /// The frame limits, first of all: a slot in the global limit and one on
+    /// the client's connection, or the refusal (TOO_MANY_FRAMES,
+    /// TOO_MANY_FRAMES_ON_CONNECTION, DRAINING), counted as such. Unary gRPC
+    /// calls take it at their headers, before the body is read
+    /// ([`crate::admit_on_arrival`]); the other transports just before parse.
+    pub fn admit(&self, transport: &'static str, peer: Option<SocketAddr>) -> Result<Admitted> {
         // Noted before any limit, so a client the global limit refuses still
         // makes the service count as shared (`limits::connection_cap`).
         let shared = peer.is_some_and(|p| self.connections.note(p));
@@ -256,13 +273,26 @@ impl Shared {
         }
         let per_connection = self.frame_limits.per_connection;
         let cap = limits::connection_cap(per_connection, limit, shared);
-        let _slot = match peer {
+        let connection = match peer {
             Some(peer) => match self.connections.try_take(peer, cap) {
                 Some(slot) => Some(slot),
                 None => return Err(refuse(transport, limits::too_many_on_connection(cap, per_connection))),
             },
             None => None,
         };
+        Ok(Admitted { in_flight, _connection: connection })
+    }
+
+    /// [`Self::densify`] for a frame that [`Self::admit`] let in.
+    pub async fn densify_admitted(
+        &self,
+        admitted: Admitted,
+        transport: &'static str,
+        ctx: &RequestContext,
+        received: Instant,
+        parse: impl FnOnce() -> Result<proto::DensifyRequest>,
+    ) -> Result<proto::DensifyResponse> {
+        let in_flight = &admitted.in_flight;
         let span = frame_span(transport, ctx);
         crate::otlp::link(&span, ctx);
         let mut watch = DeadlineWatch::default();
@@ -440,7 +470,7 @@ mod tests {
 
     #[test]
     fn the_in_flight_count_stops_at_its_limit_and_refusals_are_not_counted() {
-        let n = AtomicUsize::new(0);
+        let n = Arc::new(AtomicUsize::new(0));
         let a = InFlight::try_enter(&n, 2).unwrap();
         let b = InFlight::try_enter(&n, 2).unwrap();
         assert!(InFlight::try_enter(&n, 2).is_none());

@@ -43,6 +43,7 @@
 //! [`spawn_http`] apply them, the same to both servers where both have
 //! the setting.
 
+use super::admit_on_arrival::AdmitOnArrival;
 use super::auth::{self, Auth};
 use super::drain::{AcceptUntilDraining, ListenUntilDraining};
 use super::grpc::DensifierService;
@@ -319,7 +320,7 @@ pub async fn bind(cfg: ServeConfig) -> anyhow::Result<Servers> {
         .layer(tower::util::MapRequestLayer::new(crate::grpc::stamp_arrival::<tonic::body::Body>))
         .add_service(InterceptedService::new(health_service, guard(true)))
         .add_service(InterceptedService::new(reflection, guard(false)))
-        .add_service(InterceptedService::new(densifier, guard(false)))
+        .add_service(InterceptedService::new(AdmitOnArrival::new(densifier, shared.clone()), guard(false)))
         .serve_with_incoming_shutdown(
             AcceptUntilDraining::new(
                 TcpIncoming::from(grpc_listener).with_nodelay(Some(true)).with_keepalive(cfg.transport.tcp_keepalive),

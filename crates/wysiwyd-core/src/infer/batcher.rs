@@ -340,6 +340,24 @@ impl<M: BatchModel> Batcher<M> {
         self.shared.rate().batch_time()
     }
 
+    /// How long the batch carrying `items` more items may take: their own
+    /// compute over the live workers, or, while other items are queued or
+    /// computing here (they may share its batch), an average recent batch
+    /// if that is longer. Zero before any batch was measured. On an idle
+    /// batcher the average is only history: counted there, the large
+    /// batches of a burst made every later frame's latest start pass before
+    /// it reached the model, so no batch ran to bring the average down, and
+    /// a slowed host served nothing for as long as the load lasted (0 of
+    /// 3,815 frames in 40 s at 2.5x saturation, every one stopped at IFST).
+    pub fn batch_time_for(&self, items: usize) -> Duration {
+        let units = self.item_units().map(|u| (u * items as f64).ceil() as usize);
+        let own = units.and_then(|u| self.compute_time(u)).unwrap_or_default();
+        if self.backlog_units() == 0 {
+            return own;
+        }
+        own.max(self.batch_time().unwrap_or_default())
+    }
+
     /// Compute time of `units` padded units alone (no backlog, no delay).
     pub fn compute_time(&self, units: usize) -> Option<Duration> {
         self.shared.rate().time_for(units, self.alive_workers())

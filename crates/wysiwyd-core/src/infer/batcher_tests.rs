@@ -415,6 +415,30 @@ async fn predictions_count_the_backlog_at_the_measured_rate() {
 }
 
 #[tokio::test(start_paused = true)]
+async fn an_average_batch_counts_only_while_other_work_is_there() {
+    // cap 1: a lone item is a full batch and starts at once.
+    let (b, log, gate) = gated(&cfg(128, 2, 16), &[128]);
+    assert_eq!(b.batch_time_for(1), Duration::ZERO, "nothing measured yet");
+    // A burst's batch: 16 items of 128 in 16 ms = 128,000 units/s.
+    b.seed(&[WarmUpRun { bucket: 128, batch_size: 16, elapsed: Duration::from_millis(16) }]);
+    // Idle: one item's own batch (128 units), not the 16 ms average.
+    assert!(close(b.batch_time_for(1), Duration::from_millis(1)), "{:?}", b.batch_time_for(1));
+    let busy = tokio::spawn({
+        let b = b.clone();
+        async move { b.submit(item(0, 100), None).await }
+    });
+    while batches(&log).is_empty() {
+        tokio::task::yield_now().await;
+    }
+    // Another frame's item is computing: the next batch may be a full one.
+    assert!(close(b.batch_time_for(1), Duration::from_millis(16)), "{:?}", b.batch_time_for(1));
+    gate.send(()).unwrap();
+    busy.await.unwrap().unwrap();
+    assert_eq!(b.backlog_units(), 0);
+    assert!(b.batch_time_for(1) < Duration::from_millis(16), "idle again: {:?}", b.batch_time_for(1));
+}
+
+#[tokio::test(start_paused = true)]
 async fn withdrawn_and_expired_items_leave_the_backlog() {
     let (b, log, gate) = gated(&cfg(128, 2, 16), &[128]);
     b.seed(&[WarmUpRun { bucket: 128, batch_size: 1, elapsed: Duration::from_millis(1) }]);
