@@ -7,7 +7,9 @@
 //! once it is attached, and a frame that arrives before is UNAVAILABLE.
 //!
 //! The frame limits (global and per connection, see [`crate::limits`]) are
-//! checked here, first of all, so every transport refuses alike.
+//! checked here ([`Shared::admit`]), first of all, so every transport
+//! refuses alike; a unary gRPC call is admitted at its headers
+//! ([`crate::admit_on_arrival`]) and brings its slots along.
 
 use super::in_flight_limit::{InFlightLimit, Outcome};
 use super::limits::{self, ConnectionSlots, FrameLimits};
