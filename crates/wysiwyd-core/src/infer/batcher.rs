@@ -24,8 +24,8 @@
 //!   flight no stage waits for company that never comes. Such a lone group
 //!   is also scheduled for its own finish: its bucket with the most padded
 //!   units first, split so that each idle worker gets a like share of the
-//!   group's padded units. Under load the rule above holds, and batches fill across
-//!   frames.
+//!   group's padded units. Under load the rule above holds, and batches
+//!   fill across frames.
 //! - `queue_capacity` bounds the items waiting (not those computing); a submit
 //!   beyond it is answered RESOURCE_EXHAUSTED at once.
 //! - Deadlines are checked before compute, never after: an item's deadline is
