@@ -134,7 +134,9 @@ fn synthetic_dataset_end_to_end() {
     // score (almost) zero error, no bleeding, and sit inside their boxes.
     let frame = load_synth_frame(&data, "000000").unwrap();
     let truth = frame.truth.as_ref().unwrap();
-    let masks: Vec<_> = frame.instances.iter().map(|i| MaskChoice::Clean.pick(i).unwrap()).collect();
+    let clean = frame.as_given(MaskChoice::Clean).unwrap();
+    assert!(clean.instances.iter().zip(&frame.instances).all(|(c, i)| Some(&c.mask) == i.clean.as_ref()));
+    let masks: Vec<_> = frame.instances.iter().map(|i| i.clean.as_ref().unwrap()).collect();
     let frustums = frustum::gather(&frame.points, &frame.calibration, frame.image_width, frame.image_height, &masks);
     let input = FrameInput {
         points: &frame.points,
@@ -245,6 +247,23 @@ fn synthetic_dataset_end_to_end() {
     let lo = read_json(&lo);
     assert_eq!(lo["kind"], "leave_out");
     check_leave_out(&lo["records"][0], 0.3);
+
+    // Derived masks (what real frames get from their boxes): the same
+    // objects, fewer of them (a box needs 5 lidar points), and frustums
+    // that hold more background than the segmenter-like masks'.
+    let derived = dir.path().join("derived.json");
+    eval_bin(&["--data", d, "--method", "nearest", "--masks", "derived", "--json", derived.to_str().unwrap()]);
+    let derived = read_json(&derived);
+    let r = &derived["records"][0];
+    assert_eq!((r["method"].as_str(), r["masks"].as_str()), (Some("nearest"), Some("derived")));
+    check_dense_record(r);
+    let noisy = &records[1];
+    assert_eq!(noisy["masks"], "noisy");
+    let inst = |r: &Value| r["overall"]["instances"].as_u64().unwrap();
+    assert!(inst(r) > 0 && inst(r) <= inst(noisy), "{} derived vs {} noisy instances", inst(r), inst(noisy));
+    // Geometric methods keep every frustum point, so precision is the frustum's object share.
+    let object_share = |r: &Value| f(&r["overall"], "segmentation.precision").unwrap();
+    assert!(object_share(r) < object_share(noisy), "{} vs {}", object_share(r), object_share(noisy));
 }
 
 fn check_leave_out(r: &Value, share_hidden: f64) {

@@ -15,7 +15,10 @@ CK=${CKPT:-train/checkpoints}
 MODELS=${MODELS:-models}
 TRAIN_FRAMES=${TRAIN_FRAMES:-300}
 VAL_FRAMES=${VAL_FRAMES:-60}
-IFST_EPOCHS=${IFST_EPOCHS:-6}
+IFST_EPOCHS=${IFST_EPOCHS:-40}
+# Share of the IFST items also cut on their box-derived mask (what real frames get from
+# --masks-from-boxes; see models/README.md, "The real-frame figures").
+DERIVED_SHARE=${DERIVED_SHARE:-0.5}
 MDC_EPOCHS=${MDC_EPOCHS:-6}
 JOBS=${JOBS:-0}
 BIN=target/release/wysiwyd
@@ -39,14 +42,14 @@ gen() { # split seed frames dir
 gen train 1 "$TRAIN_FRAMES" "$S/synth_train"
 gen val 2 "$VAL_FRAMES" "$S/synth_val"
 
-stamp "samples with truth-kept points"
+stamp "samples with truth-kept points (IFST items: also $DERIVED_SHARE of them on box-derived masks)"
 cut_samples() { # data out [extra args]
   local data=$1 out=$2; shift 2
   $BIN export-samples --data "$data" --out "$out" "$@" > "$out.log" 2>&1 || { cat "$out.log"; exit 1; }
   tail -n 1 "$out.log"
 }
-cut_samples "$S/synth_train" "$S/train"
-cut_samples "$S/synth_val" "$S/val"
+cut_samples "$S/synth_train" "$S/train" --derived-share "$DERIVED_SHARE"
+cut_samples "$S/synth_val" "$S/val" --derived-share "$DERIVED_SHARE"
 
 stamp "IFST (eq. 10)"
 $PY train/train.py --stage ifst --train "$S/train" --val "$S/val" --ckpt "$CK" --epochs "$IFST_EPOCHS" --lr 3e-3 --max-cost 8192 --max-b 128

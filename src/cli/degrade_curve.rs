@@ -98,6 +98,7 @@ pub async fn run(core: &Core, args: &EvalArgs, out: &Path) -> anyhow::Result<()>
     let data = args.data.as_ref().context("--degrade-curve needs --data <synthetic folder> (dense truth)")?;
     let choice = match args.masks {
         Some(super::eval::MasksArg::Clean) => MaskChoice::Clean,
+        Some(super::eval::MasksArg::Derived) => MaskChoice::Derived,
         _ => MaskChoice::Noisy,
     };
     check_args(args)?;

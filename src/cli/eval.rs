@@ -26,6 +26,8 @@ pub enum MasksArg {
     Noisy,
     Clean,
     Both,
+    /// What `--masks-from-boxes` gives real frames: the dilated hull of each object's lidar points
+    Derived,
 }
 
 /// Score the pipeline against truth: segmentation (mIoU, precision,
@@ -55,7 +57,9 @@ pub struct EvalArgs {
     pub method: String,
 
     /// Which synthetic masks the pipeline gets: the segmenter-like `segmentation`, the exact
-    /// `clean_segmentation`, or both (two runs). Default noisy.
+    /// `clean_segmentation`, both (two runs), or `derived`: the dilated hull of each object's own
+    /// lidar points, as `--masks-from-boxes` derives real frames' masks (objects with fewer than 5
+    /// points get none and are left out, as on real frames). Default noisy.
     #[arg(long, value_enum, conflicts_with = "kitti")]
     pub masks: Option<MasksArg>,
 
@@ -164,6 +168,7 @@ fn mask_choices(arg: Option<MasksArg>) -> Vec<MaskChoice> {
         MasksArg::Noisy => vec![MaskChoice::Noisy],
         MasksArg::Clean => vec![MaskChoice::Clean],
         MasksArg::Both => vec![MaskChoice::Noisy, MaskChoice::Clean],
+        MasksArg::Derived => vec![MaskChoice::Derived],
     }
 }
 

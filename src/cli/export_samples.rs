@@ -34,6 +34,11 @@ pub struct ExportSamplesArgs {
     /// Worker threads, 0 = one per core (the output does not depend on it).
     #[arg(long, default_value_t = 0)]
     pub jobs: usize,
+    /// Share of instances (0-1) also cut a second time on their derived mask: the dilated hull of
+    /// the object's lidar points, as `--masks-from-boxes` gives real frames (more background in the
+    /// frustum than a segmenter's mask). 0 = segmenter-like masks only.
+    #[arg(long, default_value_t = 0.0)]
+    pub derived_share: f64,
     /// Print one line of sizes per instance.
     #[arg(long)]
     pub table: bool,
@@ -47,7 +52,16 @@ pub fn run(args: ExportSamplesArgs) -> anyhow::Result<()> {
         (None, None, true) => Source::Reference,
         (None, None, false) => anyhow::bail!("give --data <dir>, --synth-frames N or --reference"),
     };
-    let cfg = ExportConfig { source, out: args.out.clone(), ifst: args.ifst.clone(), jobs: args.jobs };
+    if !(0.0..=1.0).contains(&args.derived_share) {
+        anyhow::bail!("--derived-share {}: give a share between 0 and 1", args.derived_share);
+    }
+    let cfg = ExportConfig {
+        source,
+        out: args.out.clone(),
+        ifst: args.ifst.clone(),
+        jobs: args.jobs,
+        derived_share: args.derived_share,
+    };
     let report = export(&cfg)?;
     if args.table || args.reference {
         print!("{}", report.table());

@@ -11,7 +11,8 @@
 
 use crate::error::{Error, Result};
 use crate::frame::Instance;
-use crate::geometry::kitti::KittiFrame;
+use crate::geometry::kitti::{KittiFrame, Label};
+use crate::geometry::{Calibration, Point};
 use crate::masks::rasterize_polygons;
 use crate::masks::Mask;
 
@@ -37,21 +38,40 @@ pub fn masks_from_boxes(frame: &KittiFrame, dilate_px: u32) -> Result<Vec<Instan
         return Err(Error::invalid("dilate_px", format!("{dilate_px} px is above the {MAX_DILATE_PX} px limit")));
     }
     let calib = frame.calib.to_calibration()?;
-    let camera: Vec<[f64; 3]> = frame.points.iter().map(|p| calib.lidar_to_camera([p[0], p[1], p[2]])).collect();
+    let camera = camera_points(&frame.points, &calib);
     let mut out = Vec::new();
     for (idx, label) in frame.labels.iter().enumerate().filter(|(_, l)| !l.is_dont_care()) {
-        let inside: Vec<[f64; 3]> = camera.iter().copied().filter(|c| label.contains_camera_point(*c, 0.0)).collect();
-        if inside.len() < MIN_BOX_POINTS {
+        let Some(mask) = box_mask(&calib, &camera, label, dilate_px, frame.image_width, frame.image_height)? else {
             continue;
-        }
-        let pixels: Vec<(f64, f64)> = inside.iter().filter_map(|c| calib.camera_to_pixel(*c)).collect();
-        let mask = hull_mask(&pixels, dilate_px, frame.image_width, frame.image_height)?;
-        if mask.is_empty() {
-            continue;
-        }
+        };
         out.push(Instance { id: idx as u64, class_name: label.kind.clone(), score: 1.0, mask });
     }
     Ok(out)
+}
+
+/// Every lidar point in the camera frame, the input of [`box_mask`].
+pub fn camera_points(points: &[Point], calib: &Calibration) -> Vec<[f64; 3]> {
+    points.iter().map(|p| calib.lidar_to_camera([p[0], p[1], p[2]])).collect()
+}
+
+/// The derived mask of one labelled box: the hull of the projected
+/// `camera` points inside it, dilated by `dilate_px`; `None` when the box
+/// holds fewer than [`MIN_BOX_POINTS`] points or none lands on the image.
+pub fn box_mask(
+    calib: &Calibration,
+    camera: &[[f64; 3]],
+    label: &Label,
+    dilate_px: u32,
+    image_w: u32,
+    image_h: u32,
+) -> Result<Option<Mask>> {
+    let inside: Vec<[f64; 3]> = camera.iter().copied().filter(|c| label.contains_camera_point(*c, 0.0)).collect();
+    if inside.len() < MIN_BOX_POINTS {
+        return Ok(None);
+    }
+    let pixels: Vec<(f64, f64)> = inside.iter().filter_map(|c| calib.camera_to_pixel(*c)).collect();
+    let mask = hull_mask(&pixels, dilate_px, image_w, image_h)?;
+    Ok((!mask.is_empty()).then_some(mask))
 }
 
 /// Rasterised convex hull of `uv` plus the pixel of every point (so a

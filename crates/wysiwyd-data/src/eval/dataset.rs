@@ -2,9 +2,11 @@
 //! dense truth), an in-memory [`SynthFrame`], or a real KITTI frame with
 //! box-derived masks (no dense truth; leave-out only).
 
+use crate::derived_masks::derived_masks;
 use crate::synth::write::DEPTH_PNG_SCALE;
 use crate::synth::SynthFrame;
 use anyhow::{bail, Context};
+use std::borrow::Cow;
 use std::path::{Path, PathBuf};
 use wysiwyd_core::frame::Point;
 use wysiwyd_core::geometry::kitti::{read_labels, read_velodyne, KittiCalib, KittiFrame, Label};
@@ -72,6 +74,11 @@ pub enum MaskChoice {
     Noisy,
     /// The exact visible part.
     Clean,
+    /// What `--masks-from-boxes` gives real frames, made from the frame's
+    /// labelled boxes by the same code ([`crate::derived_masks`]); a box
+    /// with too few lidar points gets none and its instance is left out,
+    /// as on real frames.
+    Derived,
 }
 
 impl MaskChoice {
@@ -79,15 +86,42 @@ impl MaskChoice {
         match self {
             MaskChoice::Noisy => "noisy",
             MaskChoice::Clean => "clean",
+            MaskChoice::Derived => "derived",
         }
     }
+}
 
-    /// `instance`'s mask for this choice; `None` when it has no clean mask.
-    pub fn pick(self, instance: &EvalInstance) -> Option<&Mask> {
-        match self {
-            MaskChoice::Noisy => Some(&instance.mask),
-            MaskChoice::Clean => instance.clean.as_ref(),
+impl EvalFrame {
+    /// The frame as the pipeline is given it under `choice`: each
+    /// instance's `mask` is the one `choice` names. An error names an
+    /// instance without a clean mask.
+    pub fn as_given(&self, choice: MaskChoice) -> anyhow::Result<Cow<'_, EvalFrame>> {
+        if choice == MaskChoice::Noisy {
+            return Ok(Cow::Borrowed(self));
         }
+        let mut f = self.clone();
+        match choice {
+            MaskChoice::Noisy => {}
+            MaskChoice::Clean => {
+                for i in &mut f.instances {
+                    let clean = i.clean.clone();
+                    i.mask = clean.with_context(|| format!("frame {} instance {} has no clean mask", self.id, i.id))?;
+                }
+            }
+            MaskChoice::Derived => {
+                let boxes = self.instances.iter().filter_map(|i| Some((u32::try_from(i.id).ok()?, &i.label)));
+                let mut derived =
+                    derived_masks(&self.points, &self.calibration, self.image_width, self.image_height, boxes)?;
+                f.instances.retain_mut(|i| match u32::try_from(i.id).ok().and_then(|id| derived.remove(&id)) {
+                    Some(m) => {
+                        i.mask = m;
+                        true
+                    }
+                    None => false,
+                });
+            }
+        }
+        Ok(Cow::Owned(f))
     }
 }
 

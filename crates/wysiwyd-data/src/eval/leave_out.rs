@@ -4,6 +4,7 @@
 
 use super::groups::Tally;
 use super::metrics::{ratio, ErrorStats};
+use crate::gtgen::object::on_object;
 use crate::synth::seeds::mix64;
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
@@ -82,7 +83,7 @@ pub fn leave_out(
         let cand: Vec<(usize, f64, f64, f64)> = cams
             .iter()
             .enumerate()
-            .filter(|(_, c)| t.label.contains_camera_point(**c, 0.0))
+            .filter(|(_, c)| on_object(t.label, **c))
             .filter_map(|(i, c)| calib.camera_to_pixel(*c).map(|(u, v)| (i, u, v, c[2])))
             .filter(|(_, u, v, _)| t.mask.contains_uv(*u, *v))
             .collect();

@@ -134,14 +134,9 @@ async fn densify(core: &Core, frame: Frame) -> anyhow::Result<FrameResult> {
     core.densify(frame, RequestTiming::now()).await.map_err(|e| anyhow::anyhow!("frame {id}: densify failed: {e}"))
 }
 
-/// The masks of `choice`, one per instance; an error names an instance without one.
-pub(crate) fn masks_of(f: &EvalFrame, choice: MaskChoice) -> anyhow::Result<Vec<&Mask>> {
-    f.instances
-        .iter()
-        .map(|i| {
-            choice.pick(i).with_context(|| format!("frame {} instance {} has no {} mask", f.id, i.id, choice.name()))
-        })
-        .collect()
+/// The masks the pipeline is given, one per instance of `f` (a frame from [`EvalFrame::as_given`]).
+pub(crate) fn masks_of(f: &EvalFrame) -> Vec<&Mask> {
+    f.instances.iter().map(|i| &i.mask).collect()
 }
 
 /// Densifies `f` with `run.method` on its `choice` masks and scores every
@@ -152,8 +147,10 @@ pub async fn dense_frame(
     choice: MaskChoice,
     run: &mut Run<DenseTally>,
 ) -> anyhow::Result<Vec<InstanceScore>> {
+    let given = f.as_given(choice)?;
+    let f = given.as_ref();
     let truth = f.truth.as_ref().with_context(|| format!("frame {} has no dense truth", f.id))?;
-    let masks = masks_of(f, choice)?;
+    let masks = masks_of(f);
     let frame = pipeline_frame(f, f.points.clone(), &masks, run.method, run.pixel_stride, run.min_confidence);
     let result = densify(core, frame).await?;
     // The same frustums the core gathered: same points, calibration and masks.
@@ -188,7 +185,9 @@ pub async fn leave_out_frame(
     seed: u64,
     run: &mut Run<LeaveOutTally>,
 ) -> anyhow::Result<()> {
-    let masks = masks_of(f, choice)?;
+    let given = f.as_given(choice)?;
+    let f = given.as_ref();
+    let masks = masks_of(f);
     let targets: Vec<Target<'_>> =
         f.instances.iter().zip(&masks).map(|(i, m)| Target { id: i.id, mask: m, label: &i.label }).collect();
     let lo = leave_out(&f.points, &f.calibration, &targets, share, seed, &f.id);

@@ -3,7 +3,7 @@
 
 use super::donor::{best_donor, joins_pool, PoolObject, Target, View};
 use super::hull::{alpha_for, cast_mask, cast_mask_with_fallback, expanded_hull};
-use super::object::{mirrored, points_in_box, BoxFrame};
+use super::object::{mirrored, on_object, points_in_box, BoxFrame};
 use super::source::{GtInstance, MaskSource};
 use crate::synth::par::par_map_blocks;
 use anyhow::Context;
@@ -244,8 +244,9 @@ impl FrameTruth {
         (depth, owner)
     }
 
-    /// Per lidar point, the object it belongs to (label line + 1): inside the
-    /// object's 3D box and projecting into its mask; 0 = background. The first
+    /// Per lidar point, the object it belongs to (label line + 1): on the
+    /// object ([`on_object`]: in its 3D box, above the ground it stands on)
+    /// and projecting into its mask; 0 = background. The first
     /// such object in label order wins (boxes rarely overlap).
     pub fn point_instances(&self) -> Vec<u16> {
         let with_truth: Vec<&ObjectTruth> = self.objects.iter().filter(|o| o.outcome == Outcome::Truth).collect();
@@ -259,11 +260,7 @@ impl FrameTruth {
                     .iter()
                     .find(|o| {
                         o.instance.mask.contains_uv(u, v)
-                            && self
-                                .frame
-                                .labels
-                                .get(o.instance.label_index)
-                                .is_some_and(|l| l.contains_camera_point(c, 0.0))
+                            && self.frame.labels.get(o.instance.label_index).is_some_and(|l| on_object(l, c))
                     })
                     .map_or(0, |o| u16::try_from(o.instance.label_index + 1).unwrap_or(u16::MAX))
             })

@@ -57,14 +57,27 @@ impl BoxFrame {
     }
 }
 
-/// The points of `label`'s box (camera frame, no margin), as normalised box coordinates.
+/// Lidar returns this close above a box's bottom face are taken for the ground
+/// the object stands on, not for the object. A KITTI box sits on the road,
+/// so its footprint holds road returns: on the synthetic frames (which know
+/// every point's owner) 96 % of the in-box points that are not the object's
+/// lie within 0.10 m of the bottom, against 1 % of the object's own; on the
+/// shared real frames the in-box points pile up at 0-0.05 m (the road) with
+/// a gap to the body above. Measured: `models/README.md`, *The real-frame
+/// figures*.
+pub const GROUND_CLEARANCE_M: f64 = 0.10;
+
+/// Whether camera-frame point `c` is on `label`'s object: inside its box
+/// (no margin) and more than [`GROUND_CLEARANCE_M`] above the bottom face.
+pub fn on_object(label: &Label, c: [f64; 3]) -> bool {
+    // Camera y points down and `location` is the bottom centre.
+    label.contains_camera_point(c, 0.0) && label.location[1] - c[1] > GROUND_CLEARANCE_M
+}
+
+/// The points on `label`'s object ([`on_object`]), as normalised box coordinates.
 pub fn points_in_box(camera_points: &[[f64; 3]], label: &Label) -> Vec<[f64; 3]> {
     let frame = BoxFrame::of(label);
-    camera_points
-        .iter()
-        .filter(|p| label.contains_camera_point(**p, 0.0))
-        .map(|p| frame.normalise(frame.to_local(*p)))
-        .collect()
+    camera_points.iter().filter(|p| on_object(label, **p)).map(|p| frame.normalise(frame.to_local(*p))).collect()
 }
 
 /// The points and their mirror images about the box's vertical symmetry
@@ -88,6 +101,17 @@ mod tests {
 
     fn close(a: [f64; 3], b: [f64; 3]) -> bool {
         a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-9)
+    }
+
+    #[test]
+    fn road_returns_in_the_footprint_are_not_the_object() {
+        // A car on the road at y = 1.7 (camera y down): 5 cm above its bottom
+        // face is road, 20 cm above is the car; outside the box is neither.
+        let l = label([2.0, 1.7, 15.0], [1.5, 1.8, 4.0], 0.0);
+        assert!(!on_object(&l, [2.0, 1.65, 15.0]));
+        assert!(on_object(&l, [2.0, 1.5, 15.0]));
+        assert!(!on_object(&l, [2.0, 1.5, 18.0]));
+        assert_eq!(points_in_box(&[[2.0, 1.65, 15.0], [2.0, 1.5, 15.0]], &l).len(), 1);
     }
 
     #[test]

@@ -37,6 +37,9 @@ pub struct ExportConfig {
     pub ifst: Option<PathBuf>,
     /// Worker threads, 0 = one per core.
     pub jobs: usize,
+    /// Share of instances also cut on their derived mask
+    /// ([`SampleFrame::add_derived_copies`]); 0 = none.
+    pub derived_share: f64,
 }
 
 /// What an export wrote.
@@ -138,8 +141,8 @@ pub fn export(cfg: &ExportConfig) -> anyhow::Result<ExportReport> {
     std::thread::scope(|s| -> anyhow::Result<()> {
         for _ in 0..jobs {
             let tx = tx.clone();
-            let (next, frames, ifst) = (&next, &frames, cfg.ifst.as_deref());
-            s.spawn(move || worker(next, n, frames, ifst, &tx));
+            let (next, frames, ifst, share) = (&next, &frames, cfg.ifst.as_deref(), cfg.derived_share);
+            s.spawn(move || worker(next, n, frames, ifst, share, &tx));
         }
         drop(tx);
         let mut pending = BTreeMap::new();
@@ -167,6 +170,7 @@ pub fn export(cfg: &ExportConfig) -> anyhow::Result<ExportReport> {
     let extra = json!({
         "source": source,
         "kept_from": if cfg.ifst.is_some() { "ifst" } else { "truth" },
+        "derived_share": cfg.derived_share,
         "ifst_model": cfg.ifst.as_ref().map(|p| p.display().to_string()),
         "ifst_confusion": confusion,
         "ifst_miou": report.ifst_miou(),
@@ -182,6 +186,7 @@ fn worker(
     n: usize,
     frames: &Frames,
     ifst: Option<&Path>,
+    derived_share: f64,
     tx: &mpsc::SyncSender<(usize, anyhow::Result<Vec<InstanceSample>>)>,
 ) {
     let mut keeper: Box<dyn Keeper> = match ifst {
@@ -200,7 +205,10 @@ fn worker(
         if i >= n {
             return;
         }
-        let r = frames.load(i).and_then(|f| frame_samples(&f, keeper.as_mut()));
+        let r = frames.load(i).and_then(|mut f| {
+            f.add_derived_copies(derived_share)?;
+            frame_samples(&f, keeper.as_mut())
+        });
         let failed = r.is_err();
         if tx.send((i, r)).is_err() || failed {
             return;
@@ -244,6 +252,7 @@ mod tests {
             out: dir.path().join("s"),
             ifst: None,
             jobs: 1,
+            derived_share: 0.0,
         };
         let e = export(&cfg).unwrap_err().to_string();
         assert!(e.contains("reserved for evaluation"), "{e}");

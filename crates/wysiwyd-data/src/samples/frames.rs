@@ -4,11 +4,13 @@
 //! Two sources give the same frame: the generator in memory, or a folder
 //! that `wysiwyd synth` wrote (whose depth PNG is quantised to 1/256 m).
 
+use crate::derived_masks::derived_masks;
+use crate::synth::seeds::mix64;
 use crate::synth::{write::DEPTH_PNG_SCALE, SynthFrame};
 use anyhow::Context;
 use std::path::{Path, PathBuf};
 use wysiwyd_core::frame::Point;
-use wysiwyd_core::geometry::kitti::{read_velodyne, KittiCalib};
+use wysiwyd_core::geometry::kitti::{read_labels, read_velodyne, KittiCalib, Label};
 use wysiwyd_core::geometry::Calibration;
 use wysiwyd_core::masks::Mask;
 use wysiwyd_core::sources::coco::read_coco;
@@ -26,6 +28,8 @@ pub struct TruthInstance {
     pub clean: Mask,
     /// Camera-frame depth per pixel of `clean`'s crop, row-major; 0 off the mask.
     pub depth: Vec<f32>,
+    /// Its KITTI label (the 3D box a derived mask is made from).
+    pub label: Label,
 }
 
 impl TruthInstance {
@@ -65,6 +69,7 @@ impl SampleFrame {
                 noisy: i.noisy,
                 clean: i.clean,
                 depth: i.depth,
+                label: i.label,
             })
             .collect();
         Ok(SampleFrame {
@@ -77,7 +82,37 @@ impl SampleFrame {
             instances,
         })
     }
+
+    /// Adds, for about `share` of the instances (chosen by a hash of frame
+    /// index and instance id, so the same ones in every run), a second copy
+    /// cut on its derived mask ([`crate::derived_masks`]): the box-like
+    /// masks of the real-frame figures, with far more background in the
+    /// frustum than a segmenter's. The copy keeps the id, clean mask and
+    /// depth, so its labels and targets are the same object's.
+    pub fn add_derived_copies(&mut self, share: f64) -> anyhow::Result<()> {
+        if share <= 0.0 {
+            return Ok(());
+        }
+        let boxes = self.instances.iter().map(|i| (i.id, &i.label));
+        let derived = derived_masks(&self.points, &self.calib, self.image_w, self.image_h, boxes)?;
+        let picked = |id: u32| {
+            let h = mix64((u64::from(self.index) << 32) ^ u64::from(id) ^ DERIVED_SALT);
+            ((h >> 11) as f64) / ((1u64 << 53) as f64) < share
+        };
+        let copies: Vec<TruthInstance> = self
+            .instances
+            .iter()
+            .filter(|i| picked(i.id))
+            .filter_map(|i| derived.get(&i.id).map(|m| TruthInstance { noisy: m.clone(), ..i.clone() }))
+            .collect();
+        self.instances.extend(copies);
+        Ok(())
+    }
 }
+
+/// Salt of the derived-copy choice, so it is not correlated with the
+/// generator's own per-instance draws.
+const DERIVED_SALT: u64 = 0x6465_7269_7665_6400;
 
 /// A folder in the `wysiwyd synth` layout.
 #[derive(Clone, Debug)]
@@ -131,6 +166,7 @@ impl SynthFolder {
         let calib = KittiCalib::read(at("calib", "txt"))?
             .to_calibration()
             .map_err(|e| anyhow::anyhow!("frame {id}: calibration: {e}"))?;
+        let labels = read_labels(at("label_2", "txt"))?;
         let coco = read_coco(at("masks", "json"))?;
         let image = coco.images.first().with_context(|| format!("frame {id}: masks JSON has no image"))?;
         let (w, h) = (image.width, image.height);
@@ -155,12 +191,20 @@ impl SynthFolder {
                     *d = f32::from(px.0[0]) / DEPTH_PNG_SCALE;
                 }
             }
+            let instance = u32::try_from(a.id).with_context(|| format!("frame {id}: annotation id {}", a.id))?;
+            // Instance id = label line + 1, as `wysiwyd synth` writes them.
+            let label = instance
+                .checked_sub(1)
+                .and_then(|line| labels.get(line as usize))
+                .with_context(|| format!("frame {id}: instance {instance} has no label line"))?
+                .clone();
             instances.push(TruthInstance {
-                id: u32::try_from(a.id).with_context(|| format!("frame {id}: annotation id {}", a.id))?,
+                id: instance,
                 class_id: u32::try_from(a.category_id).unwrap_or(0),
                 noisy,
                 clean,
                 depth,
+                label,
             });
         }
         let index = id.parse().unwrap_or(0);
@@ -173,6 +217,38 @@ mod tests {
     use super::*;
     use crate::samples::item::{frame_samples, TruthKeeper};
     use crate::synth::{generate_frame, write::write_frame, Split};
+
+    #[test]
+    fn derived_copies_are_the_same_objects_on_box_masks() {
+        let base = SampleFrame::from_synth(generate_frame(1, 3, Split::Train)).unwrap();
+        let n = base.instances.len();
+        let mut none = base.clone();
+        none.add_derived_copies(0.0).unwrap();
+        assert_eq!(none.instances, base.instances);
+
+        let mut all = base.clone();
+        all.add_derived_copies(1.0).unwrap();
+        let copies = &all.instances[n..];
+        assert!(copies.len() >= n / 2, "{} copies of {n} instances", copies.len());
+        for c in copies {
+            let orig = base.instances.iter().find(|i| i.id == c.id).unwrap();
+            // Same object, labels and targets; only the mask the service is given differs.
+            assert_eq!(
+                (&c.clean, &c.depth, &c.label, c.class_id),
+                (&orig.clean, &orig.depth, &orig.label, orig.class_id)
+            );
+            assert_ne!(c.noisy, orig.noisy);
+        }
+
+        // About half at share 0.5, and the same half every time.
+        let (mut a, mut b) = (base.clone(), base.clone());
+        a.add_derived_copies(0.5).unwrap();
+        b.add_derived_copies(0.5).unwrap();
+        assert_eq!(a.instances, b.instances);
+        assert!(a.instances.len() > n && a.instances.len() < all.instances.len());
+        let samples = frame_samples(&a, &mut TruthKeeper).unwrap();
+        assert_eq!(samples.len(), a.instances.len());
+    }
 
     /// A frame written by `wysiwyd synth` and read back gives the same
     /// samples as the frame in memory, up to the depth PNG's 1/256 m steps.

@@ -271,7 +271,15 @@ pub(crate) mod tests {
             calib: calib(),
             image_w: 100,
             image_h: 80,
-            instances: vec![TruthInstance { id: 1, class_id: 1, noisy: rect(40, 30, 12, 12), clean, depth }],
+            instances: vec![TruthInstance {
+                id: 1,
+                class_id: 1,
+                noisy: rect(40, 30, 12, 12),
+                clean,
+                depth,
+                label: wysiwyd_core::geometry::kitti::Label::parse("Car 0 0 0 40 30 46 42 1.2 1.0 0.2 0 0 10 0")
+                    .unwrap(),
+            }],
         }
     }
 

@@ -41,7 +41,9 @@ async fn scores(core: &Core, f: &EvalFrame, choice: MaskChoice, method: Method) 
 pub async fn collect_frame(core: &Core, f: &EvalFrame, choice: MaskChoice) -> anyhow::Result<FrameCapture> {
     let learned = scores(core, f, choice, Method::Wysiwyd).await?;
     let nearest = scores(core, f, choice, Method::Nearest).await?;
-    let masks = masks_of(f, choice)?;
+    let given = f.as_given(choice)?;
+    let f = given.as_ref();
+    let masks = masks_of(f);
     let frame = pipeline_frame(f, f.points.clone(), &masks, Method::Wysiwyd, 0, NO_ABSTAINING);
     let mut work = FrameWork::gather(Arc::new(frame));
     let sizes = work.sizes();
