@@ -176,6 +176,50 @@ async fn a_unary_call_takes_its_frame_slot_at_its_headers_and_is_refused_before_
 }
 
 #[tokio::test]
+async fn an_http_request_takes_its_frame_slot_at_its_head() {
+    let frames = FrameLimits { max_in_flight: 1, ..FrameLimits::default() };
+    let (_core, servers) = serve(frames, TransportConfig::default()).await;
+    // A gRPC call's headers hold the only slot (its body never comes).
+    let tcp = tokio::net::TcpStream::connect(servers.grpc).await.unwrap();
+    let (client, connection) = h2::client::handshake(tcp).await.unwrap();
+    tokio::spawn(connection);
+    let mut client = client.ready().await.unwrap();
+    let (_held, _held_body) = headers_only(&mut client, servers.grpc);
+    tokio::time::timeout(PATIENCE, async {
+        while servers.in_flight() == 0 {
+            tokio::time::sleep(Duration::from_millis(2)).await;
+        }
+    })
+    .await
+    .expect("the call's headers took a frame slot");
+
+    // A head that announces a 1 MB body and waits for a go-ahead (`Expect:
+    // 100-continue`, as curl sends for large bodies): refused at once, no
+    // 100 Continue, and the connection closed with the body never sent.
+    let mut http = tokio::net::TcpStream::connect(servers.http).await.unwrap();
+    http.write_all(
+        b"POST /v1/densify HTTP/1.1\r\nHost: x\r\ncontent-type: application/x-protobuf\r\ncontent-length: 1000000\r\nexpect: 100-continue\r\nx-request-id: head-only\r\n\r\n",
+    )
+    .await
+    .unwrap();
+    let said = read_until_closed(&mut http).await;
+    assert!(said.starts_with("HTTP/1.1 429"), "{said}");
+    assert!(said.contains("TOO_MANY_FRAMES"), "{said}");
+    let head = said.to_ascii_lowercase();
+    assert!(head.contains("connection: close") && head.contains("x-request-id: head-only"), "{said}");
+
+    // A client that sends its body without asking reads the refusal after
+    // it: the body is read and dropped (not decoded: it is no frame at all).
+    let mut http = tokio::net::TcpStream::connect(servers.http).await.unwrap();
+    let mut req = b"POST /v1/densify HTTP/1.1\r\nHost: x\r\ncontent-type: application/x-protobuf\r\ncontent-length: 100000\r\nconnection: close\r\n\r\n".to_vec();
+    req.extend(std::iter::repeat_n(0xffu8, 100_000));
+    http.write_all(&req).await.unwrap();
+    let said = read_until_closed(&mut http).await;
+    assert!(said.starts_with("HTTP/1.1 429"), "{said}");
+    assert!(said.contains("TOO_MANY_FRAMES"), "{said}");
+}
+
+#[tokio::test]
 async fn the_global_limit_refuses_on_every_transport() {
     let frames = FrameLimits { max_in_flight: 1, ..FrameLimits::default() };
     let (_core, servers) = serve(frames, TransportConfig::default()).await;

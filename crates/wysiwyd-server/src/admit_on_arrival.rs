@@ -12,8 +12,9 @@
 //! ([`Shared::admit`]) as the call's headers arrive and answers a refusal
 //! at once (a trailers-only gRPC status, so hyper resets the stream and the
 //! client stops sending the body); an admitted call carries its slots to
-//! the handler in a [`Ticket`]. Streams and HTTP keep the check per frame
-//! in [`Shared::densify`]: a stream's call carries many frames.
+//! the handler in a [`Ticket`]. HTTP admits in its handler, which runs
+//! before the body is read (`http::densify`); streams keep the check per
+//! frame in [`Shared::densify`]: a stream's call carries many frames.
 
 use crate::process::{Admitted, Shared, GRPC_UNARY};
 use crate::request_context::RequestContext;

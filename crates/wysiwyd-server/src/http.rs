@@ -211,6 +211,12 @@ async fn densify(State(st): State<Arc<HttpState>>, req: Request) -> Response {
             return status::http_error_with(StatusCode::UNSUPPORTED_MEDIA_TYPE, &e);
         }
     };
+    // The frame's slots before its body (gRPC takes them at the headers,
+    // `admit_on_arrival`), so bodies in transit count against the limits.
+    let admitted = match st.shared.admit(HTTP, peer) {
+        Ok(a) => a,
+        Err(e) => return refuse_at_head(&e, req, st.body_timeout).await,
+    };
     let body = match read_body(req, st.body_timeout).await {
         Err(timed_out) => return timed_out,
         Ok(Ok(b)) => b,
@@ -226,7 +232,7 @@ async fn densify(State(st): State<Arc<HttpState>>, req: Request) -> Response {
                 .with_reason(json::MALFORMED_BODY)
         }),
     };
-    let resp = match st.shared.densify(HTTP, peer, &ctx, received, parse).await {
+    let resp = match st.shared.densify_admitted(admitted, HTTP, &ctx, received, parse).await {
         Ok(r) => r,
         Err(e) if format == BodyFormat::Json => return status::http_error(&json::error_in_json_terms(e, &body)),
         Err(e) => return status::http_error(&e),
@@ -237,6 +243,27 @@ async fn densify(State(st): State<Arc<HttpState>>, req: Request) -> Response {
             Ok(bytes) => with_content_type(bytes.into_response(), JSON),
             Err(e) => status::http_error(&e),
         },
+    }
+}
+
+/// A refusal at the request's head. A client that sent `Expect:
+/// 100-continue` (curl does for bodies over 1 MB) waits for a go-ahead
+/// before its body: it is answered at once and sends nothing more. Any other
+/// client is sending its body now and reads the answer only after it (a
+/// connection closed under it reads as a broken pipe, not as this
+/// refusal), so its body is read and dropped first: the transfer is spent,
+/// the decode is not.
+async fn refuse_at_head(e: &Error, req: Request, body_timeout: Option<Duration>) -> Response {
+    let waits = req.headers().get(header::EXPECT).is_some_and(|v| v.as_bytes().eq_ignore_ascii_case(b"100-continue"));
+    if waits {
+        let mut resp = status::http_error(e);
+        // No 100 Continue was sent, so no body follows; nor another request.
+        resp.headers_mut().insert(header::CONNECTION, HeaderValue::from_static("close"));
+        return resp;
+    }
+    match read_body(req, body_timeout).await {
+        Err(timed_out) => timed_out,
+        Ok(_) => status::http_error(e),
     }
 }
 

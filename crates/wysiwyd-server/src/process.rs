@@ -252,8 +252,9 @@ impl Shared {
     /// The frame limits, first of all: a slot in the global limit and one on
     /// the client's connection, or the refusal (TOO_MANY_FRAMES,
     /// TOO_MANY_FRAMES_ON_CONNECTION, DRAINING), counted as such. Unary gRPC
-    /// calls take it at their headers, before the body is read
-    /// ([`crate::admit_on_arrival`]); the other transports just before parse.
+    /// calls take it at their headers ([`crate::admit_on_arrival`]) and HTTP
+    /// requests at their head (`http::densify`), both before the body is
+    /// read; stream frames just before parse.
     pub fn admit(&self, transport: &'static str, peer: Option<SocketAddr>) -> Result<Admitted> {
         // Noted before any limit, so a client the global limit refuses still
         // makes the service count as shared (`limits::connection_cap`).
