@@ -117,6 +117,24 @@ async fn a_flooding_connection_cannot_starve_a_second_one() {
     assert!(refused.iter().all(|r| r == "TOO_MANY_FRAMES_ON_CONNECTION"), "{refused:?}");
 }
 
+/// A raw HTTP/2 connection to the gRPC port, ready for a request.
+async fn raw_h2(servers: &Servers) -> h2::client::SendRequest<bytes::Bytes> {
+    let tcp = tokio::net::TcpStream::connect(servers.grpc).await.unwrap();
+    let (client, connection) = h2::client::handshake(tcp).await.unwrap();
+    tokio::spawn(connection);
+    client.ready().await.unwrap()
+}
+
+/// Waits until `done(frames in flight)`, at most `PATIENCE`; `what` names the wait.
+async fn wait_in_flight(servers: &Servers, done: impl Fn(usize) -> bool, what: &str) {
+    let wait = async {
+        while !done(servers.in_flight()) {
+            tokio::time::sleep(Duration::from_millis(2)).await;
+        }
+    };
+    tokio::time::timeout(PATIENCE, wait).await.expect(what);
+}
+
 /// A unary Densify call's headers alone, on a raw HTTP/2 connection: the
 /// body is never sent (the stream stays open until it is reset).
 fn headers_only(
@@ -136,20 +154,11 @@ fn headers_only(
 async fn a_unary_call_takes_its_frame_slot_at_its_headers_and_is_refused_before_its_body() {
     let frames = FrameLimits { max_in_flight: 1, ..FrameLimits::default() };
     let (_core, servers) = serve(frames, TransportConfig::default()).await;
-    let tcp = tokio::net::TcpStream::connect(servers.grpc).await.unwrap();
-    let (client, connection) = h2::client::handshake(tcp).await.unwrap();
-    tokio::spawn(connection);
-    let mut client = client.ready().await.unwrap();
+    let mut client = raw_h2(&servers).await;
 
     // The first call's headers take the only slot; no byte of its body is sent.
     let (first, mut first_body) = headers_only(&mut client, servers.grpc);
-    tokio::time::timeout(PATIENCE, async {
-        while servers.in_flight() == 0 {
-            tokio::time::sleep(Duration::from_millis(2)).await;
-        }
-    })
-    .await
-    .expect("the call's headers took a frame slot");
+    wait_in_flight(&servers, |n| n > 0, "the call's headers took a frame slot").await;
 
     // A second call is refused at its headers: the answer comes although
     // its body never will, trailers-only, with the reason and request id.
@@ -164,13 +173,7 @@ async fn a_unary_call_takes_its_frame_slot_at_its_headers_and_is_refused_before_
     // The first call given up: its slot comes back and a whole frame is served.
     first_body.send_reset(h2::Reason::CANCEL);
     drop(first);
-    tokio::time::timeout(PATIENCE, async {
-        while servers.in_flight() > 0 {
-            tokio::time::sleep(Duration::from_millis(2)).await;
-        }
-    })
-    .await
-    .expect("the reset call gave its slot back");
+    wait_in_flight(&servers, |n| n == 0, "the reset call gave its slot back").await;
     let mut grpc = own_connection(&servers).await;
     grpc.densify(cheap_frame("after")).await.expect("served once the slot is free");
 }
@@ -180,18 +183,9 @@ async fn an_http_request_takes_its_frame_slot_at_its_head() {
     let frames = FrameLimits { max_in_flight: 1, ..FrameLimits::default() };
     let (_core, servers) = serve(frames, TransportConfig::default()).await;
     // A gRPC call's headers hold the only slot (its body never comes).
-    let tcp = tokio::net::TcpStream::connect(servers.grpc).await.unwrap();
-    let (client, connection) = h2::client::handshake(tcp).await.unwrap();
-    tokio::spawn(connection);
-    let mut client = client.ready().await.unwrap();
+    let mut client = raw_h2(&servers).await;
     let (_held, _held_body) = headers_only(&mut client, servers.grpc);
-    tokio::time::timeout(PATIENCE, async {
-        while servers.in_flight() == 0 {
-            tokio::time::sleep(Duration::from_millis(2)).await;
-        }
-    })
-    .await
-    .expect("the call's headers took a frame slot");
+    wait_in_flight(&servers, |n| n > 0, "the call's headers took a frame slot").await;
 
     // A head that announces a 1 MB body and waits for a go-ahead (`Expect:
     // 100-continue`, as curl sends for large bodies): refused at once, no
