@@ -16,7 +16,7 @@ use wysiwyd_core::frame::Point;
 use wysiwyd_core::geometry::kitti::Label;
 use wysiwyd_core::geometry::Calibration;
 use wysiwyd_core::masks::Mask;
-use wysiwyd_core::sources::from_boxes::{box_mask, camera_points, DEFAULT_DILATE_PX};
+use wysiwyd_core::sources::from_boxes::{box_mask, DEFAULT_DILATE_PX};
 
 /// Per instance id of `boxes`, the mask `--masks-from-boxes` derives from
 /// its labelled box. As on real frames, a box with fewer than
@@ -28,7 +28,7 @@ pub fn derived_masks<'a>(
     image_h: u32,
     boxes: impl IntoIterator<Item = (u32, &'a Label)>,
 ) -> anyhow::Result<BTreeMap<u32, Mask>> {
-    let camera = camera_points(points, calib);
+    let camera = calib.points_to_camera(points);
     let mut out = BTreeMap::new();
     for (id, label) in boxes {
         let mask = box_mask(calib, &camera, label, DEFAULT_DILATE_PX, image_w, image_h)

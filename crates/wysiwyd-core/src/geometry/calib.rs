@@ -108,6 +108,11 @@ impl Calibration {
         [v.x, v.y, v.z]
     }
 
+    /// Every lidar point (`x, y, z, intensity`) in the camera frame.
+    pub fn points_to_camera(&self, points: &[super::Point]) -> Vec<[f64; 3]> {
+        points.iter().map(|p| self.lidar_to_camera([p[0], p[1], p[2]])).collect()
+    }
+
     /// Camera-frame point to lidar frame.
     pub fn camera_to_lidar(&self, c: [f64; 3]) -> [f64; 3] {
         let v = self.cam_to_lidar * Vector4::new(c[0], c[1], c[2], 1.0);

@@ -12,7 +12,7 @@
 use crate::error::{Error, Result};
 use crate::frame::Instance;
 use crate::geometry::kitti::{KittiFrame, Label};
-use crate::geometry::{Calibration, Point};
+use crate::geometry::Calibration;
 use crate::masks::rasterize_polygons;
 use crate::masks::Mask;
 
@@ -38,7 +38,7 @@ pub fn masks_from_boxes(frame: &KittiFrame, dilate_px: u32) -> Result<Vec<Instan
         return Err(Error::invalid("dilate_px", format!("{dilate_px} px is above the {MAX_DILATE_PX} px limit")));
     }
     let calib = frame.calib.to_calibration()?;
-    let camera = camera_points(&frame.points, &calib);
+    let camera = calib.points_to_camera(&frame.points);
     let mut out = Vec::new();
     for (idx, label) in frame.labels.iter().enumerate().filter(|(_, l)| !l.is_dont_care()) {
         let Some(mask) = box_mask(&calib, &camera, label, dilate_px, frame.image_width, frame.image_height)? else {
@@ -49,13 +49,8 @@ pub fn masks_from_boxes(frame: &KittiFrame, dilate_px: u32) -> Result<Vec<Instan
     Ok(out)
 }
 
-/// Every lidar point in the camera frame, the input of [`box_mask`].
-pub fn camera_points(points: &[Point], calib: &Calibration) -> Vec<[f64; 3]> {
-    points.iter().map(|p| calib.lidar_to_camera([p[0], p[1], p[2]])).collect()
-}
-
 /// The derived mask of one labelled box: the hull of the projected
-/// `camera` points inside it, dilated by `dilate_px`; `None` when the box
+/// `camera` points (`Calibration::points_to_camera`) inside it, dilated by `dilate_px`; `None` when the box
 /// holds fewer than [`MIN_BOX_POINTS`] points or none lands on the image.
 pub fn box_mask(
     calib: &Calibration,

@@ -75,7 +75,7 @@ pub fn leave_out(
     seed: u64,
     frame_id: &str,
 ) -> LeftOut {
-    let cams: Vec<[f64; 3]> = points.iter().map(|p| calib.lidar_to_camera([p[0], p[1], p[2]])).collect();
+    let cams = calib.points_to_camera(points);
     let mut drop = vec![false; points.len()];
     let mut hidden = Vec::with_capacity(targets.len());
     let mut candidates = Vec::with_capacity(targets.len());

@@ -91,10 +91,6 @@ pub struct FrameTruth {
     pub unmatched_masks: usize,
 }
 
-fn camera_points(kf: &KittiFrame, calib: &Calibration) -> Vec<[f64; 3]> {
-    kf.points.iter().map(|p| calib.lidar_to_camera([p[0], p[1], p[2]])).collect()
-}
-
 fn load(root: &Path, id: &str) -> anyhow::Result<(KittiFrame, Calibration)> {
     let kf = KittiFrame::load(root, id)?;
     let calib = kf.calib.to_calibration().map_err(|e| anyhow::anyhow!("frame {id} calibration: {e}"))?;
@@ -107,7 +103,7 @@ pub fn build_pool(root: &Path, ids: &[String], cfg: &GtgenConfig) -> anyhow::Res
     let per_frame = par_map_blocks(ids.len(), cfg.threads(), 1, |fi| -> anyhow::Result<Vec<PoolObject>> {
         let id = ids.get(fi).context("frame index")?;
         let (kf, calib) = load(root, id)?;
-        let cam = camera_points(&kf, &calib);
+        let cam = calib.points_to_camera(&kf.points);
         Ok(kf
             .labels
             .iter()
@@ -138,7 +134,7 @@ pub fn frame_truth(
 ) -> anyhow::Result<FrameTruth> {
     let (kf, calib) = load(root, id)?;
     let (instances, unmatched_masks) = masks.instances(&kf)?;
-    let cam = camera_points(&kf, &calib);
+    let cam = calib.points_to_camera(&kf.points);
     let mut objects = Vec::with_capacity(instances.len());
     for inst in instances {
         let label = kf.labels.get(inst.label_index).with_context(|| format!("frame {id}: label vanished"))?;
