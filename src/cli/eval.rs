@@ -263,8 +263,11 @@ async fn dense_eval(
     for (i, id) in source.ids.iter().enumerate() {
         progress(i, source.ids.len(), id);
         let frame = source.load(id)?;
-        for ((choice, run), s) in runs.iter_mut().zip(&mut scores) {
-            s.extend(wysiwyd_data::eval::dense_frame(core, &frame, *choice, run).await?);
+        for &choice in choices {
+            let given = frame.as_given(choice)?;
+            for ((_, run), s) in runs.iter_mut().zip(&mut scores).filter(|((c, _), _)| *c == choice) {
+                s.extend(wysiwyd_data::eval::dense_frame(core, &given, run).await?);
+            }
         }
     }
     let records: Vec<Record<DenseMetrics>> = runs.iter().map(|(_, r)| r.dense_record(served_by)).collect();
@@ -376,8 +379,11 @@ async fn leave_out_eval(
     for (i, id) in source.ids.iter().enumerate() {
         progress(i, source.ids.len(), id);
         let frame = source.load(id)?;
-        for (choice, run) in &mut runs {
-            wysiwyd_data::eval::leave_out_frame(core, &frame, *choice, share, args.seed, run).await?;
+        for &choice in &choices {
+            let given = frame.as_given(choice)?;
+            for (_, run) in runs.iter_mut().filter(|(c, _)| *c == choice) {
+                wysiwyd_data::eval::leave_out_frame(core, &given, share, args.seed, run).await?;
+            }
         }
     }
     let records: Vec<Record<LeaveOutMetrics>> = runs.iter().map(|(_, r)| r.leave_out_record(served_by)).collect();

@@ -2,7 +2,7 @@
 //! evaluation frames and adding up the scores per (method, masks).
 
 use super::confidence::Sweep;
-use super::dataset::{EvalFrame, MaskChoice};
+use super::dataset::EvalFrame;
 use super::groups::Grouped;
 use super::leave_out::{leave_out, score_hidden, LeaveOutMetrics, LeaveOutTally, Target};
 use super::score::{score_instance, DenseMetrics, DenseTally, FrameInput, InstanceInput};
@@ -139,16 +139,10 @@ pub(crate) fn masks_of(f: &EvalFrame) -> Vec<&Mask> {
     f.instances.iter().map(|i| &i.mask).collect()
 }
 
-/// Densifies `f` with `run.method` on its `choice` masks and scores every
-/// instance against the frame's dense truth; returns each instance's score.
-pub async fn dense_frame(
-    core: &Core,
-    f: &EvalFrame,
-    choice: MaskChoice,
-    run: &mut Run<DenseTally>,
-) -> anyhow::Result<Vec<InstanceScore>> {
-    let given = f.as_given(choice)?;
-    let f = given.as_ref();
+/// Densifies `f` (a frame as given under the run's masks,
+/// [`EvalFrame::as_given`]) with `run.method` and scores every instance
+/// against the frame's dense truth; returns each instance's score.
+pub async fn dense_frame(core: &Core, f: &EvalFrame, run: &mut Run<DenseTally>) -> anyhow::Result<Vec<InstanceScore>> {
     let truth = f.truth.as_ref().with_context(|| format!("frame {} has no dense truth", f.id))?;
     let masks = masks_of(f);
     let frame = pipeline_frame(f, f.points.clone(), &masks, run.method, run.pixel_stride, run.min_confidence);
@@ -175,18 +169,16 @@ pub async fn dense_frame(
     Ok(scores)
 }
 
-/// The leave-out test on `f`: hide `share` of each object's points (seeded),
-/// densify from the rest with `run.method`, score at the hidden pixels.
+/// The leave-out test on `f` (as given, [`EvalFrame::as_given`]): hide
+/// `share` of each object's points (seeded), densify from the rest with
+/// `run.method`, score at the hidden pixels.
 pub async fn leave_out_frame(
     core: &Core,
     f: &EvalFrame,
-    choice: MaskChoice,
     share: f64,
     seed: u64,
     run: &mut Run<LeaveOutTally>,
 ) -> anyhow::Result<()> {
-    let given = f.as_given(choice)?;
-    let f = given.as_ref();
     let masks = masks_of(f);
     let targets: Vec<Target<'_>> =
         f.instances.iter().zip(&masks).map(|(i, m)| Target { id: i.id, mask: m, label: &i.label }).collect();

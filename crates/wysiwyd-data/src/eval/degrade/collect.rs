@@ -32,17 +32,17 @@ const NO_ABSTAINING: Option<f32> = Some(0.0);
 
 async fn scores(core: &Core, f: &EvalFrame, choice: MaskChoice, method: Method) -> anyhow::Result<Vec<InstanceScore>> {
     let mut run = Run::new(method, choice.name()).with_min_confidence(NO_ABSTAINING);
-    dense_frame(core, f, choice, &mut run).await
+    dense_frame(core, f, &mut run).await
 }
 
 /// Measures `f` on its `choice` masks. Instances without frustum points
 /// are left out: admission never weighs them and neither method gives
 /// them a virtual point.
 pub async fn collect_frame(core: &Core, f: &EvalFrame, choice: MaskChoice) -> anyhow::Result<FrameCapture> {
-    let learned = scores(core, f, choice, Method::Wysiwyd).await?;
-    let nearest = scores(core, f, choice, Method::Nearest).await?;
     let given = f.as_given(choice)?;
     let f = given.as_ref();
+    let learned = scores(core, f, choice, Method::Wysiwyd).await?;
+    let nearest = scores(core, f, choice, Method::Nearest).await?;
     let masks = masks_of(f);
     let frame = pipeline_frame(f, f.points.clone(), &masks, Method::Wysiwyd, 0, NO_ABSTAINING);
     let mut work = FrameWork::gather(Arc::new(frame));
