@@ -394,7 +394,10 @@ async fn leave_out_eval(
         "seed": args.seed,
         "match_px": MATCH_PX,
         "leak_threshold_m": LEAK_M,
-        "hidden_from": "points inside the label's 3D box (no margin) whose pixel is in the mask",
+        "hidden_from": format!(
+            "points on the label's object (inside its 3D box, no margin, more than {} m above its bottom face) whose pixel is in the mask",
+            wysiwyd_data::gtgen::object::GROUND_CLEARANCE_M
+        ),
         "distance_bins": groups::DISTANCE_BINS,
         // The vertex grid gets coarser as masks grow past this; coverage depends on it.
         "max_vertices_per_instance": wysiwyd_core::contract::MDC_MAX_VERTICES,
