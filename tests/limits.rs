@@ -190,13 +190,11 @@ async fn an_http_request_takes_its_frame_slot_at_its_head() {
     // A head that announces a 1 MB body and waits for a go-ahead (`Expect:
     // 100-continue`, as curl sends for large bodies): refused at once, no
     // 100 Continue, and the connection closed with the body never sent.
-    let mut http = tokio::net::TcpStream::connect(servers.http).await.unwrap();
-    http.write_all(
+    let said = send_raw(
+        servers.http,
         b"POST /v1/densify HTTP/1.1\r\nHost: x\r\ncontent-type: application/x-protobuf\r\ncontent-length: 1000000\r\nexpect: 100-continue\r\nx-request-id: head-only\r\n\r\n",
     )
-    .await
-    .unwrap();
-    let said = read_until_closed(&mut http).await;
+    .await;
     assert!(said.starts_with("HTTP/1.1 429"), "{said}");
     assert!(said.contains("TOO_MANY_FRAMES"), "{said}");
     let head = said.to_ascii_lowercase();
@@ -204,11 +202,9 @@ async fn an_http_request_takes_its_frame_slot_at_its_head() {
 
     // A client that sends its body without asking reads the refusal after
     // it: the body is read and dropped (not decoded: it is no frame at all).
-    let mut http = tokio::net::TcpStream::connect(servers.http).await.unwrap();
     let mut req = b"POST /v1/densify HTTP/1.1\r\nHost: x\r\ncontent-type: application/x-protobuf\r\ncontent-length: 100000\r\nconnection: close\r\n\r\n".to_vec();
     req.extend(std::iter::repeat_n(0xffu8, 100_000));
-    http.write_all(&req).await.unwrap();
-    let said = read_until_closed(&mut http).await;
+    let said = send_raw(servers.http, &req).await;
     assert!(said.starts_with("HTTP/1.1 429"), "{said}");
     assert!(said.contains("TOO_MANY_FRAMES"), "{said}");
 }
@@ -323,6 +319,14 @@ async fn a_stream_over_its_limit_waits_rather_than_fails() {
     assert_eq!(got, ids, "all served, in order");
 }
 
+/// Sends `bytes` on a new connection to `addr` and reads until the server
+/// closes it ([`read_until_closed`]).
+async fn send_raw(addr: SocketAddr, bytes: &[u8]) -> String {
+    let mut conn = tokio::net::TcpStream::connect(addr).await.unwrap();
+    conn.write_all(bytes).await.unwrap();
+    read_until_closed(&mut conn).await
+}
+
 /// Reads until the server closes the connection (EOF or reset), at most
 /// `PATIENCE`; what it sent first.
 async fn read_until_closed(conn: &mut tokio::net::TcpStream) -> String {
@@ -348,31 +352,23 @@ async fn slow_http_clients_are_cut_off() {
     let addr: SocketAddr = servers.http;
 
     // Silent: connects and sends nothing.
-    let mut silent = tokio::net::TcpStream::connect(addr).await.unwrap();
-    read_until_closed(&mut silent).await;
+    send_raw(addr, b"").await;
 
     // Slow headers: the request line and one header, then nothing.
-    let mut slow = tokio::net::TcpStream::connect(addr).await.unwrap();
-    slow.write_all(b"POST /v1/densify HTTP/1.1\r\nHost: x\r\n").await.unwrap();
-    let said = read_until_closed(&mut slow).await;
+    let said = send_raw(addr, b"POST /v1/densify HTTP/1.1\r\nHost: x\r\n").await;
     assert!(!said.contains(" 200 "), "{said}");
 
     // Slow body: the head and 10 of the 1000 bytes it announces.
-    let mut dribble = tokio::net::TcpStream::connect(addr).await.unwrap();
-    dribble
-        .write_all(
-            b"POST /v1/densify HTTP/1.1\r\nHost: x\r\ncontent-type: application/x-protobuf\r\ncontent-length: 1000\r\n\r\n0123456789",
-        )
-        .await
-        .unwrap();
-    let said = read_until_closed(&mut dribble).await;
+    let said = send_raw(
+        addr,
+        b"POST /v1/densify HTTP/1.1\r\nHost: x\r\ncontent-type: application/x-protobuf\r\ncontent-length: 1000\r\n\r\n0123456789",
+    )
+    .await;
     assert!(said.starts_with("HTTP/1.1 408"), "{said}");
     assert!(said.contains("BODY_READ_TIMEOUT"), "{said}");
 
     // An idle keep-alive connection: answered, then closed after the same timeout.
-    let mut idle = tokio::net::TcpStream::connect(addr).await.unwrap();
-    idle.write_all(b"GET /health/live HTTP/1.1\r\nHost: x\r\n\r\n").await.unwrap();
-    let said = read_until_closed(&mut idle).await;
+    let said = send_raw(addr, b"GET /health/live HTTP/1.1\r\nHost: x\r\n\r\n").await;
     assert!(said.starts_with("HTTP/1.1 200"), "{said}");
 
     // A client that sends at once is served as usual.
