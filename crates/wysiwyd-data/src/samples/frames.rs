@@ -93,16 +93,16 @@ impl SampleFrame {
         if share <= 0.0 {
             return Ok(());
         }
-        let boxes = self.instances.iter().map(|i| (i.id, &i.label));
-        let derived = derived_masks(&self.points, &self.calib, self.image_w, self.image_h, boxes)?;
-        let picked = |id: u32| {
+        let is_picked = |id: u32| {
             let h = mix64((u64::from(self.index) << 32) ^ u64::from(id) ^ DERIVED_SALT);
             ((h >> 11) as f64) / ((1u64 << 53) as f64) < share
         };
-        let copies: Vec<TruthInstance> = self
-            .instances
-            .iter()
-            .filter(|i| picked(i.id))
+        // Masks only for the picked instances: the others get no copy.
+        let picked: Vec<&TruthInstance> = self.instances.iter().filter(|i| is_picked(i.id)).collect();
+        let boxes = picked.iter().map(|i| (i.id, &i.label));
+        let derived = derived_masks(&self.points, &self.calib, self.image_w, self.image_h, boxes)?;
+        let copies: Vec<TruthInstance> = picked
+            .into_iter()
             .filter_map(|i| derived.get(&i.id).map(|m| TruthInstance { noisy: m.clone(), ..i.clone() }))
             .collect();
         self.instances.extend(copies);
