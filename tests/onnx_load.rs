@@ -87,7 +87,8 @@ fn bundled_models_run_padded_batches() {
     let out = ifst.run(&items, 128).unwrap();
     assert_eq!(out.iter().map(Vec::len).collect::<Vec<_>>(), vec![5, 100, 128]);
     assert!(out.iter().flatten().all(|x| x.is_finite()));
-    // An instance's logits do not depend on its batch company or padding.
+    // An instance's logits do not depend on its batch company or padding:
+    // alone it is padded to its own 5 rows, above to the batch's 128.
     let alone = ifst.run(&items[..1], 256).unwrap();
     for (a, b) in alone[0].iter().zip(&out[0]) {
         assert!((a - b).abs() <= 1e-4 + 1e-4 * b.abs(), "{a} vs {b}");

@@ -10,9 +10,17 @@ pub const CONTRACT: &str = "wysiwyd-v1";
 pub const KDE_BANDWIDTH_M: f32 = 0.3;
 
 pub const IFST_MAX_POINTS: usize = 1024;
-/// Padded sizes of `P`; the last is `IFST_MAX_POINTS` (no item is larger, so a
-/// larger bucket would only cost warm-up time and memory).
-pub const IFST_BUCKETS: [usize; 4] = [128, 256, 512, 1024];
+/// Size classes of `P`: only items of one class share a batch, which is
+/// padded to its largest item. The last is `IFST_MAX_POINTS` (no item is
+/// larger, so a larger bucket would only cost warm-up time and memory). Steps
+/// of at most 2x, and 1.5x above 256, because a batch pads every item to its
+/// largest: on the synthetic test split (seed 3, 400 instances) this ladder
+/// pads 1.08x the real points against 1.36x for `[128, 256, 512, 1024]`
+/// (1.56x when batches were padded to the bucket), at 6.3 batches per frame
+/// instead of 3.6; most frustums are small (the 128 class averaged 33 points).
+/// The model's output does not depend on the padding, so neither the
+/// training nor the goldens depend on this list.
+pub const IFST_BUCKETS: [usize; 8] = [32, 64, 128, 256, 384, 512, 768, 1024];
 pub const IFST_XYZ_SCALE_M: f32 = 8.0;
 pub const IFST_XYZ_CLIP: f32 = 2.0;
 pub const IFST_BINS: usize = 8;
@@ -26,8 +34,10 @@ pub const MDC_DEPTH_CLIP: f32 = 4.0;
 pub const MDC_KNN: usize = 16;
 pub const MDC_NBR: usize = 8;
 pub const MDC_UP: usize = 4;
-/// Padded sizes of `V2`; the last is `MDC_MAX_VERTICES`.
-pub const MDC_BUCKETS: [usize; 3] = [64, 128, 256];
+/// Size classes of `V2` (a batch is padded to its largest item); the last
+/// is `MDC_MAX_VERTICES`. 192 splits the class that holds most instances: on
+/// the synthetic test split the 256 class padded 1.21x its real vertices.
+pub const MDC_BUCKETS: [usize; 4] = [64, 128, 192, 256];
 
 // A bucket list must end exactly at its cap: smaller leaves items unbatchable,
 // larger is never used.

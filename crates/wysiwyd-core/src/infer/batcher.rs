@@ -6,7 +6,10 @@
 //!
 //! - An item goes to the smallest bucket `>= cost`; a cost above the largest
 //!   bucket is refused before queueing. Only items of one bucket share a batch
-//!   (so padding never exceeds one bucket step).
+//!   (so padding never exceeds one bucket step; the models pad a batch to its
+//!   largest item, not to the bucket). Units here (backlog, service rate,
+//!   the batch cap) count each item as its bucket's size: an upper bound of
+//!   the rows run, which the measured service rate absorbs.
 //! - A bucket holds at most `cap = max(1, max_batch_cost / bucket)` items per
 //!   batch: adding one more would push the padded cost past the budget.
 //! - Batches are formed only when a worker is free. A bucket is *ready* when it
@@ -757,6 +760,18 @@ impl<M: BatchModel> Scheduler<M> {
             }));
             let compute = started.elapsed();
             let batch_size = items.len();
+            // Off by default; `RUST_LOG=wysiwyd_core::infer::batcher=debug`
+            // shows how a frame's batches fall on the workers and how full they are.
+            tracing::debug!(
+                model = name,
+                worker,
+                bucket,
+                items = batch_size,
+                largest = items.iter().map(M::cost).max().unwrap_or(0),
+                real_units = items.iter().map(M::cost).sum::<usize>(),
+                compute_us = compute.as_micros() as u64,
+                "batch"
+            );
             let next = if result.is_ok() { WorkerResult::Ready(model) } else { WorkerResult::Lost };
             // Too late: the watchdog has answered these items already.
             let Some(Claim { replies, units }) = take_claim(&thread_claim) else { return next };

@@ -1,5 +1,5 @@
-//! IFST behind the batcher: per-instance [`IfstItem`]s padded to one bucket
-//! of `P` points, one foreground logit per real point back.
+//! IFST behind the batcher: per-instance [`IfstItem`]s of one bucket padded
+//! to the batch's largest, one foreground logit per real point back.
 
 use super::batcher::BatchModel;
 use super::pad;
@@ -67,8 +67,12 @@ impl BatchModel for IfstModel {
     }
 
     fn run(&mut self, items: &[Arc<IfstItem>], bucket: usize) -> Result<Vec<Vec<f32>>> {
-        let p = bucket;
-        let lens: Vec<usize> = items.iter().map(|it| rows(it, p)).collect();
+        // Padded to the batch's largest item, not to the bucket's top: the
+        // bucket only decides which items share a batch. A real point's logit
+        // does not depend on the padding (keys come from the real rows,
+        // padded rows are masked), so this only saves the padded rows' work.
+        let lens: Vec<usize> = items.iter().map(|it| rows(it, bucket)).collect();
+        let p = lens.iter().copied().max().unwrap_or(0).max(1);
         let xyz: Vec<&[[f32; 3]]> = items.iter().map(|it| it.xyz.as_slice()).collect();
         let uv: Vec<&[[f32; 2]]> = items.iter().map(|it| it.uv.as_slice()).collect();
         let bin: Vec<&[i64]> = items.iter().map(|it| it.bin.as_slice()).collect();

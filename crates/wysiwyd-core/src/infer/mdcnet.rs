@@ -1,6 +1,6 @@
-//! MDCNet behind the batcher: per-instance [`MeshItem`]s padded to one `V2`
-//! bucket (`V0`, `V1` and `T` to the largest in the batch), depth per vertex
-//! of every stage back.
+//! MDCNet behind the batcher: per-instance [`MeshItem`]s of one `V2` bucket,
+//! each stage's vertices and the lidar rows padded to the largest in the
+//! batch, depth per vertex of every stage back.
 
 use super::batcher::BatchModel;
 use super::pad;
@@ -127,13 +127,10 @@ impl BatchModel for MdcnetModel {
         let v_lens: [Vec<usize>; 3] = std::array::from_fn(|k| {
             items.iter().map(|it| stage_rows(it, k).min(if k == 2 { bucket } else { usize::MAX })).collect()
         });
-        let widths: [usize; 3] = std::array::from_fn(|k| {
-            if k == 2 {
-                bucket
-            } else {
-                v_lens.get(k).and_then(|l| l.iter().copied().max()).unwrap_or(0).max(1)
-            }
-        });
+        // Every stage (V2 too) is padded to the batch's largest: the bucket
+        // only decides which items share a batch.
+        let widths: [usize; 3] =
+            std::array::from_fn(|k| v_lens.get(k).and_then(|l| l.iter().copied().max()).unwrap_or(0).max(1));
 
         let lidar_uv: Vec<&[[f32; 2]]> = items.iter().map(|it| it.lidar_uv.as_slice()).collect();
         let lidar_depth: Vec<&[f32]> = items.iter().map(|it| it.lidar_depth.as_slice()).collect();

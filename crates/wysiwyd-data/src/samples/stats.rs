@@ -115,7 +115,7 @@ mod tests {
         assert_eq!(s["max"], 5);
         assert_eq!(s["sum"], 15);
         assert_eq!(summary(vec![])["count"], 0);
-        assert_eq!(bucket(300, &IFST_BUCKETS), 512);
+        assert_eq!(bucket(300, &IFST_BUCKETS), 384);
         assert_eq!(bucket(4000, &IFST_BUCKETS), 4000);
     }
 }

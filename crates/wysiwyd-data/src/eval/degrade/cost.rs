@@ -154,13 +154,14 @@ mod tests {
 
     #[test]
     fn buckets_cost_by_size_and_missing_ones_are_scaled() {
-        let times = complete("ifst", &IFST_BUCKETS, vec![t("ifst", 256, 0.4), t("ifst", 1024, 2.0)]);
+        // Any ascending size classes (`measure` uses the contract's).
+        let times = complete("ifst", &[128, 256, 512, 1024], vec![t("ifst", 256, 0.4), t("ifst", 1024, 2.0)]);
         let ms: Vec<f64> = times.iter().map(|t| t.per_instance_ms).collect();
         let close = |a: f64, b: f64| (a - b).abs() < 1e-9;
         assert!(ms.iter().zip([0.2, 0.4, 0.8, 2.0]).all(|(a, b)| close(*a, b)), "{ms:?}");
         assert_eq!((times[0].batch_size, times[1].batch_size), (0, 8));
         let mut all = times;
-        all.extend(complete("mdcnet", &MDC_BUCKETS, vec![t("mdcnet", 256, 1.0)]));
+        all.extend(complete("mdcnet", &[64, 128, 256], vec![t("mdcnet", 256, 1.0)]));
         let table = CostTable::from_times(&all);
         assert!(close(table.ms(100, 60), 0.2 + 0.25));
         assert!(close(table.ms(300, 256), 0.8 + 1.0));

@@ -13,8 +13,9 @@ use serde::Serialize;
 
 /// Depth bin upper edges, metres (the last is open).
 pub const DEPTH_EDGES: [f32; 6] = [10.0, 20.0, 30.0, 40.0, 50.0, f32::INFINITY];
-/// Vertex bin upper edges: the contract's MDCNet buckets.
-pub const VERTEX_EDGES: [usize; 3] = wysiwyd_core::contract::MDC_BUCKETS;
+/// Vertex bin upper edges (the last is the cap). Fixed here rather than taken
+/// from the batcher's size classes: the fit needs a few well-filled bins.
+pub const VERTEX_EDGES: [usize; 3] = [64, 128, wysiwyd_core::contract::MDC_MAX_VERTICES];
 /// Off-median share bin upper edges (the last is open).
 pub const OFF_EDGES: [f32; 4] = [0.05, 0.15, 0.35, f32::INFINITY];
 /// A cell with fewer instances takes its depth row's pooled value.
