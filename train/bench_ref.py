@@ -3,10 +3,11 @@
     wysiwyd export-samples --reference --out /tmp/ref
     /root/.venvs/torch/bin/python train/bench_ref.py --samples /tmp/ref [--models models] [--reps 20]
 
-Per model: the frame's items grouped by bucket (cap max(1, 8192 // bucket) per
-batch, as `BatchConfig::*_default`), each batch padded to its bucket (T and
-V0/V1 to the batch maxima), run in ONNX Runtime (CPU EP, intra-op threads 2,
-inter-op 1, sequential) -- the service's session settings. Reports per batch
+Per model: the frame's items grouped by size class (cap max(1, 8192 // class)
+per batch, as `BatchConfig::*_default`), each batch padded to its largest item
+(as the service has since 2026-12-21; `contract::IFST_BUCKETS`, `MDC_BUCKETS`),
+run in ONNX Runtime (CPU EP, `--threads` intra-op threads, default 2; the
+service runs two sessions of 1 each), inter-op 1, sequential. Reports per batch
 the min and median wall ms over `reps` and the frame total (sum of batch
 medians, as one worker runs them back to back). `--ifst-cfg/--mdc-cfg` JSON
 time an untrained variant instead (exported to a temp dir), for sizing.
@@ -27,8 +28,9 @@ import onnxruntime as ort
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from samples import IFST_INPUTS, MDC_INPUTS, Samples, service_batches  # noqa: E402
 
-IFST_BUCKETS = [128, 256, 512, 1024, 2048]
-MDC_BUCKETS = [64, 128, 256, 512, 1024]
+# The service's size classes (crates/wysiwyd-core/src/contract/mod.rs).
+IFST_BUCKETS = [32, 64, 128, 256, 384, 512, 768, 1024]
+MDC_BUCKETS = [64, 128, 192, 256]
 
 
 def session(path: str, threads: int = 2):
@@ -57,12 +59,12 @@ def time_batches(sess, batches, names, outputs, reps: int):
 
 def ifst_batches(s: Samples, max_cost: int):
     lens = [s.ifst_len(i) for i in range(s.n_ifst)]
-    return [(bk, s.ifst_batch(items, min_p=bk)) for bk, items in service_batches(lens, IFST_BUCKETS, max_cost)]
+    return [(bk, s.ifst_batch(items)) for bk, items in service_batches(lens, IFST_BUCKETS, max_cost)]
 
 
 def mdc_batches(s: Samples, max_cost: int):
     v2 = [s.mdc_sizes(j)[3] for j in range(s.n_mdc)]
-    return [(bk, s.mdc_batch(items, min_v2=bk)) for bk, items in service_batches(v2, MDC_BUCKETS, max_cost)]
+    return [(bk, s.mdc_batch(items)) for bk, items in service_batches(v2, MDC_BUCKETS, max_cost)]
 
 
 def export_variant(kind: str, cfg_json: str, out_dir: str) -> str:
