@@ -96,22 +96,21 @@ impl EvalFrame {
     /// instance's `mask` is the one `choice` names. An error names an
     /// instance without a clean mask.
     pub fn as_given(&self, choice: MaskChoice) -> anyhow::Result<Cow<'_, EvalFrame>> {
-        if choice == MaskChoice::Noisy {
-            return Ok(Cow::Borrowed(self));
-        }
-        let mut f = self.clone();
         match choice {
-            MaskChoice::Noisy => {}
+            MaskChoice::Noisy => Ok(Cow::Borrowed(self)),
             MaskChoice::Clean => {
+                let mut f = self.clone();
                 for i in &mut f.instances {
                     let clean = i.clean.clone();
                     i.mask = clean.with_context(|| format!("frame {} instance {} has no clean mask", self.id, i.id))?;
                 }
+                Ok(Cow::Owned(f))
             }
             MaskChoice::Derived => {
                 let boxes = self.instances.iter().filter_map(|i| Some((u32::try_from(i.id).ok()?, &i.label)));
                 let mut derived =
                     derived_masks(&self.points, &self.calibration, self.image_width, self.image_height, boxes)?;
+                let mut f = self.clone();
                 f.instances.retain_mut(|i| match u32::try_from(i.id).ok().and_then(|id| derived.remove(&id)) {
                     Some(m) => {
                         i.mask = m;
@@ -119,9 +118,9 @@ impl EvalFrame {
                     }
                     None => false,
                 });
+                Ok(Cow::Owned(f))
             }
         }
-        Ok(Cow::Owned(f))
     }
 }
 
