@@ -19,7 +19,12 @@ IFST_EPOCHS=${IFST_EPOCHS:-40}
 # Share of the IFST items also cut on their box-derived mask (what real frames get from
 # --masks-from-boxes; see models/README.md, "The real-frame figures").
 DERIVED_SHARE=${DERIVED_SHARE:-0.5}
-MDC_EPOCHS=${MDC_EPOCHS:-6}
+MDC_EPOCHS=${MDC_EPOCHS:-24}
+# MDCNet's lidar depth per vertex: inverse-distance interpolation of its 4 nearest kept
+# points with learned weights (not the nearest point alone), trained with an L1 location
+# term (models/README.md, "MDCNet: an interpolating base and an L1 term").
+MDC_CFG=${MDC_CFG:-'{"lidar_base": "interp"}'}
+MDC_LOC_LOSS=${MDC_LOC_LOSS:-l1}
 JOBS=${JOBS:-0}
 BIN=target/release/wysiwyd
 
@@ -61,7 +66,8 @@ cut_samples "$S/synth_val" "$S/val_ifst" --ifst "$S/models/ifst.onnx"
 grep -h "mIoU" "$S/train_ifst.log" "$S/val_ifst.log" || true
 
 stamp "MDCNet (eq. 11)"
-$PY train/train.py --stage mdcnet --train "$S/train_ifst" --val "$S/val_ifst" --ckpt "$CK" --epochs "$MDC_EPOCHS" --lr 3e-3 --max-cost 4096 --max-b 64
+$PY train/train.py --stage mdcnet --train "$S/train_ifst" --val "$S/val_ifst" --ckpt "$CK" --epochs "$MDC_EPOCHS" --lr 3e-3 --max-cost 4096 --max-b 64 \
+  --cfg "$MDC_CFG" --loc-loss "$MDC_LOC_LOSS"
 
 stamp "export both models to $MODELS/ and regenerate the golden pairs"
 $PY train/export.py --weights-ifst "$CK/ifst.pt" --weights-mdcnet "$CK/mdcnet.pt" --out "$MODELS"

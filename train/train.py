@@ -305,7 +305,8 @@ def eval_mdc(model, s: Samples, device, max_cost: int, loc_loss: str = "mse", hu
     `nearest` baseline and the nearest-kept-lidar init on the same vertices; also per
     item distance bin (by z_ref, the median kept depth: a proxy of the eval's bins)."""
     model.eval()
-    acc = {k: 0.0 for k in ("err", "n", "berr", "bn", "near", "bnear", "nn", "bnn", "init", "loss", "items")}
+    acc = {k: 0.0 for k in ("err", "n", "berr", "bn", "near", "bnear", "nn", "bnn", "init", "loss", "items",
+                            "rerr", "rinit", "rn")}  # fmt: skip
     bins = {"0-20m": (0.0, 20.0), "20-40m": (20.0, 40.0), "40m+": (40.0, float("inf"))}
     for b in bins:
         acc[f"err_{b}"] = acc[f"n_{b}"] = acc[f"init_{b}"] = 0.0
@@ -338,6 +339,11 @@ def eval_mdc(model, s: Samples, device, max_cost: int, loc_loss: str = "mse", hu
             init = torch.gather(t["lidar_depth"], 1, knn0)
             ierr = (init - t["v2_target"]).abs() * DEPTH_SCALE
             acc["init"] += float((ierr * m).sum())
+            # reachable: truth inside the contract's depth clip (what the loss trains on)
+            rm = m * (t["v2_target"].abs() <= TARGET_CLIP)
+            acc["rerr"] += float((err * rm).sum())
+            acc["rinit"] += float((ierr * rm).sum())
+            acc["rn"] += float(rm.sum())
             for b, (lo, hi) in bins.items():
                 bm_ = m * ((t["z_ref"] >= lo) & (t["z_ref"] < hi)).to(m.dtype)[:, None]
                 acc[f"err_{b}"] += float((err * bm_).sum())
@@ -351,6 +357,9 @@ def eval_mdc(model, s: Samples, device, max_cost: int, loc_loss: str = "mse", hu
         "nearest_mae_m": f(acc["near"], acc["nn"]),
         "nearest_mae_boundary_m": f(acc["bnear"], acc["bnn"]),
         "kept_nearest_mae_m": f(acc["init"], acc["n"]),
+        "mae_reachable_m": f(acc["rerr"], acc["rn"]),
+        "kept_nearest_mae_reachable_m": f(acc["rinit"], acc["rn"]),
+        "reachable_vertices": int(acc["rn"]),
         **{f"mae_{b}_m": f(acc[f"err_{b}"], acc[f"n_{b}"]) for b in bins},
         **{f"kept_nearest_mae_{b}_m": f(acc[f"init_{b}"], acc[f"n_{b}"]) for b in bins},
         "vertices": int(acc["n"]),
@@ -378,7 +387,8 @@ def train_mdc(a, device) -> dict:
     log(f"mdcnet before training ({init_from or 'seeded init'}): val MAE {ev0['mae_m']:.4f} m; "
         f"nearest baseline {ev0['nearest_mae_m']:.4f} m "
         f"(boundary {ev0['nearest_mae_boundary_m']:.4f}); nearest kept lidar {ev0['kept_nearest_mae_m']:.4f} m; "
-        f"by z_ref 0-20/20-40/40+ {ev0['mae_0-20m_m']:.4f}/{ev0['mae_20-40m_m']:.4f}/{ev0['mae_40m+_m']:.4f} m")
+        f"by z_ref 0-20/20-40/40+ {ev0['mae_0-20m_m']:.4f}/{ev0['mae_20-40m_m']:.4f}/{ev0['mae_40m+_m']:.4f} m; "
+        f"reachable {ev0['mae_reachable_m']:.4f} m vs nearest kept {ev0['kept_nearest_mae_reachable_m']:.4f} m")
     for ep in range(a.epochs):
         model.train()
         tl, tn, parts_sum = 0.0, 0, {}
@@ -406,7 +416,7 @@ def train_mdc(a, device) -> dict:
         log(f"mdcnet epoch {ep + 1}: train L {rec['train_loss']:.4f} (loc {parts_mean['loc']:.4f} edge {parts_mean['edge']:.4f} "
             f"con {parts_mean['con']:.4f})  val L {ev['loss']:.4f}  val MAE {ev['mae_m']:.4f} m (boundary {ev['mae_boundary_m']:.4f}) "
             f"vs nearest {ev['nearest_mae_m']:.4f} m; by z_ref 0-20/20-40/40+ {ev['mae_0-20m_m']:.4f}/{ev['mae_20-40m_m']:.4f}/"
-            f"{ev['mae_40m+_m']:.4f} m  {rec['elapsed_s']:.0f}s")
+            f"{ev['mae_40m+_m']:.4f} m; reachable {ev['mae_reachable_m']:.4f} m  {rec['elapsed_s']:.0f}s")
         save_epoch(a, "mdcnet", cfg, model, ep + 1)
         if best is None or ev["mae_m"] < best["val_mae_m"]:
             best = rec

@@ -59,9 +59,19 @@ class MDCNetConfig:
     kde_att: list[bool] = field(default_factory=lambda: [True, False, False])
     rel_dir: bool = True  # feed (du, dv) beside the distance into the distance MLP
     # what the depth head of stages 1, 2 adds its residual to: "nearest" = the
-    # vertex's nearest kept lidar depth (as stage 0; the up-sampled coarser depth
+    # vertex's lidar depth (`lidar_base`, as stage 0; the up-sampled coarser depth
     # is then an input feature), "upsampled" = the up-sampled coarser depth
     base: str = "nearest"
+    # what "the vertex's lidar depth" is, at every stage: "nearest" = the nearest kept
+    # point's depth (the MVP-style estimate); "interp" = a softmax-weighted mean of the
+    # interp_k nearest kept depths, logits -interp_p * log(pixel distance) (inverse-
+    # distance weighting; measured 24 % below `nearest` at 0-20 m on val, models/README.md)
+    # plus, with interp_learned, a small MLP of (distance, du, dv, depth - nearest depth)
+    # whose last layer starts at zero, so the untrained net is exactly the IDW estimate.
+    lidar_base: str = "nearest"
+    interp_k: int = 4
+    interp_p: float = 2.0
+    interp_learned: bool = True
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), sort_keys=True)
@@ -198,6 +208,36 @@ class LidarAggregation(nn.Module):
         return self.out(pooled.reshape(-1, eta * c))  # flatten + MLP -> [B*V, dim]
 
 
+class InterpBase(nn.Module):
+    """The vertex's lidar depth as a weighted mean of its `k` nearest kept points:
+    w = softmax(-p log |duv| + MLP(|duv|, du, dv, d_j - d_0)), last MLP layer zero at init
+    (pure inverse-distance weighting). Only real lidar is named by the contract's knn, so
+    no mask is needed; an instance without lidar has zero depths and gets 0."""
+
+    EPS2 = 1e-8  # squared distance floor (normalised pixels): a vertex on a lidar pixel takes its depth
+
+    def __init__(self, cfg: MDCNetConfig):
+        super().__init__()
+        self.k, self.p = cfg.interp_k, cfg.interp_p
+        self.mlp = mlp([4, 8, 1]) if cfg.interp_learned else None
+        if self.mlp is not None:
+            nn.init.zeros_(self.mlp[-1].weight)
+            nn.init.zeros_(self.mlp[-1].bias)
+
+    def forward(self, depth_rows, uv_rows, v_uv2, knn_flat):
+        """depth_rows [B*T], uv_rows [B*T, 2], v_uv2 [B*V, 2], knn_flat [B*V, >= k] -> [B*V, 1]."""
+        kidx = knn_flat[:, : self.k]
+        d = depth_rows[kidx]  # [B*V, k]
+        rel = uv_rows[kidx] - v_uv2.unsqueeze(1)  # [B*V, k, 2]
+        d2 = (rel * rel).sum(-1) + self.EPS2
+        logit = (-0.5 * self.p) * torch.log(d2)
+        if self.mlp is not None:
+            feat = torch.cat([torch.sqrt(d2).unsqueeze(-1), rel, (d - d[:, :1]).unsqueeze(-1)], dim=-1)
+            logit = logit + self.mlp(feat.reshape(-1, 4)).reshape(-1, self.k)
+        w = torch.softmax(logit, dim=-1)
+        return (w * d).sum(-1, keepdim=True)
+
+
 class Stage(nn.Module):
     def __init__(self, cfg: MDCNetConfig, k: int):
         super().__init__()
@@ -220,16 +260,22 @@ class Stage(nn.Module):
             raise ValueError(f"global_mode[{k}] = {mode!r}")
         layers = cfg.gnn_layers if isinstance(cfg.gnn_layers, int) else cfg.gnn_layers[k]
         self.gnn = nn.ModuleList([GResBlock(d) for _ in range(layers // 2)])
+        if cfg.lidar_base == "interp":
+            self.interp = InterpBase(cfg)
+        elif cfg.lidar_base == "nearest":
+            self.interp = None
+        else:
+            raise ValueError(f"lidar_base = {cfg.lidar_base!r}")
         self.head = mlp([d, max(d // 2, 4), 1])
-        # zero last layer: an untrained stage returns its baseline (nearest kept
-        # lidar at stage 0, the up-sampled coarser depth after), so training
+        # zero last layer: an untrained stage returns its baseline (the lidar
+        # depth, or with base = "upsampled" the up-sampled coarser depth after stage 0), so training
         # starts from the MVP-style estimate and learns residuals
         nn.init.zeros_(self.head[-1].weight)
         nn.init.zeros_(self.head[-1].bias)
 
-    def forward(self, table, depth_rows, offs_t, v_uv, v_valid, knn, nbr, nbr_valid,
+    def forward(self, table, depth_rows, uv_rows, offs_t, v_uv, v_valid, knn, nbr, nbr_valid,
                 prev=None, up=None, up_w=None, coarse=None):  # fmt: skip
-        """Rows in, rows out: table [B*T, C], depth_rows [B*T] (masked lidar depth),
+        """Rows in, rows out: table [B*T, C], depth_rows [B*T] (masked lidar depth), uv_rows [B*T, 2],
         offs_t [B,1] = b*T; the contract's per-stage tensors; prev = (features
         [B*V', D'], depth [B*V', 1], offsets [B,1] = b*V') of the coarser stage.
         -> (features [B*V, D], depth [B*V, 1])."""
@@ -239,10 +285,16 @@ class Stage(nn.Module):
         v_valid2 = v_valid.reshape(-1, 1)
         knn_flat = flat_rows(knn[:, :, :n] if n != MDC_KNN else knn, offs_t, n)  # [B*V, n]
         agg = self.agg(table, v_uv2, knn_flat)
-        # the nearest kept lidar point's depth (the MVP-style baseline)
-        nearest = depth_rows[knn_flat[:, 0]].unsqueeze(-1)  # [B*V, 1]
+        # the vertex's lidar depth: the nearest kept point's (the MVP-style baseline) or
+        # the interpolation of its nearest few (`lidar_base`)
+        if self.interp is None:
+            lidar_d = depth_rows[knn_flat[:, 0]].unsqueeze(-1)  # [B*V, 1]
+        else:
+            ki = self.interp.k
+            knn_i = knn_flat if ki <= n else flat_rows(knn[:, :, :ki], offs_t, ki)
+            lidar_d = self.interp(depth_rows, uv_rows, v_uv2, knn_i)
         parts = [agg, sinusoidal(v_uv2, cfg.n_freq_uv)]
-        base = nearest
+        base = lidar_d
         if prev is not None:
             # graph up-sampling: weighted average of the coarser stage's features and depth
             pf, pdepth, poffs = prev
@@ -254,7 +306,7 @@ class Stage(nn.Module):
             else:
                 # the coarser depth enters relative to this baseline: subtract it from the last column
                 last = torch.cat([torch.zeros(dp), torch.ones(1)])
-                up_all = up_all - nearest * last
+                up_all = up_all - lidar_d * last
             parts.append(up_all)
         f = self.fuse(torch.cat(parts, dim=-1))
         if self.global_mode == "self":
@@ -339,11 +391,12 @@ class MDCNet(nn.Module):
         tables = self.lidar_tables(lidar_uv.reshape(-1, 2), depth2, lidar_kde.reshape(-1, 1), lvalid2)
         offs_t = item_offsets(lidar_valid)
         depth_rows = depth2.reshape(-1)
+        uv_rows = lidar_uv.reshape(-1, 2)
         outs = []
         prev = None
         coarse = None
         for k, stage in enumerate(self.stages):
-            f, depth, offs_v = stage(tables[k], depth_rows, offs_t, *vs[k], prev, *ups[k], coarse)
+            f, depth, offs_v = stage(tables[k], depth_rows, uv_rows, offs_t, *vs[k], prev, *ups[k], coarse)
             if k == 0:
                 coarse = (f, v0_valid)
             prev = (f, depth, offs_v)
