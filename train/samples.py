@@ -52,11 +52,11 @@ class Samples:
         o = self.a["ifst_offset"]
         return int(o[i + 1] - o[i])
 
-    def ifst_batch(self, items, min_p: int = 1) -> dict[str, np.ndarray]:
-        """Contract inputs [B, P, ...] padded to the longest item (at least `min_p`), plus `label`."""
+    def ifst_batch(self, items) -> dict[str, np.ndarray]:
+        """Contract inputs [B, P, ...] padded to the longest item (as the service pads), plus `label`."""
         a, o = self.a, self.a["ifst_offset"]
         lens = [int(o[i + 1] - o[i]) for i in items]
-        b, p = len(items), max(max(lens), min_p)
+        b, p = len(items), max(max(lens), 1)
         out = {
             "xyz": np.zeros((b, p, 3), np.float32),
             "uv": np.zeros((b, p, 2), np.float32),
@@ -85,7 +85,7 @@ class Samples:
         v = [int(a[f"v{k}_offset"][j + 1] - a[f"v{k}_offset"][j]) for k in range(3)]
         return (t, *v)
 
-    def mdc_batch(self, items, min_v2: int = 1) -> dict[str, np.ndarray]:
+    def mdc_batch(self, items) -> dict[str, np.ndarray]:
         """The 23 contract inputs padded to the batch maxima, plus per stage
         `v{k}_target`, `v{k}_tvalid`, `v{k}_pix`, `v{k}_boundary`, and
         `v2_nearest_z`, `z_ref`, `intr` [B, 4]."""
@@ -95,7 +95,7 @@ class Samples:
         b = len(items)
         T = max(s[0] for s in sizes)
         V = [max(s[k + 1] for s in sizes) for k in range(3)]
-        V[2] = max(V[2], min_v2)
+        V[2] = max(V[2], 1)
         out = {
             "lidar_uv": np.zeros((b, T, 2), np.float32),
             "lidar_depth": np.zeros((b, T), np.float32),
