@@ -25,6 +25,12 @@ MDC_EPOCHS=${MDC_EPOCHS:-24}
 # term (models/README.md, "MDCNet: an interpolating base and an L1 term").
 MDC_CFG=${MDC_CFG:-'{"lidar_base": "interp"}'}
 MDC_LOC_LOSS=${MDC_LOC_LOSS:-l1}
+# The claim rule between a frame's instances when the MDCNet items are re-cut from IFST's kept
+# points (export-samples --claim-radius-m; the service applies it at 0.3 m). The shipped
+# MDCNet was cut without it (0): retrained on items cut with it, the same command reached val
+# MAE 0.1382 m against the shipped weights' 0.1376 on those items, so the weights were kept
+# (models/README.md, "Claims").
+MDC_CLAIM_RADIUS_M=${MDC_CLAIM_RADIUS_M:-0}
 JOBS=${JOBS:-0}
 BIN=target/release/wysiwyd
 
@@ -61,8 +67,8 @@ $PY train/train.py --stage ifst --train "$S/train" --val "$S/val" --ckpt "$CK" -
 
 stamp "export IFST, then re-cut the MDCNet items from IFST-kept points (paper V-A)"
 $PY train/export.py --weights-ifst "$CK/ifst.pt" --out "$S/models" > /dev/null
-cut_samples "$S/synth_train" "$S/train_ifst" --ifst "$S/models/ifst.onnx"
-cut_samples "$S/synth_val" "$S/val_ifst" --ifst "$S/models/ifst.onnx"
+cut_samples "$S/synth_train" "$S/train_ifst" --ifst "$S/models/ifst.onnx" --claim-radius-m "$MDC_CLAIM_RADIUS_M"
+cut_samples "$S/synth_val" "$S/val_ifst" --ifst "$S/models/ifst.onnx" --claim-radius-m "$MDC_CLAIM_RADIUS_M"
 grep -h "mIoU" "$S/train_ifst.log" "$S/val_ifst.log" || true
 
 stamp "MDCNet (eq. 11)"

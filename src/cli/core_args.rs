@@ -118,6 +118,13 @@ pub struct CoreArgs {
           value_parser = edge_trim_px())]
     pub edge_trim_px: u32,
 
+    /// A point IFST kept for one instance that lies within this many metres (3D) of a point kept by
+    /// an instance that kept more is left to that one (an occluder's returns inside a far object's
+    /// mask); 0 = off.
+    #[arg(long, env = "WYSIWYD_CLAIM_RADIUS_M", default_value_t = CoreConfig::default().claim_radius_m,
+          value_parser = claim_radius_m)]
+    pub claim_radius_m: f32,
+
     /// ms kept free before every deadline for the answer's way back (encode, the wire, the client):
     /// admission, degradation and the models' latest starts plan to finish this much earlier; the
     /// deadline itself still decides what is late.
@@ -183,6 +190,16 @@ pub fn unit_interval(s: &str) -> Result<f32, String> {
     }
 }
 
+/// A claim radius: metres in [0, 5] (larger would join separate objects).
+fn claim_radius_m(s: &str) -> Result<f32, String> {
+    let v: f32 = s.parse().map_err(|e| format!("{s:?}: {e}"))?;
+    if (0.0..=5.0).contains(&v) {
+        Ok(v)
+    } else {
+        Err(format!("{v} m is not in [0, 5]"))
+    }
+}
+
 fn millis(ms: f64) -> Duration {
     Duration::from_secs_f64(ms.max(0.0) / 1000.0)
 }
@@ -225,6 +242,7 @@ impl CoreArgs {
             min_kept_points: self.min_kept_points,
             min_confidence: self.min_confidence,
             edge_trim_px: self.edge_trim_px,
+            claim_radius_m: self.claim_radius_m,
             drain_timeout: d.drain_timeout,
             overload_policy: self.overload_policy.into(),
             answer_margin: Duration::from_millis(self.answer_margin_ms),

@@ -2,6 +2,7 @@
 //! preprocessing (see `wysiwyd_data::samples`).
 
 use std::path::PathBuf;
+use wysiwyd_core::config::CoreConfig;
 use wysiwyd_data::samples::{export, ExportConfig, Source};
 use wysiwyd_data::synth::Split;
 
@@ -39,6 +40,11 @@ pub struct ExportSamplesArgs {
     /// frustum than a segmenter's mask). 0 = segmenter-like masks only.
     #[arg(long, default_value_t = 0.0)]
     pub derived_share: f64,
+    /// With --ifst: a point IFST kept for one instance within this many metres of a point kept, at
+    /// least as surely, by an instance that kept more is left to that one, as the service does
+    /// (`serve --claim-radius-m`); 0 = off.
+    #[arg(long, default_value_t = CoreConfig::default().claim_radius_m)]
+    pub claim_radius_m: f32,
     /// Print one line of sizes per instance.
     #[arg(long)]
     pub table: bool,
@@ -61,6 +67,7 @@ pub fn run(args: ExportSamplesArgs) -> anyhow::Result<()> {
         ifst: args.ifst.clone(),
         jobs: args.jobs,
         derived_share: args.derived_share,
+        claim_radius_m: args.claim_radius_m,
     };
     let report = export(&cfg)?;
     if args.table || args.reference {

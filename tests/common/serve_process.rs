@@ -6,10 +6,13 @@ use std::io::{Read, Write};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
-/// A port that was free a moment ago.
-pub fn free_port() -> u16 {
-    let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap_or_else(|e| panic!("{e}"));
-    l.local_addr().map(|a| a.port()).unwrap_or_else(|e| panic!("{e}"))
+/// Two distinct ports that were free a moment ago (both held while they
+/// are picked, so they differ).
+pub fn free_ports() -> (u16, u16) {
+    let bind = || std::net::TcpListener::bind("127.0.0.1:0").unwrap_or_else(|e| panic!("{e}"));
+    let (a, b) = (bind(), bind());
+    let port = |l: &std::net::TcpListener| l.local_addr().map(|a| a.port()).unwrap_or_else(|e| panic!("{e}"));
+    (port(&a), port(&b))
 }
 
 /// One running `wysiwyd serve`. Killed when dropped (a failing test
@@ -20,23 +23,39 @@ pub struct ServeProcess {
     pub http: String,
     log: std::path::PathBuf,
     _dir: tempfile::TempDir,
+    /// The flags and environment it was started with, for a restart on
+    /// other ports ([`Self::wait_ready`]).
+    extra: Vec<String>,
+    env: Vec<(String, String)>,
 }
+
+/// Starts before a port race gives up: a port picked free can be taken by
+/// another test's socket before the server binds it.
+const BIND_ATTEMPTS: u32 = 3;
 
 impl ServeProcess {
     /// Starts `wysiwyd serve` with `extra` flags and environment `env`.
     pub fn start(extra: &[&str], env: &[(&str, &str)]) -> ServeProcess {
-        let (grpc, http) = (format!("127.0.0.1:{}", free_port()), format!("127.0.0.1:{}", free_port()));
+        let extra: Vec<String> = extra.iter().map(|s| s.to_string()).collect();
+        let env: Vec<(String, String)> = env.iter().map(|(k, v)| (k.to_string(), v.to_string())).collect();
+        let (grpc, http) = free_ports();
+        let (grpc, http) = (format!("127.0.0.1:{grpc}"), format!("127.0.0.1:{http}"));
         let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
         let log = dir.path().join("serve.log");
-        let file = std::fs::File::create(&log).unwrap_or_else(|e| panic!("{e}"));
+        let mut s = ServeProcess { child: None, grpc, http, log, _dir: dir, extra, env };
+        s.spawn();
+        s
+    }
+
+    fn spawn(&mut self) {
+        let file = std::fs::File::create(&self.log).unwrap_or_else(|e| panic!("{e}"));
         let mut cmd = Command::new(env!("CARGO_BIN_EXE_wysiwyd"));
-        cmd.args(["serve", "--grpc-addr", &grpc, "--http-addr", &http]).args(extra);
+        cmd.args(["serve", "--grpc-addr", &self.grpc, "--http-addr", &self.http]).args(&self.extra);
         cmd.env("RUST_LOG", "info").stdout(Stdio::null()).stderr(file);
-        for (k, v) in env {
+        for (k, v) in &self.env {
             cmd.env(k, v);
         }
-        let child = cmd.spawn().unwrap_or_else(|e| panic!("cannot run wysiwyd serve: {e}"));
-        ServeProcess { child: Some(child), grpc, http, log, _dir: dir }
+        self.child = Some(cmd.spawn().unwrap_or_else(|e| panic!("cannot run wysiwyd serve: {e}")));
     }
 
     pub fn pid(&self) -> u32 {
@@ -66,11 +85,22 @@ impl ServeProcess {
 
     /// Waits (up to 120 s: a debug build loads and warms both models) for
     /// `/health/ready` to say 200.
+    /// A server that could not bind its picked ports is started again on
+    /// others, up to [`BIND_ATTEMPTS`] times in all.
     pub fn wait_ready(&mut self) {
         let until = Instant::now() + Duration::from_secs(120);
+        let mut attempts = 1;
         while self.get("/health/ready").map(|(c, _)| c) != Some(200) {
             if let Some(status) = self.child.as_mut().and_then(|c| c.try_wait().ok().flatten()) {
-                panic!("serve exited with {status:?} before it was ready:\n{}", self.log());
+                let log = self.log();
+                if log.contains("Address already in use") && attempts < BIND_ATTEMPTS {
+                    attempts += 1;
+                    let (grpc, http) = free_ports();
+                    (self.grpc, self.http) = (format!("127.0.0.1:{grpc}"), format!("127.0.0.1:{http}"));
+                    self.spawn();
+                    continue;
+                }
+                panic!("serve exited with {status:?} before it was ready:\n{log}");
             }
             assert!(Instant::now() < until, "serve was not ready within 120 s:\n{}", self.log());
             std::thread::sleep(Duration::from_millis(100));

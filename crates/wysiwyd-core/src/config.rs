@@ -131,6 +131,11 @@ pub struct CoreConfig {
     /// Virtual points within this many pixels of their mask's edge are not
     /// returned (`options.edge_trim_px` overrides it; 0 = keep them all).
     pub edge_trim_px: u32,
+    /// A point IFST kept for one instance that lies this close (metres, 3D)
+    /// to a point kept by an instance that kept more is left to that one
+    /// (`pipeline::claims`: an occluder's returns in a far instance's
+    /// frustum); 0 = off.
+    pub claim_radius_m: f32,
     /// How long in-flight frames may take to finish after SIGTERM.
     pub drain_timeout: Duration,
     pub overload_policy: OverloadPolicy,
@@ -162,6 +167,7 @@ impl Default for CoreConfig {
             min_kept_points: 3,
             min_confidence: 0.5,
             edge_trim_px: 1,
+            claim_radius_m: 0.3,
             drain_timeout: Duration::from_secs(10),
             overload_policy: OverloadPolicy::default(),
             answer_margin: Duration::from_millis(10),

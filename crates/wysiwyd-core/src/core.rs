@@ -132,7 +132,11 @@ impl Core {
 
     /// When IFST's answer on an instance is not meshed (`FrameWork::keep`).
     pub fn keep_rule(&self) -> KeepRule {
-        KeepRule { min_kept: self.config.min_kept_points, min_confidence: self.config.min_confidence }
+        KeepRule {
+            min_kept: self.config.min_kept_points,
+            min_confidence: self.config.min_confidence,
+            claim_radius_m: self.config.claim_radius_m,
+        }
     }
 
     /// The two models, IFST first.

@@ -19,6 +19,9 @@ pub const DEGRADED_INSTANCES_TOTAL: &str = "wysiwyd_degraded_instances_total";
 /// Learned-path instances answered empty for too little lidar evidence
 /// (`frame::Confidence` below the request's `min_confidence`).
 pub const ABSTAINED_INSTANCES_TOTAL: &str = "wysiwyd_abstained_instances_total";
+/// Points IFST kept for one instance and left to another whose surface they
+/// lie on (`pipeline::claims`).
+pub const RELEASED_POINTS_TOTAL: &str = "wysiwyd_released_points_total";
 /// Per item, submit to the start of its batch, by `model` (seconds).
 pub const QUEUE_WAIT: &str = "wysiwyd_queue_wait_seconds";
 /// Admitted frames: the completion predicted at admission (seconds).
@@ -61,6 +64,10 @@ pub fn record_instance(method: &'static str) {
 
 pub fn record_abstained(instances: usize) {
     metrics::counter!(ABSTAINED_INSTANCES_TOTAL).increment(instances as u64);
+}
+
+pub fn record_released(points: usize) {
+    metrics::counter!(RELEASED_POINTS_TOTAL).increment(points as u64);
 }
 
 pub fn record_batch(model: &'static str, size: usize) {

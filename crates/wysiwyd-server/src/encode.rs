@@ -38,6 +38,7 @@ fn instance_to_proto(r: InstanceResult) -> proto::InstanceResult {
         confidence: r.confidence.map(|c| c.score),
         abstained: r.abstained,
         edge_trimmed_count: count(r.edge_trimmed),
+        released_count: count(r.released),
     }
 }
 
@@ -103,6 +104,7 @@ mod tests {
                 confidence: Some(wysiwyd_core::frame::Confidence::of([2.0; 5], 5)),
                 abstained: false,
                 edge_trimmed: 4,
+                released: 2,
             }],
             merged: Some(vec![[0.0, 0.0, 0.0, 0.0, 1.0]; 2]),
             timings: StageTimings { decode_us: 11, frustum_us: 22, ..Default::default() },
@@ -113,6 +115,7 @@ mod tests {
         let i = &resp.instances[0];
         assert_eq!((i.id, i.virtual_count, i.kept_count, i.frustum_count, i.edge_trimmed_count), (7, 3, 5, 9, 4));
         assert!(i.confidence.is_some_and(|c| c > 0.70 && c < 0.73) && !i.abstained, "{:?}", i.confidence);
+        assert_eq!(i.released_count, 2);
         assert_eq!(i.virtual_points.len(), 3 * 16);
         assert_eq!(i.method, proto::Method::Nearest as i32);
         assert_eq!(i.fallback_reason, "too few kept points");

@@ -318,6 +318,7 @@ impl Shared {
                     wysiwyd_core::metrics::record_instance(m);
                 }
                 wysiwyd_core::metrics::record_abstained(served.abstained);
+                wysiwyd_core::metrics::record_released(served.released);
                 span.record("outcome", "ok");
                 record_timings(&span, timings);
                 crate::otlp::stage_spans(&span, received, timings);
@@ -356,6 +357,7 @@ impl Shared {
             late_in_pipeline: deadline.is_some_and(|d| Instant::now() > d),
             methods: result.instances.iter().filter(|i| !i.abstained).map(|i| i.method.name()).collect(),
             abstained: result.instances.iter().filter(|i| i.abstained).count(),
+            released: result.instances.iter().map(|i| i.released).sum(),
         };
         let (resp, timings) = encode::encode_response(result, contract, received);
         Ok((resp, timings, served))
@@ -369,6 +371,8 @@ struct Served {
     /// The method that served each instance that was not abstained.
     methods: Vec<&'static str>,
     abstained: usize,
+    /// Kept points left to another instance's surface, over all instances.
+    released: usize,
 }
 
 /// Where a frame with a deadline ended up: on time, stopped, or late and

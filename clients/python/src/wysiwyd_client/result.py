@@ -71,7 +71,9 @@ class InstanceResult:
     did not run); ``abstained`` means no virtual points were served because it
     was below the request's ``min_confidence`` (``fallback_reason`` says why);
     ``edge_trimmed_count`` is how many virtual points the edge trim left out
-    (``edge_trim_px``).
+    (``edge_trim_px``); ``released_count`` is how many points IFST kept for
+    this instance that lie on another instance's surface and were left to it
+    (the server's ``--claim-radius-m``).
     """
 
     id: int
@@ -84,6 +86,7 @@ class InstanceResult:
     confidence: Optional[float] = None
     abstained: bool = False
     edge_trimmed_count: int = 0
+    released_count: int = 0
 
     @classmethod
     def from_proto(cls, r: pb.InstanceResult, with_kept: bool) -> "InstanceResult":
@@ -102,6 +105,7 @@ class InstanceResult:
             confidence=float(r.confidence) if r.HasField("confidence") else None,
             abstained=bool(r.abstained),
             edge_trimmed_count=int(r.edge_trimmed_count),
+            released_count=int(r.released_count),
         )
 
 

@@ -84,6 +84,8 @@ pub struct InstanceResult {
     /// Virtual points left out because they were within `edge_trim_px` of
     /// the mask's edge (`FrameWork::trim_edges`).
     pub edge_trimmed: usize,
+    /// Kept points left to another instance's surface (`pipeline::claims`).
+    pub released: usize,
 }
 
 #[derive(Clone, Debug, Default)]

@@ -89,9 +89,23 @@ pub fn is_kept(logit: f32) -> bool {
     logit > (IFST_THRESHOLD / (1.0 - IFST_THRESHOLD)).ln()
 }
 
-/// The logits of the scored rows IFST kept (the padding rows excluded).
-pub fn kept_logits<'a>(item: &IfstItem, logits: &'a [f32]) -> impl Iterator<Item = f32> + 'a {
-    logits.iter().take(item.sampled.len()).copied().filter(|&x| is_kept(x))
+/// The logits of the scored rows whose frustum point is kept in `keep`
+/// (from [`keep_mask`], less any point another instance claimed; the
+/// padding rows excluded).
+pub fn kept_logits<'a>(item: &'a IfstItem, keep: &'a [bool], logits: &'a [f32]) -> impl Iterator<Item = f32> + 'a {
+    item.sampled.iter().zip(logits).filter(|(i, _)| keep.get(**i as usize).copied().unwrap_or(false)).map(|(_, x)| *x)
+}
+
+/// IFST's foreground probability per frustum point (NaN for the points the
+/// subsample left out, and where a logit is missing).
+pub fn point_probabilities(item: &IfstItem, frustum_len: usize, logits: &[f32]) -> Vec<f32> {
+    let mut p = vec![f32::NAN; frustum_len];
+    for (&i, &x) in item.sampled.iter().zip(logits) {
+        if let Some(slot) = p.get_mut(i as usize) {
+            *slot = 1.0 / (1.0 + (-x).exp());
+        }
+    }
+    p
 }
 
 /// Which frustum points IFST keeps: `sigmoid(logit) > IFST_THRESHOLD` for

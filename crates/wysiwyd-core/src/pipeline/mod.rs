@@ -3,6 +3,7 @@
 
 pub mod baselines;
 pub mod budget;
+pub mod claims;
 pub mod fill;
 pub mod frustum;
 pub mod grid;

@@ -14,7 +14,7 @@ use super::frustum::{self, Frustum};
 use super::grid::{grid_vertices, Grid};
 use super::ifst_input::{self, IfstItem};
 use super::mesh::{self, MeshItem};
-use super::{fill, split, unproject};
+use super::{claims, fill, split, unproject};
 use crate::contract::{IFST_BINS, IFST_MAX_POINTS, KDE_BANDWIDTH_M, MDC_MAX_VERTICES};
 use crate::error::Result;
 use crate::frame::{Confidence, Deadline, Frame, InstanceResult, Method};
@@ -62,6 +62,9 @@ pub struct KeepRule {
     pub min_kept: usize,
     /// A confidence score below this abstains, unless the request sets its own.
     pub min_confidence: f32,
+    /// A kept point this close (metres) to a point kept by an instance that
+    /// kept more is left to that instance (`claims`); 0 = off.
+    pub claim_radius_m: f32,
 }
 
 /// A model input and the instance (index in the frame) it belongs to.
@@ -252,30 +255,53 @@ impl FrameWork {
     }
 
     /// IFST's logits back onto each frustum (aligned with `items`), and each
-    /// instance's [`Confidence`]. An instance scored below `rule`'s minimum
-    /// confidence abstains (no virtual points); one with fewer than its
-    /// minimum of kept points falls back to `nearest`; the others' kept
-    /// points are returned for the mesh stage.
+    /// instance's [`Confidence`]. Kept points that another instance's
+    /// surface claims are released first (`claims`, with `rule`'s radius).
+    /// An instance scored below `rule`'s minimum confidence abstains (no
+    /// virtual points); one with fewer than its minimum of kept points falls
+    /// back to `nearest`; the others' kept points are returned for the mesh
+    /// stage.
     pub fn keep(&mut self, items: &[Indexed<IfstItem>], logits: &[&[f32]], rule: KeepRule) -> Vec<MeshArgs> {
         let min_confidence = self.frame.options.min_confidence.unwrap_or(rule.min_confidence);
-        let jobs = items.iter().zip(logits).map(|((index, item), logits)| (*index, (item, *logits))).collect();
-        let args = self.par_jobs(jobs, |(index, w, mask), (item, logits)| {
+        let jobs: Vec<_> = items.iter().zip(logits).map(|((index, item), logits)| (*index, (item, *logits))).collect();
+        let scored = self.par_jobs(jobs.clone(), |(index, w, _), (item, logits)| {
             w.keep = ifst_input::keep_mask(item, &w.frustum, logits);
+            (index, ifst_input::point_probabilities(item, w.frustum.len(), logits))
+        });
+        let mut probs = vec![Vec::new(); self.instances.len()];
+        for (index, p) in scored {
+            if let Some(slot) = probs.get_mut(index) {
+                *slot = p;
+            }
+        }
+        let claims = self.release_claimed(rule.claim_radius_m, probs);
+        let ids: Vec<u64> = self.instances.iter().map(|w| w.result.id).collect();
+        let args = self.par_jobs(jobs, |(index, w, mask), (item, logits)| {
             let kept: Vec<usize> = w.keep.iter().enumerate().filter(|(_, k)| **k).map(|(i, _)| i).collect();
             w.result.kept_count = kept.len();
-            let confidence = Confidence::of(ifst_input::kept_logits(item, logits), kept.len());
+            w.result.released = claims.get(index).copied().flatten().map_or(0, |c| c.released);
+            let confidence = Confidence::of(ifst_input::kept_logits(item, &w.keep, logits), kept.len());
             w.result.confidence = Some(confidence);
+            let claimed = claims.get(index).copied().flatten().map(|c| {
+                let by = ids.get(c.by).copied().unwrap_or_default();
+                format!(
+                    "; {} more lay on the surface of instance {by}, which kept more, and were left to it",
+                    c.released
+                )
+            });
             if confidence.score < min_confidence {
                 w.result.abstained = true;
-                w.result.fallback_reason = Some(confidence.abstain_reason(min_confidence));
+                w.result.fallback_reason =
+                    Some(confidence.abstain_reason(min_confidence) + claimed.as_deref().unwrap_or(""));
                 return None;
             }
             if kept.len() < rule.min_kept {
                 let reason = format!(
-                    "IFST kept {} of {} frustum points (fewer than {})",
+                    "IFST kept {} of {} frustum points (fewer than {}){}",
                     kept.len(),
                     w.frustum.len(),
-                    rule.min_kept
+                    rule.min_kept,
+                    claimed.as_deref().unwrap_or("")
                 );
                 w.geometric(mask, Method::Nearest, Some(reason));
                 return None;
@@ -288,6 +314,20 @@ impl FrameWork {
             })
         });
         args.into_iter().flatten().collect()
+    }
+
+    /// [`claims::release_in_frame`] over the instances' kept points;
+    /// `probs` are IFST's per-point probabilities by instance index.
+    fn release_claimed(&mut self, radius_m: f32, probs: Vec<Vec<f32>>) -> Vec<Option<claims::Claim>> {
+        let frustums: Vec<&Frustum> = self.instances.iter().map(|w| &w.frustum).collect();
+        let masks: Vec<&Mask> = self.frame.instances.iter().map(|i| &i.mask).collect();
+        let mut keep: Vec<Vec<bool>> = self.instances.iter().map(|w| w.keep.clone()).collect();
+        let image = (self.frame.image_width, self.frame.image_height);
+        let claims = claims::release_in_frame(&frustums, &masks, &mut keep, probs, radius_m, image);
+        for (w, k) in self.instances.iter_mut().zip(keep) {
+            w.keep = k;
+        }
+        claims
     }
 
     /// Stage "mesh": MDCNet's input per instance; a mask too thin for the
@@ -412,3 +452,7 @@ impl FrameWork {
 fn flatten<T>(results: Vec<Result<Option<T>>>) -> Result<Vec<T>> {
     results.into_iter().filter_map(Result::transpose).collect()
 }
+
+#[cfg(test)]
+#[path = "work_claims_tests.rs"]
+mod claims_tests;

@@ -47,6 +47,9 @@ pub struct DenseTally {
     /// Points IFST kept (the whole frustum for the geometric methods),
     /// counted also where the instance then fell back.
     pub kept: u64,
+    /// Of the kept frustum points, those that hit another labelled object
+    /// (an occluder or a neighbour with its own mask), not the background.
+    pub kept_on_other: u64,
     /// The depth error split by what went wrong ([`super::breakdown`]).
     pub breakdown: Breakdown,
 }
@@ -66,6 +69,7 @@ impl Tally for DenseTally {
         self.no_truth_on_other += o.no_truth_on_other;
         self.in_box += o.in_box;
         self.kept += o.kept;
+        self.kept_on_other += o.kept_on_other;
         self.breakdown.merge(&o.breakdown);
     }
 }
@@ -134,7 +138,9 @@ pub fn score_instance(
     };
     for (&i, k) in inst.frustum.point_index.iter().zip(&keep) {
         let hit = frame.truth.point_instance.get(i as usize).copied().unwrap_or(0);
-        t.confusion.add(hit != 0 && u64::from(hit) == inst.id, *k);
+        let on_instance = hit != 0 && u64::from(hit) == inst.id;
+        t.confusion.add(on_instance, *k);
+        t.kept_on_other += u64::from(*k && hit != 0 && !on_instance);
     }
 
     let band = boundary_band(inst.mask, BAND_PX, frame.image_width, frame.image_height);

@@ -33,6 +33,8 @@ pub struct InstanceScore {
     pub frustum_points: u64,
     pub kept_points: u64,
     pub foreground_points: u64,
+    /// Kept points that hit another labelled object, not the background.
+    pub kept_on_other_object: u64,
     /// The service's confidence score and its parts (None where IFST did not run).
     pub confidence: Option<f32>,
     pub kept_probability: Option<f32>,
@@ -58,6 +60,7 @@ impl InstanceScore {
             frustum_points: c.total(),
             kept_points: t.kept,
             foreground_points: c.tp + c.fn_,
+            kept_on_other_object: t.kept_on_other,
             confidence: None,
             kept_probability: None,
             abstained: false,
@@ -154,6 +157,7 @@ mod tests {
             frustum_points: 10,
             kept_points: 10,
             foreground_points: 10,
+            kept_on_other_object: 0,
             confidence: Some(0.9),
             kept_probability: Some(0.95),
             abstained: false,

@@ -3,7 +3,7 @@
 //! thread count.
 
 use super::frames::{SampleFrame, SynthFolder};
-use super::item::{frame_samples, InstanceSample, Keeper, TruthKeeper, BOUNDARY_BAND_PX, MIN_KEPT_POINTS};
+use super::item::{frame_samples, InstanceSample, Keeper, Kept, TruthKeeper, BOUNDARY_BAND_PX, MIN_KEPT_POINTS};
 use super::stats::{summarise, table, Sizes};
 use super::writer::SampleWriter;
 use crate::synth::{generate_frame, reference_frame, Split};
@@ -40,6 +40,10 @@ pub struct ExportConfig {
     /// Share of instances also cut on their derived mask
     /// ([`SampleFrame::add_derived_copies`]); 0 = none.
     pub derived_share: f64,
+    /// With `ifst`: the radius of the claim rule between a frame's
+    /// instances (`pipeline::claims`); 0 = off. The service's default is
+    /// `CoreConfig::default().claim_radius_m`.
+    pub claim_radius_m: f32,
 }
 
 /// What an export wrote.
@@ -81,11 +85,12 @@ struct IfstKeeper {
 }
 
 impl Keeper for IfstKeeper {
-    fn keep(&mut self, item: &IfstItem, frustum: &Frustum) -> anyhow::Result<Option<Vec<bool>>> {
+    fn keep(&mut self, item: &IfstItem, frustum: &Frustum) -> anyhow::Result<Option<Kept>> {
         let bucket = contract::IFST_BUCKETS.iter().copied().find(|&b| b >= item.n).unwrap_or(item.n);
         let out = self.model.run(&[Arc::new(item.clone())], bucket).map_err(|e| anyhow::anyhow!("ifst: {e}"))?;
         let logits = out.first().map(Vec::as_slice).unwrap_or_default();
-        Ok(Some(ifst_input::keep_mask(item, frustum, logits)))
+        let prob = ifst_input::point_probabilities(item, frustum.len(), logits);
+        Ok(Some((ifst_input::keep_mask(item, frustum, logits), prob)))
     }
 }
 
@@ -141,8 +146,9 @@ pub fn export(cfg: &ExportConfig) -> anyhow::Result<ExportReport> {
     std::thread::scope(|s| -> anyhow::Result<()> {
         for _ in 0..jobs {
             let tx = tx.clone();
-            let (next, frames, ifst, share) = (&next, &frames, cfg.ifst.as_deref(), cfg.derived_share);
-            s.spawn(move || worker(next, n, frames, ifst, share, &tx));
+            let (next, frames, ifst) = (&next, &frames, cfg.ifst.as_deref());
+            let cut = Cutting { derived_share: cfg.derived_share, claim_radius_m: cfg.claim_radius_m };
+            s.spawn(move || worker(next, n, frames, ifst, cut, &tx));
         }
         drop(tx);
         let mut pending = BTreeMap::new();
@@ -171,6 +177,7 @@ pub fn export(cfg: &ExportConfig) -> anyhow::Result<ExportReport> {
         "source": source,
         "kept_from": if cfg.ifst.is_some() { "ifst" } else { "truth" },
         "derived_share": cfg.derived_share,
+        "claim_radius_m": cfg.ifst.is_some().then_some(cfg.claim_radius_m),
         "ifst_model": cfg.ifst.as_ref().map(|p| p.display().to_string()),
         "ifst_confusion": confusion,
         "ifst_miou": report.ifst_miou(),
@@ -181,12 +188,19 @@ pub fn export(cfg: &ExportConfig) -> anyhow::Result<ExportReport> {
     Ok(report)
 }
 
+/// How each frame is cut, besides the keeper.
+#[derive(Clone, Copy)]
+struct Cutting {
+    derived_share: f64,
+    claim_radius_m: f32,
+}
+
 fn worker(
     next: &AtomicUsize,
     n: usize,
     frames: &Frames,
     ifst: Option<&Path>,
-    derived_share: f64,
+    cut: Cutting,
     tx: &mpsc::SyncSender<(usize, anyhow::Result<Vec<InstanceSample>>)>,
 ) {
     let mut keeper: Box<dyn Keeper> = match ifst {
@@ -206,8 +220,8 @@ fn worker(
             return;
         }
         let r = frames.load(i).and_then(|mut f| {
-            f.add_derived_copies(derived_share)?;
-            frame_samples(&f, keeper.as_mut())
+            f.add_derived_copies(cut.derived_share)?;
+            frame_samples(&f, keeper.as_mut(), cut.claim_radius_m)
         });
         let failed = r.is_err();
         if tx.send((i, r)).is_err() || failed {
@@ -253,6 +267,7 @@ mod tests {
             ifst: None,
             jobs: 1,
             derived_share: 0.0,
+            claim_radius_m: 0.0,
         };
         let e = export(&cfg).unwrap_err().to_string();
         assert!(e.contains("reserved for evaluation"), "{e}");

@@ -6,7 +6,9 @@
 
 use super::frames::{SampleFrame, TruthInstance};
 use wysiwyd_core::contract::{IFST_BINS, KDE_BANDWIDTH_M, MDC_DEPTH_SCALE_M};
+use wysiwyd_core::masks::Mask;
 use wysiwyd_core::pipeline::baselines::nearest;
+use wysiwyd_core::pipeline::claims;
 use wysiwyd_core::pipeline::frustum::{self, Frustum};
 use wysiwyd_core::pipeline::grid::lattice;
 use wysiwyd_core::pipeline::ifst_input::{self, IfstItem};
@@ -71,34 +73,102 @@ pub struct InstanceSample {
     pub mask_pixels: usize,
 }
 
+/// What a model keeper gives for one frustum: per point, whether it is
+/// kept, and IFST's probability (`ifst_input::point_probabilities`).
+pub type Kept = (Vec<bool>, Vec<f32>);
+
 /// What keeps the points MDCNet is built from.
 pub trait Keeper {
-    /// Per frustum point, whether it is kept; `None` to keep the truth.
-    fn keep(&mut self, item: &IfstItem, frustum: &Frustum) -> anyhow::Result<Option<Vec<bool>>>;
+    /// Per frustum point, whether it is kept and IFST's probability; `None`
+    /// to keep the truth.
+    fn keep(&mut self, item: &IfstItem, frustum: &Frustum) -> anyhow::Result<Option<Kept>>;
 }
 
 /// Keeps the truth foreground points.
 pub struct TruthKeeper;
 
 impl Keeper for TruthKeeper {
-    fn keep(&mut self, _: &IfstItem, _: &Frustum) -> anyhow::Result<Option<Vec<bool>>> {
+    fn keep(&mut self, _: &IfstItem, _: &Frustum) -> anyhow::Result<Option<Kept>> {
         Ok(None)
     }
 }
 
-/// All instances of one frame, in instance order.
-pub fn frame_samples(frame: &SampleFrame, keeper: &mut dyn Keeper) -> anyhow::Result<Vec<InstanceSample>> {
+/// All instances of one frame, in instance order. With a model keeper the
+/// kept points another instance claims are released as the service does
+/// (`pipeline::claims` with `claim_radius_m`; 0 = off), among the frame's
+/// noisy-mask instances and, separately, among its derived-mask copies.
+pub fn frame_samples(
+    frame: &SampleFrame,
+    keeper: &mut dyn Keeper,
+    claim_radius_m: f32,
+) -> anyhow::Result<Vec<InstanceSample>> {
     let masks: Vec<_> = frame.instances.iter().map(|i| &i.noisy).collect();
     let frustums = frustum::gather(&frame.points, &frame.calib, frame.image_w, frame.image_h, &masks);
-    frame.instances.iter().zip(&frustums).map(|(inst, f)| instance_sample(frame, inst, f, keeper)).collect()
+    let mut cuts = frame
+        .instances
+        .iter()
+        .zip(&frustums)
+        .map(|(inst, f)| cut(frame, inst, f, keeper))
+        .collect::<anyhow::Result<Vec<Cut>>>()?;
+    release_claims(frame, &frustums, &mut cuts, claim_radius_m);
+    Ok(frame.instances.iter().zip(&frustums).zip(cuts).map(|((inst, f), c)| finish(frame, inst, f, c)).collect())
 }
 
-fn instance_sample(
-    frame: &SampleFrame,
-    inst: &TruthInstance,
-    f: &Frustum,
-    keeper: &mut dyn Keeper,
-) -> anyhow::Result<InstanceSample> {
+/// One instance after IFST, before the mesh.
+struct Cut {
+    truth: Vec<bool>,
+    /// `None` for an empty frustum.
+    ifst: Option<(IfstItem, Vec<f32>)>,
+    /// The model keeper's answer; `None` = the truth is kept.
+    kept: Option<Kept>,
+}
+
+fn cut(frame: &SampleFrame, inst: &TruthInstance, f: &Frustum, keeper: &mut dyn Keeper) -> anyhow::Result<Cut> {
+    let truth: Vec<bool> = f
+        .point_index
+        .iter()
+        .map(|&p| frame.point_instance.get(p as usize).is_some_and(|&id| u32::from(id) == inst.id))
+        .collect();
+    if f.is_empty() {
+        return Ok(Cut { truth, ifst: None, kept: None });
+    }
+    // As `Core::learned`: split on the full frustum, then the IFST item.
+    let s = split::split(&f.depths(), KDE_BANDWIDTH_M, IFST_BINS);
+    let item = ifst_input::build(f, &s, &inst.noisy, frame.image_w, frame.image_h);
+    let kept = keeper.keep(&item, f)?;
+    Ok(Cut { truth, ifst: Some((item, s.kde)), kept })
+}
+
+/// `claims::release_in_frame` over the instances a model keeper answered,
+/// the first copy of each instance id and its derived-mask copies apart.
+fn release_claims(frame: &SampleFrame, frustums: &[Frustum], cuts: &mut [Cut], radius: f32) {
+    if radius <= 0.0 {
+        return;
+    }
+    let mut seen = std::collections::HashSet::new();
+    let copy: Vec<bool> = frame.instances.iter().map(|i| !seen.insert(i.id)).collect();
+    for group in [false, true] {
+        let members: Vec<usize> =
+            (0..cuts.len()).filter(|&k| copy.get(k) == Some(&group) && cuts[k].kept.is_some()).collect();
+        let fs: Vec<&Frustum> = members.iter().filter_map(|&k| frustums.get(k)).collect();
+        let ms: Vec<&Mask> = members.iter().filter_map(|&k| frame.instances.get(k).map(|i| &i.noisy)).collect();
+        let mut keep: Vec<Vec<bool>> = Vec::with_capacity(members.len());
+        let mut probs: Vec<Vec<f32>> = Vec::with_capacity(members.len());
+        for &k in &members {
+            let (kk, p) = cuts[k].kept.clone().unwrap_or_default();
+            keep.push(kk);
+            probs.push(p);
+        }
+        claims::release_in_frame(&fs, &ms, &mut keep, probs, radius, (frame.image_w, frame.image_h));
+        for (&k, kk) in members.iter().zip(keep) {
+            if let Some((slot, _)) = cuts[k].kept.as_mut() {
+                *slot = kk;
+            }
+        }
+    }
+}
+
+fn finish(frame: &SampleFrame, inst: &TruthInstance, f: &Frustum, c: Cut) -> InstanceSample {
     let mut out = InstanceSample {
         frame: frame.index,
         instance: inst.id,
@@ -108,20 +178,11 @@ fn instance_sample(
         ifst_confusion: None,
         mask_pixels: inst.noisy.pixel_count(),
     };
-    if f.is_empty() {
-        return Ok(out);
-    }
-    let truth: Vec<bool> = f
-        .point_index
-        .iter()
-        .map(|&p| frame.point_instance.get(p as usize).is_some_and(|&id| u32::from(id) == inst.id))
-        .collect();
-    // As `Core::learned`: split on the full frustum, then the IFST item.
-    let s = split::split(&f.depths(), KDE_BANDWIDTH_M, IFST_BINS);
-    let item = ifst_input::build(f, &s, &inst.noisy, frame.image_w, frame.image_h);
+    let Some((item, kde)) = c.ifst else { return out };
+    let truth = c.truth;
     let label = item.sampled.iter().map(|&r| u8::from(truth.get(r as usize).copied().unwrap_or(false))).collect();
-    let keep = match keeper.keep(&item, f)? {
-        Some(k) => {
+    let keep = match c.kept {
+        Some((k, _)) => {
             out.ifst_confusion = Some(confusion(&k, &truth));
             k
         }
@@ -131,17 +192,17 @@ fn instance_sample(
 
     let kept: Vec<usize> = keep.iter().enumerate().filter(|(_, k)| **k).map(|(i, _)| i).collect();
     if kept.len() < MIN_KEPT_POINTS {
-        return Ok(out);
+        return out;
     }
     let pixels: Vec<[f32; 2]> = kept.iter().filter_map(|&i| f.pixel.get(i).copied()).collect();
     let depths: Vec<f32> = kept.iter().filter_map(|&i| f.cam.get(i).map(|c| c[2])).collect();
-    let kde: Vec<f32> = kept.iter().filter_map(|&i| s.kde.get(i).copied()).collect();
+    let kde: Vec<f32> = kept.iter().filter_map(|&i| kde.get(i).copied()).collect();
     if let Some(m) = mesh::build(&inst.noisy, &lattice(&inst.noisy), &pixels, &depths, &kde) {
         let mut sample = mesh_targets(m, inst, kept.len(), intrinsics(frame));
         sample.nearest_z = nearest_baseline(&sample.item, &inst.noisy, f);
         out.mesh = Some(sample);
     }
-    Ok(out)
+    out
 }
 
 /// `pipeline::baselines::nearest` on the same mask and frustum, aligned with `V2` (both
@@ -286,7 +347,7 @@ pub(crate) mod tests {
     #[test]
     fn labels_targets_and_validity_by_hand() {
         let f = frame();
-        let out = frame_samples(&f, &mut TruthKeeper).unwrap();
+        let out = frame_samples(&f, &mut TruthKeeper, 0.3).unwrap();
         assert_eq!(out.len(), 1);
         let s = &out[0];
         assert_eq!((s.frame, s.instance, s.class_id, s.mask_pixels), (7, 1, 1, 144));
@@ -326,15 +387,15 @@ pub(crate) mod tests {
 
     struct KeepAll;
     impl Keeper for KeepAll {
-        fn keep(&mut self, _: &IfstItem, f: &Frustum) -> anyhow::Result<Option<Vec<bool>>> {
-            Ok(Some(vec![true; f.len()]))
+        fn keep(&mut self, _: &IfstItem, f: &Frustum) -> anyhow::Result<Option<Kept>> {
+            Ok(Some((vec![true; f.len()], vec![0.9; f.len()])))
         }
     }
 
     #[test]
     fn a_model_keeper_sets_the_points_and_the_confusion() {
         let f = frame();
-        let s = &frame_samples(&f, &mut KeepAll).unwrap()[0];
+        let s = &frame_samples(&f, &mut KeepAll, 0.3).unwrap()[0];
         assert_eq!(s.ifst_confusion, Some([50, 5, 0]));
         let m = s.mesh.as_ref().unwrap();
         assert_eq!(m.kept, 55);
@@ -344,15 +405,33 @@ pub(crate) mod tests {
     }
 
     #[test]
+    fn a_model_keeper_leaves_a_neighbours_surface_to_it() {
+        // A second instance whose mask covers the wall's last column (u 44.5)
+        // and the background points (u 49.5), all of which the wall's
+        // instance kept as well, as surely: the claim rule leaves them to it.
+        let mut f = frame();
+        let mut second = f.instances[0].clone();
+        (second.id, second.noisy) = (2, rect(44, 30, 8, 12));
+        f.instances.push(second);
+        let off = frame_samples(&f, &mut KeepAll, 0.0).unwrap();
+        assert_eq!(off[1].ifst_confusion, Some([0, 15, 0]));
+        assert!(off[1].mesh.is_some());
+        let on = frame_samples(&f, &mut KeepAll, 0.3).unwrap();
+        assert_eq!(on[1].ifst_confusion, Some([0, 0, 0]));
+        assert!(on[1].mesh.is_none(), "nothing left to build a mesh from");
+        assert_eq!(on[0].ifst_confusion, off[0].ifst_confusion, "the larger instance keeps its points");
+    }
+
+    #[test]
     fn empty_frustum_and_too_few_points() {
         let mut f = frame();
         f.points.truncate(2);
         f.point_instance.truncate(2);
-        let s = &frame_samples(&f, &mut TruthKeeper).unwrap()[0];
+        let s = &frame_samples(&f, &mut TruthKeeper, 0.3).unwrap()[0];
         assert!(s.ifst.is_some() && s.mesh.is_none());
         f.points.clear();
         f.point_instance.clear();
-        let s = &frame_samples(&f, &mut TruthKeeper).unwrap()[0];
+        let s = &frame_samples(&f, &mut TruthKeeper, 0.3).unwrap()[0];
         assert!(s.ifst.is_none() && s.mesh.is_none());
     }
 
