@@ -52,7 +52,8 @@ impl Confidence {
     }
 }
 
-fn sigmoid(x: f32) -> f32 {
+/// IFST's foreground probability from its logit.
+pub(crate) fn sigmoid(x: f32) -> f32 {
     1.0 / (1.0 + (-x).exp())
 }
 

@@ -6,6 +6,7 @@ use crate::masks::Mask;
 use std::time::Instant;
 
 pub use crate::geometry::Point;
+pub(crate) use confidence::sigmoid;
 pub use confidence::Confidence;
 pub use deadline::Deadline;
 pub use method::Method;

@@ -87,10 +87,10 @@ pub fn release_claimed(
     if !radius.is_finite() || radius <= 0.0 {
         return claims;
     }
-    let support: Vec<usize> = inst.iter().map(|c| c.kept.iter().filter(|x| **x).count()).collect();
     let prob: Vec<Vec<f32>> = inst.iter().map(kept_probabilities).collect();
     let kept_rows: Vec<Vec<usize>> =
         inst.iter().map(|c| c.kept.iter().enumerate().filter(|(_, k)| **k).map(|(i, _)| i).collect()).collect();
+    let support = |k: usize| kept_rows[k].len();
     let boxes: Vec<Option<Bounds>> =
         inst.iter().zip(&kept_rows).map(|(c, rows)| Bounds::of(rows.iter().filter_map(|&i| c.cam.get(i)))).collect();
     let mut trees: Vec<Option<KdTree<3>>> = (0..inst.len()).map(|_| None).collect();
@@ -99,7 +99,7 @@ pub fn release_claimed(
     for a in 0..inst.len() {
         let Some(own) = boxes[a] else { continue };
         let claimants: Vec<usize> = (0..inst.len())
-            .filter(|&b| b != a && support[b] > support[a] && boxes[b].is_some_and(|x| x.near(&own, radius)))
+            .filter(|&b| b != a && support(b) > support(a) && boxes[b].is_some_and(|x| x.near(&own, radius)))
             .collect();
         for &b in &claimants {
             if trees[b].is_none() {
@@ -197,9 +197,9 @@ pub fn release_in_frame(
     };
     let mut inst: Vec<Claimable<'_>> = frustums
         .iter()
-        .zip(keep.iter())
+        .zip(keep.iter_mut())
         .zip(probs)
-        .map(|((f, k), prob)| Claimable { cam: &f.cam, kept: k.clone(), prob, pixel: &f.pixel })
+        .map(|((f, k), prob)| Claimable { cam: &f.cam, kept: std::mem::take(k), prob, pixel: &f.pixel })
         .collect();
     let claims = release_claimed(&mut inst, radius, interior);
     for (k, c) in keep.iter_mut().zip(inst) {

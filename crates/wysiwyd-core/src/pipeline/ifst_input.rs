@@ -8,6 +8,7 @@ use super::sampling::{median, stride_subsample};
 use super::split::Split;
 pub use crate::contract::items::IfstItem;
 use crate::contract::{IFST_MAX_POINTS, IFST_NEIGHBOURS, IFST_THRESHOLD, IFST_XYZ_CLIP, IFST_XYZ_SCALE_M};
+use crate::frame::sigmoid;
 use crate::masks::Mask;
 use crate::pipeline::grid::tight_box;
 use rayon::prelude::*;
@@ -102,7 +103,7 @@ pub fn point_probabilities(item: &IfstItem, frustum_len: usize, logits: &[f32]) 
     let mut p = vec![f32::NAN; frustum_len];
     for (&i, &x) in item.sampled.iter().zip(logits) {
         if let Some(slot) = p.get_mut(i as usize) {
-            *slot = 1.0 / (1.0 + (-x).exp());
+            *slot = sigmoid(x);
         }
     }
     p

@@ -319,9 +319,9 @@ impl FrameWork {
     /// [`claims::release_in_frame`] over the instances' kept points;
     /// `probs` are IFST's per-point probabilities by instance index.
     fn release_claimed(&mut self, radius_m: f32, probs: Vec<Vec<f32>>) -> Vec<Option<claims::Claim>> {
+        let mut keep: Vec<Vec<bool>> = self.instances.iter_mut().map(|w| std::mem::take(&mut w.keep)).collect();
         let frustums: Vec<&Frustum> = self.instances.iter().map(|w| &w.frustum).collect();
         let masks: Vec<&Mask> = self.frame.instances.iter().map(|i| &i.mask).collect();
-        let mut keep: Vec<Vec<bool>> = self.instances.iter().map(|w| w.keep.clone()).collect();
         let image = (self.frame.image_width, self.frame.image_height);
         let claims = claims::release_in_frame(&frustums, &masks, &mut keep, probs, radius_m, image);
         for (w, k) in self.instances.iter_mut().zip(keep) {

@@ -142,9 +142,6 @@ fn cut(frame: &SampleFrame, inst: &TruthInstance, f: &Frustum, keeper: &mut dyn 
 /// `claims::release_in_frame` over the instances a model keeper answered,
 /// the first copy of each instance id and its derived-mask copies apart.
 fn release_claims(frame: &SampleFrame, frustums: &[Frustum], cuts: &mut [Cut], radius: f32) {
-    if radius <= 0.0 {
-        return;
-    }
     let mut seen = std::collections::HashSet::new();
     let copy: Vec<bool> = frame.instances.iter().map(|i| !seen.insert(i.id)).collect();
     for group in [false, true] {
@@ -155,7 +152,7 @@ fn release_claims(frame: &SampleFrame, frustums: &[Frustum], cuts: &mut [Cut], r
         let mut keep: Vec<Vec<bool>> = Vec::with_capacity(members.len());
         let mut probs: Vec<Vec<f32>> = Vec::with_capacity(members.len());
         for &k in &members {
-            let (kk, p) = cuts[k].kept.clone().unwrap_or_default();
+            let (kk, p) = cuts[k].kept.as_mut().map(std::mem::take).unwrap_or_default();
             keep.push(kk);
             probs.push(p);
         }
