@@ -8,7 +8,9 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Instant;
 use wysiwyd_core::config::BatchConfig;
-use wysiwyd_core::contract::{ModelKind, IFST_BUCKETS, IFST_MAX_POINTS, MDC_BUCKETS, MDC_MAX_VERTICES};
+use wysiwyd_core::contract::{
+    buckets_up_to, Caps, ModelKind, IFST_BUCKETS, IFST_MAX_POINTS, MDC_BUCKETS, MDC_MAX_VERTICES,
+};
 use wysiwyd_core::error::Error;
 use wysiwyd_core::infer::{start, warm_up_ifst, warm_up_mdcnet, BatchModel, IfstModel, MdcnetModel, ModelSession};
 
@@ -110,7 +112,8 @@ fn bundled_models_run_padded_batches() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn batchers_over_real_sessions() {
-    let ifst = start::<IfstModel>(&root().join("models/ifst.onnx"), &BatchConfig::default()).await.unwrap();
+    let ifst =
+        start::<IfstModel>(&root().join("models/ifst.onnx"), &BatchConfig::default(), IFST_MAX_POINTS).await.unwrap();
     assert_eq!(ifst.meta.kind, ModelKind::Ifst);
     assert_eq!(ifst.meta.warm_up.len(), 2 * IFST_BUCKETS.len());
     let ifst = Arc::new(ifst.batcher);
@@ -131,9 +134,13 @@ async fn batchers_over_real_sessions() {
     assert_eq!(err.kind, wysiwyd_core::error::ErrorKind::InvalidArgument);
     ifst.shutdown().await;
 
-    let mdc = start::<MdcnetModel>(&root().join("models/mdcnet.onnx"), &BatchConfig::default()).await.unwrap();
+    // Started at the default cap: only the buckets up to it are warmed and served.
+    let cap = Caps::DEFAULT.mdc_vertices;
+    let mdc = start::<MdcnetModel>(&root().join("models/mdcnet.onnx"), &BatchConfig::default(), cap).await.unwrap();
+    assert_eq!(mdc.meta.warm_up.len(), 2 * buckets_up_to(&MDC_BUCKETS, cap).len());
+    assert!(cap < MDC_MAX_VERTICES && buckets_up_to(&MDC_BUCKETS, cap).len() < MDC_BUCKETS.len());
     let mdc = Arc::new(mdc.batcher);
-    let subs: Vec<_> = [(10usize, 5usize), (64, 512), (200, 100), (MDC_MAX_VERTICES, 512)]
+    let subs: Vec<_> = [(10usize, 5usize), (64, 512), (200, 100), (cap, 512)]
         .into_iter()
         .map(|(v, t)| {
             let b = mdc.clone();
@@ -147,9 +154,9 @@ async fn batchers_over_real_sessions() {
         assert!(done.output.depth2.iter().all(|d| d.is_finite()));
         println!("mdcnet v2 {v}: batch {} queue {:?} compute {:?}", done.batch_size, done.queue, done.compute);
     }
-    let err = mdc.submit(Arc::new(MdcnetModel::dummy_item(MDC_MAX_VERTICES + 1, 8)), None).await.unwrap_err();
+    let err = mdc.submit(Arc::new(MdcnetModel::dummy_item(cap + 1, 8)), None).await.unwrap_err();
     assert_eq!(err.kind, wysiwyd_core::error::ErrorKind::InvalidArgument);
-    assert!(err.message.contains("largest bucket (256)"), "{err}");
+    assert!(err.message.contains(&format!("largest bucket ({cap})")), "{err}");
     mdc.shutdown().await;
 }
 

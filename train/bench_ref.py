@@ -29,8 +29,8 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from samples import IFST_INPUTS, MDC_INPUTS, Samples, service_batches  # noqa: E402
 
 # The service's size classes (crates/wysiwyd-core/src/contract/mod.rs).
-IFST_BUCKETS = [32, 64, 128, 256, 384, 512, 768, 1024]
-MDC_BUCKETS = [64, 128, 192, 256]
+IFST_BUCKETS = [32, 64, 128, 256, 384, 512, 768, 1024, 1536, 2048]
+MDC_BUCKETS = [64, 128, 192, 256, 384, 512, 768, 1024]
 
 
 def session(path: str, threads: int = 2):

@@ -31,6 +31,12 @@ MDC_LOC_LOSS=${MDC_LOC_LOSS:-l1}
 # MAE 0.1382 m against the shipped weights' 0.1376 on those items, so the weights were kept
 # (models/README.md, "Claims").
 MDC_CLAIM_RADIUS_M=${MDC_CLAIM_RADIUS_M:-0}
+# The caps the items are cut at: the shipped weights were trained at 1024 IFST points and 256
+# MDCNet vertices per instance (contract::Caps::DEFAULT, also the service's default). Given
+# here so that a change of the service's default does not change what this reproduces; the
+# graphs take larger caps unchanged (serve --ifst-max-points / --mdc-max-vertices, README
+# "Raised caps").
+CAPS=(--ifst-max-points "${TRAIN_IFST_MAX_POINTS:-1024}" --mdc-max-vertices "${TRAIN_MDC_MAX_VERTICES:-256}")
 JOBS=${JOBS:-0}
 BIN=target/release/wysiwyd
 
@@ -56,7 +62,7 @@ gen val 2 "$VAL_FRAMES" "$S/synth_val"
 stamp "samples with truth-kept points (IFST items: also $DERIVED_SHARE of them on box-derived masks)"
 cut_samples() { # data out [extra args]
   local data=$1 out=$2; shift 2
-  $BIN export-samples --data "$data" --out "$out" "$@" > "$out.log" 2>&1 || { cat "$out.log"; exit 1; }
+  $BIN export-samples --data "$data" --out "$out" "${CAPS[@]}" "$@" > "$out.log" 2>&1 || { cat "$out.log"; exit 1; }
   tail -n 1 "$out.log"
 }
 cut_samples "$S/synth_train" "$S/train" --derived-share "$DERIVED_SHARE"
@@ -79,7 +85,7 @@ stamp "export both models to $MODELS/ and regenerate the golden pairs"
 $PY train/export.py --weights-ifst "$CK/ifst.pt" --weights-mdcnet "$CK/mdcnet.pt" --out "$MODELS"
 $PY train/make_golden.py --weights-ifst "$CK/ifst.pt" --weights-mdcnet "$CK/mdcnet.pt" --models "$MODELS"
 
-stamp "reference-frame sizes and latency (ORT, intra-op threads 2)"
+stamp "reference-frame sizes (cut at the service's default caps) and latency (ORT, intra-op threads 2)"
 $BIN export-samples --reference --out "$S/reference" > "$S/reference.log" 2>&1
 head -n 14 "$S/reference.log"
 $PY train/bench_ref.py --samples "$S/reference" --models "$MODELS" --reps 20

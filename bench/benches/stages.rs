@@ -8,7 +8,7 @@ use criterion::{criterion_group, criterion_main, Criterion};
 use std::hint::black_box;
 use std::time::Instant;
 use wysiwyd_core::config::{CoreConfig, Limits};
-use wysiwyd_core::contract::{IFST_BINS, KDE_BANDWIDTH_M};
+use wysiwyd_core::contract::{Caps, IFST_BINS, KDE_BANDWIDTH_M};
 use wysiwyd_core::pipeline::grid::lattice;
 use wysiwyd_core::pipeline::{frustum, ifst_input, mesh, split, unproject};
 
@@ -32,7 +32,7 @@ fn stages(c: &mut Criterion) {
         b.iter(|| {
             for (f, inst) in frustums.iter().zip(&frame.instances).filter(|(f, _)| !f.is_empty()) {
                 let s = split::split(&f.depths(), KDE_BANDWIDTH_M, IFST_BINS);
-                black_box(ifst_input::build(f, &s, &inst.mask, w, h));
+                black_box(ifst_input::build(f, &s, &inst.mask, Caps::DEFAULT.ifst_points, (w, h)));
             }
         })
     });

@@ -26,7 +26,7 @@ pub struct StageInputs {
 /// Runs `frame` on the learned path through `core`'s batchers and returns
 /// every stage's input.
 pub async fn capture(core: &Core, frame: &Frame) -> Result<StageInputs> {
-    let mut work = FrameWork::gather(Arc::new(frame.clone()));
+    let mut work = FrameWork::gather(Arc::new(frame.clone()), core.config().caps);
     let items = work.ifst_inputs(Deadline::NONE)?;
     let ifst_done = core.ifst_batcher().submit_group(items.iter().map(|(_, i)| i.clone()).collect(), None).await?;
     let logits: Vec<&[f32]> = ifst_done.iter().map(|d| d.output.as_slice()).collect();

@@ -6,6 +6,7 @@ use clap::{Args, ValueEnum};
 use std::path::PathBuf;
 use std::time::Duration;
 use wysiwyd_core::config::{BatchConfig, CoreConfig, Limits, OverloadPolicy, MAX_EDGE_TRIM_PX};
+use wysiwyd_core::contract::{Caps, IFST_MAX_POINTS, MDC_MAX_VERTICES};
 
 #[derive(Args, Debug, Clone)]
 pub struct CoreArgs {
@@ -125,6 +126,9 @@ pub struct CoreArgs {
           value_parser = claim_radius_m)]
     pub claim_radius_m: f32,
 
+    #[command(flatten)]
+    pub caps: CapsArgs,
+
     /// ms kept free before every deadline for the answer's way back (encode, the wire, the client):
     /// admission, degradation and the models' latest starts plan to finish this much earlier; the
     /// deadline itself still decides what is late.
@@ -190,6 +194,41 @@ pub fn unit_interval(s: &str) -> Result<f32, String> {
     }
 }
 
+/// How large an instance is served (`contract::Caps`): density against
+/// latency. Shared by the pipeline's subcommands and `export-samples`.
+#[derive(Args, Debug, Clone, Copy)]
+pub struct CapsArgs {
+    /// IFST points per instance at most: larger frustums are subsampled with a fixed stride (the
+    /// rest take the label of their nearest sampled point); 32 to 2048.
+    #[arg(long, env = "WYSIWYD_IFST_MAX_POINTS", default_value_t = Caps::DEFAULT.ifst_points,
+          value_parser = cap_in(32, IFST_MAX_POINTS))]
+    pub ifst_max_points: usize,
+
+    /// MDCNet lattice vertices per instance at most (one virtual point each at pixel_stride 0; the
+    /// lattice's stride grows until the mask fits); 64 to 1024.
+    #[arg(long, env = "WYSIWYD_MDC_MAX_VERTICES", default_value_t = Caps::DEFAULT.mdc_vertices,
+          value_parser = cap_in(64, MDC_MAX_VERTICES))]
+    pub mdc_max_vertices: usize,
+}
+
+impl CapsArgs {
+    pub fn caps(&self) -> Caps {
+        Caps { ifst_points: self.ifst_max_points, mdc_vertices: self.mdc_max_vertices }
+    }
+}
+
+/// A cap in `lo..=hi`.
+fn cap_in(lo: usize, hi: usize) -> impl Fn(&str) -> Result<usize, String> + Clone + Send + Sync + 'static {
+    move |s: &str| {
+        let v: usize = s.parse().map_err(|e| format!("{s:?}: {e}"))?;
+        if (lo..=hi).contains(&v) {
+            Ok(v)
+        } else {
+            Err(format!("{v} is not in {lo}..={hi}"))
+        }
+    }
+}
+
 /// A claim radius: metres in [0, 5] (larger would join separate objects).
 fn claim_radius_m(s: &str) -> Result<f32, String> {
     let v: f32 = s.parse().map_err(|e| format!("{s:?}: {e}"))?;
@@ -243,6 +282,7 @@ impl CoreArgs {
             min_confidence: self.min_confidence,
             edge_trim_px: self.edge_trim_px,
             claim_radius_m: self.claim_radius_m,
+            caps: self.caps.caps(),
             drain_timeout: d.drain_timeout,
             overload_policy: self.overload_policy.into(),
             answer_margin: Duration::from_millis(self.answer_margin_ms),

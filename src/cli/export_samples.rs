@@ -1,6 +1,7 @@
 //! `wysiwyd export-samples`: training samples cut with the service's own
 //! preprocessing (see `wysiwyd_data::samples`).
 
+use super::core_args::CapsArgs;
 use std::path::PathBuf;
 use wysiwyd_core::config::CoreConfig;
 use wysiwyd_data::samples::{export, ExportConfig, Source};
@@ -45,6 +46,10 @@ pub struct ExportSamplesArgs {
     /// (`serve --claim-radius-m`); 0 = off.
     #[arg(long, default_value_t = CoreConfig::default().claim_radius_m)]
     pub claim_radius_m: f32,
+    /// The caps the items are cut at (`train/run.sh` passes the ones the shipped weights were
+    /// trained at: --ifst-max-points 1024 --mdc-max-vertices 256).
+    #[command(flatten)]
+    pub caps: CapsArgs,
     /// Print one line of sizes per instance.
     #[arg(long)]
     pub table: bool,
@@ -68,6 +73,7 @@ pub fn run(args: ExportSamplesArgs) -> anyhow::Result<()> {
         jobs: args.jobs,
         derived_share: args.derived_share,
         claim_radius_m: args.claim_radius_m,
+        caps: args.caps.caps(),
     };
     let report = export(&cfg)?;
     if args.table || args.reference {

@@ -29,7 +29,7 @@ pub struct OutputArgs {
 /// `--pixel-stride`, for every tool that sets `options.pixel_stride`.
 #[derive(Args, Clone, Copy, Debug, Default)]
 pub struct PixelStride {
-    /// 0: virtual points at the vertex lattice (at most 256 per instance); k >= 1: one for every
+    /// 0: virtual points at the vertex lattice (at most --mdc-max-vertices per instance); k >= 1: one for every
     /// k-th mask pixel, depth filled in from the lattice (1 = every pixel).
     #[arg(long = "pixel-stride", env = "WYSIWYD_PIXEL_STRIDE", default_value_t = 0)]
     pub pixel_stride: u32,

@@ -2,6 +2,7 @@
 //! limits, batching knobs, worker pools. The CLI fills it from flags and
 //! environment variables (see `main.rs`); `Default` is what `serve` uses.
 
+use crate::contract::Caps;
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -136,6 +137,8 @@ pub struct CoreConfig {
     /// (`pipeline::claims`: an occluder's returns in a far instance's
     /// frustum); 0 = off.
     pub claim_radius_m: f32,
+    /// IFST points and MDCNet vertices per instance at most.
+    pub caps: Caps,
     /// How long in-flight frames may take to finish after SIGTERM.
     pub drain_timeout: Duration,
     pub overload_policy: OverloadPolicy,
@@ -168,6 +171,7 @@ impl Default for CoreConfig {
             min_confidence: 0.5,
             edge_trim_px: 1,
             claim_radius_m: 0.3,
+            caps: Caps::DEFAULT,
             drain_timeout: Duration::from_secs(10),
             overload_policy: OverloadPolicy::default(),
             answer_margin: Duration::from_millis(10),

@@ -97,11 +97,23 @@ impl Core {
     pub async fn start(config: CoreConfig) -> Result<Core> {
         infer::init_runtime(config.ort_lib.as_deref())?;
         let dir = &config.models_dir;
-        let ifst = infer::start::<IfstModel>(&dir.join(ModelKind::Ifst.file_name()), &config.ifst).await?;
-        let mdc = infer::start::<MdcnetModel>(&dir.join(ModelKind::Mdcnet.file_name()), &config.mdcnet).await?;
+        let caps = config.caps;
+        let ifst =
+            infer::start::<IfstModel>(&dir.join(ModelKind::Ifst.file_name()), &config.ifst, caps.ifst_points).await?;
+        let mdc =
+            infer::start::<MdcnetModel>(&dir.join(ModelKind::Mdcnet.file_name()), &config.mdcnet, caps.mdc_vertices)
+                .await?;
         let models = vec![
-            LoadedModel { meta: ifst.meta, batching: config.ifst.clone(), buckets: &contract::IFST_BUCKETS },
-            LoadedModel { meta: mdc.meta, batching: config.mdcnet.clone(), buckets: &contract::MDC_BUCKETS },
+            LoadedModel {
+                meta: ifst.meta,
+                batching: config.ifst.clone(),
+                buckets: contract::buckets_up_to(&contract::IFST_BUCKETS, caps.ifst_points),
+            },
+            LoadedModel {
+                meta: mdc.meta,
+                batching: config.mdcnet.clone(),
+                buckets: contract::buckets_up_to(&contract::MDC_BUCKETS, caps.mdc_vertices),
+            },
         ];
         for m in &models {
             let (name, path) = (m.meta.kind.name(), m.meta.path.display());
@@ -236,6 +248,7 @@ impl Core {
         let before_kept = return_kept.then(|| budget::ResponseEstimate::of(&frame).bytes());
         let may_degrade = self.may_degrade(&frame);
         let mut mdcnet_started = None;
+        let caps = self.config.caps;
         let frame = Arc::new(frame);
         let mut clock = Instant::now();
         // A frame whose deadline passed while it waited for a CPU thread
@@ -246,7 +259,7 @@ impl Core {
                 deadline.check("while the frame waited for a CPU thread")?;
                 #[cfg(feature = "fault-injection")]
                 infer::fault::before_batch("frustum");
-                Ok::<_, crate::error::Error>(FrameWork::gather(frame))
+                Ok::<_, crate::error::Error>(FrameWork::gather(frame, caps))
             })
             .await?
             .inspect_err(|_| metrics::record_refusal("DEADLINE_PASSED"))?;

@@ -8,8 +8,8 @@ use std::path::{Path, PathBuf};
 /// Each top-level module and the modules it may use (besides itself).
 const ALLOWED: &[(&str, &[&str])] = &[
     ("error", &[]),
-    ("config", &[]),
     ("contract", &[]),
+    ("config", &["contract"]),
     ("geometry", &["error"]),
     ("masks", &["error", "geometry"]),
     ("frame", &["error", "geometry", "masks"]),

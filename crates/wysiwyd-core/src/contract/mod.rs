@@ -9,7 +9,9 @@ pub const CONTRACT: &str = "wysiwyd-v1";
 
 pub const KDE_BANDWIDTH_M: f32 = 0.3;
 
-pub const IFST_MAX_POINTS: usize = 1024;
+/// The most points an IFST item may hold: the top of [`IFST_BUCKETS`]. A
+/// server subsamples each frustum to its own [`Caps::ifst_points`], at most this.
+pub const IFST_MAX_POINTS: usize = 2048;
 /// Size classes of `P`: only items of one class share a batch, which is
 /// padded to its largest item. The last is `IFST_MAX_POINTS` (no item is
 /// larger, so a larger bucket would only cost warm-up time and memory). Steps
@@ -20,7 +22,7 @@ pub const IFST_MAX_POINTS: usize = 1024;
 /// instead of 3.6; most frustums are small (the 128 class averaged 33 points).
 /// The model's output does not depend on the padding, so neither the
 /// training nor the goldens depend on this list.
-pub const IFST_BUCKETS: [usize; 8] = [32, 64, 128, 256, 384, 512, 768, 1024];
+pub const IFST_BUCKETS: [usize; 10] = [32, 64, 128, 256, 384, 512, 768, 1024, 1536, 2048];
 pub const IFST_XYZ_SCALE_M: f32 = 8.0;
 pub const IFST_XYZ_CLIP: f32 = 2.0;
 pub const IFST_BINS: usize = 8;
@@ -28,7 +30,10 @@ pub const IFST_NEIGHBOURS: usize = 16;
 pub const IFST_THRESHOLD: f32 = 0.5;
 
 pub const MDC_MAX_LIDAR: usize = 512;
-pub const MDC_MAX_VERTICES: usize = 256;
+/// The most lattice vertices an MDCNet item may hold: the top of
+/// [`MDC_BUCKETS`]. A server thins each lattice to its own
+/// [`Caps::mdc_vertices`], at most this.
+pub const MDC_MAX_VERTICES: usize = 1024;
 pub const MDC_DEPTH_SCALE_M: f32 = 2.0;
 pub const MDC_DEPTH_CLIP: f32 = 4.0;
 pub const MDC_KNN: usize = 16;
@@ -37,12 +42,50 @@ pub const MDC_UP: usize = 4;
 /// Size classes of `V2` (a batch is padded to its largest item); the last
 /// is `MDC_MAX_VERTICES`. 192 splits the class that holds most instances: on
 /// the synthetic test split the 256 class padded 1.21x its real vertices.
-pub const MDC_BUCKETS: [usize; 4] = [64, 128, 192, 256];
+pub const MDC_BUCKETS: [usize; 8] = [64, 128, 192, 256, 384, 512, 768, 1024];
+
+/// How large an instance is served: its frustum subsampled to `ifst_points`
+/// for IFST, its lattice thinned to at most `mdc_vertices` for MDCNet. The
+/// graphs take any size up to the contract's maxima (they were exported
+/// and checked for P up to 2048 and V2 up to 1024), so this is the server's
+/// choice of density against latency, not part of a model pair.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Caps {
+    pub ifst_points: usize,
+    pub mdc_vertices: usize,
+}
+
+impl Caps {
+    /// The service's default, and what the shipped weights were trained at
+    /// (`train/run.sh` cuts its samples with these explicitly). Served at
+    /// 2048 / 512 the same weights do better on the synthetic test split
+    /// (per-pixel MAE 14-16 % lower) but take 1.3-1.4x the time at one
+    /// frame in flight and 0.75-0.8x the frames per second at eight on the
+    /// 2-core machine, past the 58 ms budget whenever the host is slow, so
+    /// the larger caps are a flag, not the default (README "Raised caps").
+    pub const DEFAULT: Caps = Caps { ifst_points: 1024, mdc_vertices: 256 };
+}
+
+impl Default for Caps {
+    fn default() -> Self {
+        Caps::DEFAULT
+    }
+}
+
+/// The leading part of `buckets` that items of at most `cap` units can
+/// use: every bucket below `cap` and the first at or above it (all of them
+/// when `cap` is above the last). The batchers warm and run only these.
+pub fn buckets_up_to(buckets: &'static [usize], cap: usize) -> &'static [usize] {
+    let end = buckets.iter().position(|&b| b >= cap).map_or(buckets.len(), |i| i + 1);
+    buckets.get(..end).unwrap_or(buckets)
+}
 
 // A bucket list must end exactly at its cap: smaller leaves items unbatchable,
 // larger is never used.
 const _: () = assert!(IFST_BUCKETS[IFST_BUCKETS.len() - 1] == IFST_MAX_POINTS);
 const _: () = assert!(MDC_BUCKETS[MDC_BUCKETS.len() - 1] == MDC_MAX_VERTICES);
+// The default caps are within what the buckets hold.
+const _: () = assert!(Caps::DEFAULT.ifst_points <= IFST_MAX_POINTS && Caps::DEFAULT.mdc_vertices <= MDC_MAX_VERTICES);
 
 /// Element type of a model input or output.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -130,3 +173,17 @@ pub const MDC_INPUTS: &[TensorSpec] = &[
     f32s("v2_up_w", 3),
 ];
 pub const MDC_OUTPUTS: &[TensorSpec] = &[f32s("depth0", 2), f32s("depth1", 2), f32s("depth2", 2)];
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn buckets_up_to_a_cap_keep_the_first_that_holds_it() {
+        assert_eq!(buckets_up_to(&MDC_BUCKETS, 512), &[64, 128, 192, 256, 384, 512]);
+        assert_eq!(buckets_up_to(&MDC_BUCKETS, 300), &[64, 128, 192, 256, 384]);
+        assert_eq!(buckets_up_to(&MDC_BUCKETS, 1), &[64]);
+        assert_eq!(buckets_up_to(&IFST_BUCKETS, IFST_MAX_POINTS), &IFST_BUCKETS);
+        assert_eq!(buckets_up_to(&IFST_BUCKETS, 1 << 20), &IFST_BUCKETS);
+    }
+}

@@ -8,7 +8,7 @@ use super::mdcnet::MdcnetModel;
 use super::session::ModelSession;
 use super::warmup::{warm_up_ifst, warm_up_mdcnet, WarmUpRun};
 use crate::config::BatchConfig;
-use crate::contract::{ModelKind, IFST_BUCKETS, MDC_BUCKETS};
+use crate::contract::{buckets_up_to, ModelKind, IFST_BUCKETS, MDC_BUCKETS};
 use crate::error::{Error, Result};
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
@@ -18,7 +18,7 @@ pub trait ContractModel: BatchModel + Sized {
     const KIND: ModelKind;
     const BUCKETS: &'static [usize];
     fn load(path: &Path, intra_threads: usize) -> Result<Self>;
-    fn warm_up(&mut self, max_batch_cost: usize) -> Result<Vec<WarmUpRun>>;
+    fn warm_up(&mut self, buckets: &[usize], max_batch_cost: usize) -> Result<Vec<WarmUpRun>>;
     fn session(&self) -> &ModelSession;
 }
 
@@ -28,8 +28,8 @@ impl ContractModel for IfstModel {
     fn load(path: &Path, intra_threads: usize) -> Result<Self> {
         IfstModel::load(path, intra_threads)
     }
-    fn warm_up(&mut self, max_batch_cost: usize) -> Result<Vec<WarmUpRun>> {
-        warm_up_ifst(self, Self::BUCKETS, max_batch_cost)
+    fn warm_up(&mut self, buckets: &[usize], max_batch_cost: usize) -> Result<Vec<WarmUpRun>> {
+        warm_up_ifst(self, buckets, max_batch_cost)
     }
     fn session(&self) -> &ModelSession {
         IfstModel::session(self)
@@ -42,8 +42,8 @@ impl ContractModel for MdcnetModel {
     fn load(path: &Path, intra_threads: usize) -> Result<Self> {
         MdcnetModel::load(path, intra_threads)
     }
-    fn warm_up(&mut self, max_batch_cost: usize) -> Result<Vec<WarmUpRun>> {
-        warm_up_mdcnet(self, Self::BUCKETS, max_batch_cost)
+    fn warm_up(&mut self, buckets: &[usize], max_batch_cost: usize) -> Result<Vec<WarmUpRun>> {
+        warm_up_mdcnet(self, buckets, max_batch_cost)
     }
     fn session(&self) -> &ModelSession {
         MdcnetModel::session(self)
@@ -68,18 +68,20 @@ pub struct Started<M: BatchModel> {
 }
 
 /// Loads and warms `cfg.workers` sessions of `path` (on a blocking thread:
-/// this takes seconds) and starts their batcher. A worker rebuilt after a
+/// this takes seconds) and starts their batcher, with the buckets that items
+/// of at most `cap` units use (`contract::Caps`). A worker rebuilt after a
 /// panic is loaded and warmed the same way.
-pub async fn start<M: ContractModel>(path: &Path, cfg: &BatchConfig) -> Result<Started<M>> {
+pub async fn start<M: ContractModel>(path: &Path, cfg: &BatchConfig, cap: usize) -> Result<Started<M>> {
     let path = path.to_path_buf();
     let cfg = cfg.clone();
+    let buckets = buckets_up_to(M::BUCKETS, cap);
     let task = tokio::task::spawn_blocking(move || {
         let meta: Arc<Mutex<Option<ModelMeta>>> = Arc::default();
         let (slot, worker_path, threads, max_cost) =
             (meta.clone(), path.clone(), cfg.intra_threads, cfg.max_batch_cost);
-        let batcher = Batcher::new(M::KIND.name(), &cfg, M::BUCKETS, move |index| {
+        let batcher = Batcher::new(M::KIND.name(), &cfg, buckets, move |index| {
             let mut model = M::load(&worker_path, threads)?;
-            let runs = model.warm_up(max_cost)?;
+            let runs = model.warm_up(buckets, max_cost)?;
             let total: f64 = runs.iter().map(|r| r.elapsed.as_secs_f64()).sum();
             tracing::info!(model = M::KIND.name(), worker = index, warm_up_s = total, "model worker ready");
             let mut slot = slot.lock().unwrap_or_else(|p| p.into_inner());

@@ -2,7 +2,7 @@
 //! mesh and both baselines sample exactly these pixels, so every method
 //! densifies the same places and their outputs compare point for point.
 
-use crate::contract::MDC_MAX_VERTICES;
+use crate::contract::Caps;
 use crate::masks::{Mask, PixelBox};
 
 /// Mask pixels on the stride-`stride` lattice anchored at the mask box's
@@ -34,10 +34,10 @@ pub fn tight_box(mask: &Mask) -> Option<PixelBox> {
     b
 }
 
-/// The lattice every method densifies: `grid_vertices` at the contract's
-/// `MDC_MAX_VERTICES`.
+/// The lattice every method densifies at the service's default
+/// `Caps::mdc_vertices` (a server with other caps uses `grid_vertices`).
 pub fn lattice(mask: &Mask) -> Grid {
-    grid_vertices(mask, MDC_MAX_VERTICES)
+    grid_vertices(mask, Caps::DEFAULT.mdc_vertices)
 }
 
 /// The smallest stride `g >= 1` whose lattice holds at most `cap` mask pixels.

@@ -13,9 +13,11 @@ use crate::masks::Mask;
 use crate::pipeline::grid::tight_box;
 use rayon::prelude::*;
 
-/// The IFST item of one frustum. `split` must be aligned with the frustum.
-pub fn build(frustum: &Frustum, split: &Split, mask: &Mask, image_w: u32, image_h: u32) -> IfstItem {
-    let sampled = stride_subsample(frustum.len(), IFST_MAX_POINTS);
+/// The IFST item of one frustum, subsampled to `max_points` (`Caps::ifst_points`).
+/// `split` must be aligned with the frustum.
+pub fn build(frustum: &Frustum, split: &Split, mask: &Mask, max_points: usize, image: (u32, u32)) -> IfstItem {
+    let (image_w, image_h) = image;
+    let sampled = stride_subsample(frustum.len(), max_points.min(IFST_MAX_POINTS));
     let cam: Vec<[f32; 3]> =
         sampled.iter().map(|&i| frustum.cam.get(i as usize).copied().unwrap_or([0.0; 3])).collect();
     let med: [f32; 3] = std::array::from_fn(|a| median(frustum.cam.iter().map(|c| c[a])));
@@ -159,7 +161,7 @@ mod tests {
         let s = split(&f.depths(), 0.3, 8);
         // Box columns 10..14, rows 20..24: centre (12, 22), w = h = 4.
         let m = rect(10, 20, 4, 4);
-        let item = build(&f, &s, &m, 100, 50);
+        let item = build(&f, &s, &m, IFST_MAX_POINTS, (100, 50));
         assert_eq!(item.n, 3);
         assert_eq!(item.xyz, vec![[-0.125, 0.0, 0.0], [0.0, 0.0, 0.0], [0.25, 0.0, 2.0]]);
         assert_eq!(item.uv, vec![[-1.0, -1.0], [1.0, -1.0], [0.0, 1.0]]);
@@ -178,7 +180,7 @@ mod tests {
     fn duplicates_still_put_self_first() {
         let cam = vec![[1.0, 1.0, 5.0]; 20];
         let f = frustum(cam, vec![[0.5, 0.5]; 20]);
-        let item = build(&f, &split(&f.depths(), 0.3, 8), &rect(0, 0, 1, 1), 10, 10);
+        let item = build(&f, &split(&f.depths(), 0.3, 8), &rect(0, 0, 1, 1), IFST_MAX_POINTS, (10, 10));
         for (row, nbr) in item.nbr.iter().enumerate() {
             assert_eq!(nbr[0], row as i64);
             let mut sorted = nbr.to_vec();
@@ -195,10 +197,13 @@ mod tests {
         let cam: Vec<[f32; 3]> = (0..n).map(|i| [i as f32 * 0.01, 0.0, 10.0]).collect();
         let f = frustum(cam, vec![[1.0, 1.0]; n]);
         let s = split(&f.depths(), 0.3, 8);
-        let item = build(&f, &s, &rect(0, 0, 4, 4), 10, 10);
-        assert_eq!(item.n, IFST_MAX_POINTS);
-        assert_eq!(item.sampled.len(), IFST_MAX_POINTS);
-        assert_eq!(item.nbr.len(), IFST_MAX_POINTS);
+        let cap = 1024;
+        let item = build(&f, &s, &rect(0, 0, 4, 4), cap, (10, 10));
+        assert_eq!(item.n, cap);
+        assert_eq!(item.sampled.len(), cap);
+        assert_eq!(item.nbr.len(), cap);
+        // A cap above the contract's maximum is held to it.
+        assert_eq!(build(&f, &s, &rect(0, 0, 4, 4), 1 << 20, (10, 10)).n, IFST_MAX_POINTS);
         let logits: Vec<f32> =
             item.sampled.iter().map(|&i| if (i as f32) * 0.01 < 25.0 { 3.0 } else { -3.0 }).chain([9.0; 10]).collect();
         let keep = keep_mask(&item, &f, &logits);
@@ -212,7 +217,7 @@ mod tests {
     #[test]
     fn threshold_and_missing_logits() {
         let f = frustum(vec![[0.0, 0.0, 5.0], [1.0, 0.0, 5.0], [2.0, 0.0, 5.0]], vec![[0.0, 0.0]; 3]);
-        let item = build(&f, &split(&f.depths(), 0.3, 8), &rect(0, 0, 1, 1), 10, 10);
+        let item = build(&f, &split(&f.depths(), 0.3, 8), &rect(0, 0, 1, 1), IFST_MAX_POINTS, (10, 10));
         assert_eq!(keep_mask(&item, &f, &[0.1, f32::NAN]), vec![true, false, false]);
         assert_eq!(keep_mask(&item, &f, &[0.0, -0.1, 5.0]), vec![false, false, true]);
     }
@@ -220,7 +225,7 @@ mod tests {
     #[test]
     fn empty_frustum() {
         let f = Frustum::default();
-        let item = build(&f, &Split::default(), &rect(0, 0, 2, 2), 10, 10);
+        let item = build(&f, &Split::default(), &rect(0, 0, 2, 2), IFST_MAX_POINTS, (10, 10));
         assert_eq!(item.n, 0);
         assert!(item.nbr.is_empty() && keep_mask(&item, &f, &[]).is_empty());
     }

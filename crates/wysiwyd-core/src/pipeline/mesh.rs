@@ -253,7 +253,9 @@ pub fn depths(item: &MeshItem, depth2: &[f32]) -> Vec<(f32, f32, f32)> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::contract::MDC_MAX_VERTICES;
+    use crate::contract::Caps;
+    /// The lattice cap of [`build`] here.
+    const CAP: usize = Caps::DEFAULT.mdc_vertices;
 
     /// `super::build` over the mask's own lattice.
     fn build(mask: &Mask, p: &[[f32; 2]], d: &[f32], k: &[f32]) -> Option<MeshItem> {
@@ -309,7 +311,7 @@ mod tests {
         let k: Vec<f32> = (0..900).map(|i| 1.0 + (i % 5) as f32).collect();
         let m = build(&rect(100, 50, 100, 64), &pts, &d, &k).unwrap();
         assert_eq!(m.t, MDC_MAX_LIDAR);
-        assert!(m.v[2] <= MDC_MAX_VERTICES);
+        assert!(m.v[2] <= CAP);
         // On a full nx x ny lattice: V1 keeps the even (i + j), V0 the even i and j.
         let (nx, ny) = (100u32.div_ceil(m.stride) as usize, 64u32.div_ceil(m.stride) as usize);
         assert_eq!(m.v[2], nx * ny);
@@ -371,7 +373,7 @@ mod tests {
     fn huge_mask_is_capped() {
         let (p, d, k) = one_point();
         let m = build(&rect(0, 0, 1200, 370), &p, &d, &k).unwrap();
-        assert!(m.v[2] <= MDC_MAX_VERTICES && m.v[2] > MDC_MAX_VERTICES / 2, "{:?}", m.v);
+        assert!(m.v[2] <= CAP && m.v[2] > CAP / 2, "{:?}", m.v);
         assert!(m.stride > 1);
         assert!(m.pixels.iter().all(|&(x, y)| x % m.stride == 0 && y % m.stride == 0));
     }

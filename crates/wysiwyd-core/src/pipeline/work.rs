@@ -15,7 +15,7 @@ use super::grid::{grid_vertices, Grid};
 use super::ifst_input::{self, IfstItem};
 use super::mesh::{self, MeshItem};
 use super::{claims, fill, split, unproject};
-use crate::contract::{IFST_BINS, IFST_MAX_POINTS, KDE_BANDWIDTH_M, MDC_MAX_VERTICES};
+use crate::contract::{Caps, IFST_BINS, KDE_BANDWIDTH_M};
 use crate::error::Result;
 use crate::frame::{Confidence, Deadline, Frame, InstanceResult, Method};
 use crate::masks::{erode, Mask};
@@ -83,13 +83,13 @@ struct InstanceWork {
 }
 
 impl InstanceWork {
-    fn grid(&mut self, mask: &Mask) -> &Grid {
-        self.grid.get_or_insert_with(|| grid_vertices(mask, MDC_MAX_VERTICES))
+    fn grid(&mut self, mask: &Mask, caps: Caps) -> &Grid {
+        self.grid.get_or_insert_with(|| grid_vertices(mask, caps.mdc_vertices))
     }
 
     /// Densifies with a geometric method; `reason` marks a fallback from the
     /// learned path.
-    fn geometric(&mut self, mask: &Mask, method: Method, reason: Option<String>) {
+    fn geometric(&mut self, mask: &Mask, caps: Caps, method: Method, reason: Option<String>) {
         self.result.method = method;
         self.result.fallback_reason = reason;
         if self.frustum.is_empty() {
@@ -98,7 +98,7 @@ impl InstanceWork {
                 Some(self.result.fallback_reason.take().map_or_else(|| why.to_string(), |r| format!("{r}; {why}")));
             return;
         }
-        let grid = self.grid.get_or_insert_with(|| grid_vertices(mask, MDC_MAX_VERTICES));
+        let grid = self.grid.get_or_insert_with(|| grid_vertices(mask, caps.mdc_vertices));
         self.pixels_depth = match method {
             Method::IpBasic => ipbasic::ipbasic(mask, grid, &self.frustum),
             _ => nearest::nearest(grid, &self.frustum),
@@ -109,6 +109,7 @@ impl InstanceWork {
 /// A frame in flight: its instances' state between stages.
 pub struct FrameWork {
     frame: Arc<Frame>,
+    caps: Caps,
     instances: Vec<InstanceWork>,
 }
 
@@ -116,8 +117,9 @@ pub struct FrameWork {
 type Slot<'a> = (usize, &'a mut InstanceWork, &'a Mask);
 
 impl FrameWork {
-    /// Stage "frustum": every mask's lidar points.
-    pub fn gather(frame: Arc<Frame>) -> Self {
+    /// Stage "frustum": every mask's lidar points; the instances will be
+    /// served at `caps`.
+    pub fn gather(frame: Arc<Frame>, caps: Caps) -> Self {
         let masks: Vec<_> = frame.instances.iter().map(|i| &i.mask).collect();
         let frustums = frustum::gather(&frame.points, &frame.calib, frame.image_width, frame.image_height, &masks);
         let instances = frame
@@ -139,7 +141,7 @@ impl FrameWork {
                 pixels_depth: Vec::new(),
             })
             .collect();
-        FrameWork { frame, instances }
+        FrameWork { frame, caps, instances }
     }
 
     /// The frame being worked on.
@@ -172,9 +174,10 @@ impl FrameWork {
     /// Every instance densified by a geometric method (`nearest`, `ipbasic`);
     /// an instance that finds the deadline passed fails the frame.
     pub fn geometric(&mut self, method: Method, deadline: Deadline) -> Result<()> {
+        let caps = self.caps;
         self.par_all(|(k, w, mask)| {
             deadline.check(&format!("in the {} stage (instance {k})", method.name()))?;
-            w.geometric(mask, method, None);
+            w.geometric(mask, caps, method, None);
             Ok(())
         })
         .into_iter()
@@ -200,8 +203,8 @@ impl FrameWork {
             let off = depths.iter().filter(|d| (**d - depth_m).abs() > OFF_MEDIAN_M).count();
             out.push(InstanceSize {
                 instance,
-                ifst_points: w.frustum.len().min(IFST_MAX_POINTS),
-                mdc_vertices: mask.pixel_count().min(MDC_MAX_VERTICES),
+                ifst_points: w.frustum.len().min(self.caps.ifst_points),
+                mdc_vertices: mask.pixel_count().min(self.caps.mdc_vertices),
                 depth_m,
                 off_share: off as f32 / depths.len().max(1) as f32,
             });
@@ -212,8 +215,9 @@ impl FrameWork {
     /// Serves instance `index` with `nearest` instead of the learned path
     /// (degradation under load); `reason` goes in its `fallback_reason`.
     pub fn degrade(&mut self, index: usize, reason: String) {
+        let caps = self.caps;
         if let Some((w, mask)) = self.instance(index) {
-            w.geometric(mask, Method::Nearest, Some(reason));
+            w.geometric(mask, caps, Method::Nearest, Some(reason));
         }
     }
 
@@ -222,14 +226,15 @@ impl FrameWork {
     /// out) when MDCNet could not run in time; `reason` goes in its
     /// `fallback_reason`. Without kept points it is [`Self::degrade`].
     pub fn degrade_kept(&mut self, index: usize, reason: String) {
+        let caps = self.caps;
         let Some((w, mask)) = self.instance(index) else { return };
         if !w.keep.iter().any(|k| *k) {
-            return w.geometric(mask, Method::Nearest, Some(reason));
+            return w.geometric(mask, caps, Method::Nearest, Some(reason));
         }
         let kept = w.frustum.subset(&w.keep);
         w.result.method = Method::Nearest;
         w.result.fallback_reason = Some(reason);
-        w.pixels_depth = nearest::nearest(w.grid(mask), &kept);
+        w.pixels_depth = nearest::nearest(w.grid(mask, caps), &kept);
     }
 
     /// Stage "split" (Algorithm 1) and the IFST input of every instance with
@@ -237,6 +242,7 @@ impl FrameWork {
     /// marked as having none. Checks the deadline before each instance.
     pub fn ifst_inputs(&mut self, deadline: Deadline) -> Result<Vec<Indexed<IfstItem>>> {
         let (w_img, h_img) = (self.frame.image_width, self.frame.image_height);
+        let max_points = self.caps.ifst_points;
         let items = self.par_all(|(index, w, mask)| {
             deadline.check(&format!("in the split stage (instance {index})"))?;
             if w.result.method != Method::Wysiwyd {
@@ -247,7 +253,7 @@ impl FrameWork {
                 return Ok(None);
             }
             let s = split::split(&w.frustum.depths(), KDE_BANDWIDTH_M, IFST_BINS);
-            let item = ifst_input::build(&w.frustum, &s, mask, w_img, h_img);
+            let item = ifst_input::build(&w.frustum, &s, mask, max_points, (w_img, h_img));
             w.kde = s.kde;
             Ok(Some((index, Arc::new(item))))
         });
@@ -276,6 +282,7 @@ impl FrameWork {
         }
         let claims = self.release_claimed(rule.claim_radius_m, probs);
         let ids: Vec<u64> = self.instances.iter().map(|w| w.result.id).collect();
+        let caps = self.caps;
         let args = self.par_jobs(jobs, |(index, w, mask), (item, logits)| {
             let kept: Vec<usize> = w.keep.iter().enumerate().filter(|(_, k)| **k).map(|(i, _)| i).collect();
             w.result.kept_count = kept.len();
@@ -303,7 +310,7 @@ impl FrameWork {
                     rule.min_kept,
                     claimed.as_deref().unwrap_or("")
                 );
-                w.geometric(mask, Method::Nearest, Some(reason));
+                w.geometric(mask, caps, Method::Nearest, Some(reason));
                 return None;
             }
             Some(MeshArgs {
@@ -334,13 +341,14 @@ impl FrameWork {
     /// coarse lattices (e.g. a two-pixel diagonal) falls back to `nearest`.
     pub fn meshes(&mut self, args: &[MeshArgs], deadline: Deadline) -> Result<Vec<Indexed<MeshItem>>> {
         let jobs = args.iter().map(|a| (a.instance, a)).collect();
+        let caps = self.caps;
         let items = self.par_jobs(jobs, |(index, w, mask), a| {
             deadline.check(&format!("in the mesh stage (instance {index})"))?;
-            let built = mesh::build(mask, w.grid(mask), &a.kept_pixel, &a.kept_depth, &a.kept_kde);
+            let built = mesh::build(mask, w.grid(mask, caps), &a.kept_pixel, &a.kept_depth, &a.kept_kde);
             Ok(match built {
                 Some(m) => Some((index, Arc::new(m))),
                 None => {
-                    w.geometric(mask, Method::Nearest, Some("the mask is too small for the mesh".into()));
+                    w.geometric(mask, caps, Method::Nearest, Some("the mask is too small for the mesh".into()));
                     None
                 }
             })
@@ -361,10 +369,11 @@ impl FrameWork {
         if stride == 0 {
             return Ok(());
         }
+        let caps = self.caps;
         self.par_all(|(k, w, mask)| {
             deadline.check(&format!("in the fill stage (instance {k})"))?;
             if !w.pixels_depth.is_empty() {
-                let lattice = w.grid(mask).stride;
+                let lattice = w.grid(mask, caps).stride;
                 w.pixels_depth = fill::fill(mask, lattice, &w.pixels_depth, stride);
             }
             Ok(())

@@ -51,7 +51,7 @@ fn frame() -> Arc<Frame> {
 
 /// IFST's answer: every scored row kept, at logit `occluder` / `far`.
 fn keep(radius: f32, occluder: f32, far: f32) -> FrameWork {
-    let mut work = FrameWork::gather(frame());
+    let mut work = FrameWork::gather(frame(), Caps::DEFAULT);
     let items = work.ifst_inputs(Deadline::NONE).unwrap_or_else(|e| panic!("{e}"));
     let logits: Vec<Vec<f32>> =
         items.iter().map(|(k, item)| vec![if *k == 0 { occluder } else { far }; item.n]).collect();
@@ -89,7 +89,7 @@ fn an_instance_left_with_nothing_abstains_and_says_where_its_points_went() {
     // Only the bleed: the far object has no returns of its own.
     let mut f = (*frame()).clone();
     f.points.truncate(1600);
-    let mut work = FrameWork::gather(Arc::new(f));
+    let mut work = FrameWork::gather(Arc::new(f), Caps::DEFAULT);
     let items = work.ifst_inputs(Deadline::NONE).unwrap_or_else(|e| panic!("{e}"));
     let logits: Vec<Vec<f32>> = items.iter().map(|(_, item)| vec![3.0; item.n]).collect();
     let refs: Vec<&[f32]> = logits.iter().map(Vec::as_slice).collect();

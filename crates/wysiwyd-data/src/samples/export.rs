@@ -13,7 +13,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{mpsc, Arc};
-use wysiwyd_core::contract;
+use wysiwyd_core::contract::{self, Caps};
 use wysiwyd_core::infer::{BatchModel, IfstModel};
 use wysiwyd_core::pipeline::frustum::Frustum;
 use wysiwyd_core::pipeline::ifst_input::{self, IfstItem};
@@ -44,6 +44,10 @@ pub struct ExportConfig {
     /// instances (`pipeline::claims`); 0 = off. The service's default is
     /// `CoreConfig::default().claim_radius_m`.
     pub claim_radius_m: f32,
+    /// IFST points and MDCNet vertices per item at most: cut at the caps a
+    /// server runs with, the items are what it feeds the models
+    /// (`Caps::DEFAULT` is also what the shipped weights learned on).
+    pub caps: Caps,
 }
 
 /// What an export wrote.
@@ -147,7 +151,7 @@ pub fn export(cfg: &ExportConfig) -> anyhow::Result<ExportReport> {
         for _ in 0..jobs {
             let tx = tx.clone();
             let (next, frames, ifst) = (&next, &frames, cfg.ifst.as_deref());
-            let cut = Cutting { derived_share: cfg.derived_share, claim_radius_m: cfg.claim_radius_m };
+            let cut = Cutting { derived_share: cfg.derived_share, claim_radius_m: cfg.claim_radius_m, caps: cfg.caps };
             s.spawn(move || worker(next, n, frames, ifst, cut, &tx));
         }
         drop(tx);
@@ -181,7 +185,7 @@ pub fn export(cfg: &ExportConfig) -> anyhow::Result<ExportReport> {
         "ifst_model": cfg.ifst.as_ref().map(|p| p.display().to_string()),
         "ifst_confusion": confusion,
         "ifst_miou": report.ifst_miou(),
-        "constants": constants(),
+        "constants": constants(cfg.caps),
         "stats": summary,
     });
     report.index = writer.finish(extra)?;
@@ -193,6 +197,7 @@ pub fn export(cfg: &ExportConfig) -> anyhow::Result<ExportReport> {
 struct Cutting {
     derived_share: f64,
     claim_radius_m: f32,
+    caps: Caps,
 }
 
 fn worker(
@@ -221,7 +226,7 @@ fn worker(
         }
         let r = frames.load(i).and_then(|mut f| {
             f.add_derived_copies(cut.derived_share)?;
-            frame_samples(&f, keeper.as_mut(), cut.claim_radius_m)
+            frame_samples(&f, keeper.as_mut(), cut.claim_radius_m, cut.caps)
         });
         let failed = r.is_err();
         if tx.send((i, r)).is_err() || failed {
@@ -231,15 +236,15 @@ fn worker(
 }
 
 /// The contract numbers the samples were cut with.
-fn constants() -> Value {
+fn constants(caps: Caps) -> Value {
     json!({
         "KDE_BANDWIDTH_M": contract::KDE_BANDWIDTH_M,
-        "IFST_MAX_POINTS": contract::IFST_MAX_POINTS,
+        "IFST_MAX_POINTS": caps.ifst_points,
         "IFST_BINS": contract::IFST_BINS,
         "IFST_NEIGHBOURS": contract::IFST_NEIGHBOURS,
         "IFST_XYZ_SCALE_M": contract::IFST_XYZ_SCALE_M,
         "MDC_MAX_LIDAR": contract::MDC_MAX_LIDAR,
-        "MDC_MAX_VERTICES": contract::MDC_MAX_VERTICES,
+        "MDC_MAX_VERTICES": caps.mdc_vertices,
         "MDC_DEPTH_SCALE_M": contract::MDC_DEPTH_SCALE_M,
         "MDC_KNN": contract::MDC_KNN,
         "MIN_KEPT_POINTS": MIN_KEPT_POINTS,
@@ -268,6 +273,7 @@ mod tests {
             jobs: 1,
             derived_share: 0.0,
             claim_radius_m: 0.0,
+            caps: Caps::DEFAULT,
         };
         let e = export(&cfg).unwrap_err().to_string();
         assert!(e.contains("reserved for evaluation"), "{e}");

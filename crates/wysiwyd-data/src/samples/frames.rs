@@ -246,7 +246,7 @@ mod tests {
         b.add_derived_copies(0.5).unwrap();
         assert_eq!(a.instances, b.instances);
         assert!(a.instances.len() > n && a.instances.len() < all.instances.len());
-        let samples = frame_samples(&a, &mut TruthKeeper, 0.0).unwrap();
+        let samples = frame_samples(&a, &mut TruthKeeper, 0.0, wysiwyd_core::contract::Caps::DEFAULT).unwrap();
         assert_eq!(samples.len(), a.instances.len());
     }
 
@@ -267,8 +267,8 @@ mod tests {
         assert_eq!(disk.points, mem.points);
         assert_eq!(disk.point_instance, mem.point_instance);
         assert_eq!(disk.instances.len(), mem.instances.len());
-        let a = frame_samples(&mem, &mut TruthKeeper, 0.0).unwrap();
-        let b = frame_samples(&disk, &mut TruthKeeper, 0.0).unwrap();
+        let a = frame_samples(&mem, &mut TruthKeeper, 0.0, wysiwyd_core::contract::Caps::DEFAULT).unwrap();
+        let b = frame_samples(&disk, &mut TruthKeeper, 0.0, wysiwyd_core::contract::Caps::DEFAULT).unwrap();
         assert!(a.iter().any(|s| s.mesh.is_some()), "the frame should have meshes");
         for (x, y) in a.iter().zip(&b) {
             assert_eq!((x.instance, x.class_id, x.mask_pixels), (y.instance, y.class_id, y.mask_pixels));

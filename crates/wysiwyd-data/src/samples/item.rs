@@ -5,12 +5,13 @@
 //! added here.
 
 use super::frames::{SampleFrame, TruthInstance};
+use wysiwyd_core::contract::Caps;
 use wysiwyd_core::contract::{IFST_BINS, KDE_BANDWIDTH_M, MDC_DEPTH_SCALE_M};
 use wysiwyd_core::masks::Mask;
 use wysiwyd_core::pipeline::baselines::nearest;
 use wysiwyd_core::pipeline::claims;
 use wysiwyd_core::pipeline::frustum::{self, Frustum};
-use wysiwyd_core::pipeline::grid::lattice;
+use wysiwyd_core::pipeline::grid::{grid_vertices, Grid};
 use wysiwyd_core::pipeline::ifst_input::{self, IfstItem};
 use wysiwyd_core::pipeline::mesh::{self, MeshItem};
 use wysiwyd_core::pipeline::split;
@@ -97,10 +98,12 @@ impl Keeper for TruthKeeper {
 /// kept points another instance claims are released as the service does
 /// (`pipeline::claims` with `claim_radius_m`; 0 = off), among the frame's
 /// noisy-mask instances and, separately, among its derived-mask copies.
+/// Items are cut at `caps` (`Caps::DEFAULT` for the shipped weights).
 pub fn frame_samples(
     frame: &SampleFrame,
     keeper: &mut dyn Keeper,
     claim_radius_m: f32,
+    caps: Caps,
 ) -> anyhow::Result<Vec<InstanceSample>> {
     let masks: Vec<_> = frame.instances.iter().map(|i| &i.noisy).collect();
     let frustums = frustum::gather(&frame.points, &frame.calib, frame.image_w, frame.image_h, &masks);
@@ -108,10 +111,10 @@ pub fn frame_samples(
         .instances
         .iter()
         .zip(&frustums)
-        .map(|(inst, f)| cut(frame, inst, f, keeper))
+        .map(|(inst, f)| cut(frame, inst, f, keeper, caps.ifst_points))
         .collect::<anyhow::Result<Vec<Cut>>>()?;
     release_claims(frame, &frustums, &mut cuts, claim_radius_m);
-    Ok(frame.instances.iter().zip(&frustums).zip(cuts).map(|((inst, f), c)| finish(frame, inst, f, c)).collect())
+    Ok(frame.instances.iter().zip(&frustums).zip(cuts).map(|((inst, f), c)| finish(frame, inst, f, c, caps)).collect())
 }
 
 /// One instance after IFST, before the mesh.
@@ -123,7 +126,13 @@ struct Cut {
     kept: Option<Kept>,
 }
 
-fn cut(frame: &SampleFrame, inst: &TruthInstance, f: &Frustum, keeper: &mut dyn Keeper) -> anyhow::Result<Cut> {
+fn cut(
+    frame: &SampleFrame,
+    inst: &TruthInstance,
+    f: &Frustum,
+    keeper: &mut dyn Keeper,
+    max_points: usize,
+) -> anyhow::Result<Cut> {
     let truth: Vec<bool> = f
         .point_index
         .iter()
@@ -134,7 +143,7 @@ fn cut(frame: &SampleFrame, inst: &TruthInstance, f: &Frustum, keeper: &mut dyn 
     }
     // As `Core::learned`: split on the full frustum, then the IFST item.
     let s = split::split(&f.depths(), KDE_BANDWIDTH_M, IFST_BINS);
-    let item = ifst_input::build(f, &s, &inst.noisy, frame.image_w, frame.image_h);
+    let item = ifst_input::build(f, &s, &inst.noisy, max_points, (frame.image_w, frame.image_h));
     let kept = keeper.keep(&item, f)?;
     Ok(Cut { truth, ifst: Some((item, s.kde)), kept })
 }
@@ -165,7 +174,7 @@ fn release_claims(frame: &SampleFrame, frustums: &[Frustum], cuts: &mut [Cut], r
     }
 }
 
-fn finish(frame: &SampleFrame, inst: &TruthInstance, f: &Frustum, c: Cut) -> InstanceSample {
+fn finish(frame: &SampleFrame, inst: &TruthInstance, f: &Frustum, c: Cut, caps: Caps) -> InstanceSample {
     let mut out = InstanceSample {
         frame: frame.index,
         instance: inst.id,
@@ -194,18 +203,19 @@ fn finish(frame: &SampleFrame, inst: &TruthInstance, f: &Frustum, c: Cut) -> Ins
     let pixels: Vec<[f32; 2]> = kept.iter().filter_map(|&i| f.pixel.get(i).copied()).collect();
     let depths: Vec<f32> = kept.iter().filter_map(|&i| f.cam.get(i).map(|c| c[2])).collect();
     let kde: Vec<f32> = kept.iter().filter_map(|&i| kde.get(i).copied()).collect();
-    if let Some(m) = mesh::build(&inst.noisy, &lattice(&inst.noisy), &pixels, &depths, &kde) {
+    let lattice = grid_vertices(&inst.noisy, caps.mdc_vertices);
+    if let Some(m) = mesh::build(&inst.noisy, &lattice, &pixels, &depths, &kde) {
         let mut sample = mesh_targets(m, inst, kept.len(), intrinsics(frame));
-        sample.nearest_z = nearest_baseline(&sample.item, &inst.noisy, f);
+        sample.nearest_z = nearest_baseline(&sample.item, &lattice, f);
         out.mesh = Some(sample);
     }
     out
 }
 
-/// `pipeline::baselines::nearest` on the same mask and frustum, aligned with `V2` (both
-/// walk `grid_vertices(mask, MDC_MAX_VERTICES)` in order).
-fn nearest_baseline(item: &MeshItem, mask: &wysiwyd_core::masks::Mask, f: &Frustum) -> Vec<f32> {
-    let got = nearest::nearest(&lattice(mask), f);
+/// `pipeline::baselines::nearest` on the same lattice and frustum, aligned
+/// with `V2` (both walk the lattice in order).
+fn nearest_baseline(item: &MeshItem, lattice: &Grid, f: &Frustum) -> Vec<f32> {
+    let got = nearest::nearest(lattice, f);
     item.pixels
         .iter()
         .enumerate()
@@ -344,7 +354,7 @@ pub(crate) mod tests {
     #[test]
     fn labels_targets_and_validity_by_hand() {
         let f = frame();
-        let out = frame_samples(&f, &mut TruthKeeper, 0.3).unwrap();
+        let out = frame_samples(&f, &mut TruthKeeper, 0.3, Caps::DEFAULT).unwrap();
         assert_eq!(out.len(), 1);
         let s = &out[0];
         assert_eq!((s.frame, s.instance, s.class_id, s.mask_pixels), (7, 1, 1, 144));
@@ -392,7 +402,7 @@ pub(crate) mod tests {
     #[test]
     fn a_model_keeper_sets_the_points_and_the_confusion() {
         let f = frame();
-        let s = &frame_samples(&f, &mut KeepAll, 0.3).unwrap()[0];
+        let s = &frame_samples(&f, &mut KeepAll, 0.3, Caps::DEFAULT).unwrap()[0];
         assert_eq!(s.ifst_confusion, Some([50, 5, 0]));
         let m = s.mesh.as_ref().unwrap();
         assert_eq!(m.kept, 55);
@@ -410,10 +420,10 @@ pub(crate) mod tests {
         let mut second = f.instances[0].clone();
         (second.id, second.noisy) = (2, rect(44, 30, 8, 12));
         f.instances.push(second);
-        let off = frame_samples(&f, &mut KeepAll, 0.0).unwrap();
+        let off = frame_samples(&f, &mut KeepAll, 0.0, Caps::DEFAULT).unwrap();
         assert_eq!(off[1].ifst_confusion, Some([0, 15, 0]));
         assert!(off[1].mesh.is_some());
-        let on = frame_samples(&f, &mut KeepAll, 0.3).unwrap();
+        let on = frame_samples(&f, &mut KeepAll, 0.3, Caps::DEFAULT).unwrap();
         assert_eq!(on[1].ifst_confusion, Some([0, 0, 0]));
         assert!(on[1].mesh.is_none(), "nothing left to build a mesh from");
         assert_eq!(on[0].ifst_confusion, off[0].ifst_confusion, "the larger instance keeps its points");
@@ -424,11 +434,11 @@ pub(crate) mod tests {
         let mut f = frame();
         f.points.truncate(2);
         f.point_instance.truncate(2);
-        let s = &frame_samples(&f, &mut TruthKeeper, 0.3).unwrap()[0];
+        let s = &frame_samples(&f, &mut TruthKeeper, 0.3, Caps::DEFAULT).unwrap()[0];
         assert!(s.ifst.is_some() && s.mesh.is_none());
         f.points.clear();
         f.point_instance.clear();
-        let s = &frame_samples(&f, &mut TruthKeeper, 0.3).unwrap()[0];
+        let s = &frame_samples(&f, &mut TruthKeeper, 0.3, Caps::DEFAULT).unwrap()[0];
         assert!(s.ifst.is_none() && s.mesh.is_none());
     }
 

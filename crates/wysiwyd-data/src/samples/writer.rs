@@ -325,7 +325,7 @@ mod tests {
     #[test]
     fn arrays_offsets_and_index_agree() {
         let f = frame();
-        let samples = frame_samples(&f, &mut TruthKeeper, 0.0).unwrap();
+        let samples = frame_samples(&f, &mut TruthKeeper, 0.0, wysiwyd_core::contract::Caps::DEFAULT).unwrap();
         let dir = tempfile::tempdir().unwrap();
         let mut w = SampleWriter::create(dir.path()).unwrap();
         for s in samples.iter().chain(&samples) {

@@ -4,7 +4,7 @@
 //! default; run with
 //! `cargo test --release -p wysiwyd-core --lib pipeline::baselines::bench -- --ignored --nocapture --test-threads=1`.
 
-use crate::contract::{IFST_BINS, KDE_BANDWIDTH_M, MDC_MAX_VERTICES};
+use crate::contract::{Caps, IFST_BINS, KDE_BANDWIDTH_M};
 use crate::frame::Point;
 use crate::geometry::{Calibration, KITTI_P2, KITTI_R0_RECT, KITTI_TR_VELO_TO_CAM};
 use crate::masks::Mask;
@@ -109,7 +109,12 @@ fn report(name: &str, points: &[Point], calib: &Calibration, masks: &[Mask]) {
     let splits: Vec<split::Split> =
         frustums.iter().map(|f| split::split(&f.depths(), KDE_BANDWIDTH_M, IFST_BINS)).collect();
     let build_ifst = || -> Vec<ifst_input::IfstItem> {
-        frustums.iter().zip(&splits).zip(masks).map(|((f, sp), m)| ifst_input::build(f, sp, m, W, H)).collect()
+        frustums
+            .iter()
+            .zip(&splits)
+            .zip(masks)
+            .map(|((f, sp), m)| ifst_input::build(f, sp, m, Caps::DEFAULT.ifst_points, (W, H)))
+            .collect()
     };
     let items = build_ifst();
     // Pretend IFST keeps the points within 3 m of the median depth.
@@ -148,7 +153,7 @@ fn report(name: &str, points: &[Point], calib: &Calibration, masks: &[Mask]) {
     };
 
     for (i, ((f, m), mi)) in frustums.iter().zip(masks).zip(&meshes).enumerate() {
-        let g = grid_vertices(m, MDC_MAX_VERTICES);
+        let g = grid_vertices(m, Caps::DEFAULT.mdc_vertices);
         println!(
             "  instance {i:2}: box {:4}x{:3} mask px {:6} frustum {:5} kept {:5} stride {:2} V {:?} T {}",
             m.width,

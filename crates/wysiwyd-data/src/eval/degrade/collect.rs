@@ -45,7 +45,7 @@ pub async fn collect_frame(core: &Core, f: &EvalFrame, choice: MaskChoice) -> an
     let nearest = scores(core, f, choice, Method::Nearest).await?;
     let masks = masks_of(f);
     let frame = pipeline_frame(f, f.points.clone(), &masks, Method::Wysiwyd, 0, NO_ABSTAINING);
-    let mut work = FrameWork::gather(Arc::new(frame));
+    let mut work = FrameWork::gather(Arc::new(frame), core.config().caps);
     let sizes = work.sizes();
     let err = |e: wysiwyd_core::error::Error| anyhow::anyhow!("frame {}: {e}", f.id);
     // The learned path's model items, built as `Core::densify` builds them.

@@ -1,0 +1,59 @@
+//! The density caps as a user meets them, on real servers: a server started
+//! with `--mdc-max-vertices 512 --ifst-max-points 2048` (`CoreConfig::caps`)
+//! answers a large mask with up to 512 virtual points where the default
+//! answers with up to 256, from the same bundled models, and the model
+//! stages' warm buckets follow the cap.
+
+mod common;
+
+use common::*;
+use std::sync::Arc;
+use wysiwyd_core::contract::{Caps, MDC_BUCKETS};
+use wysiwyd_core::core::Core;
+use wysiwyd_proto as proto;
+
+async fn servers_with(caps: Caps) -> (Arc<Core>, wysiwyd_server::Servers) {
+    let core = match Core::start(wysiwyd_core::config::CoreConfig { caps, ..test_config() }).await {
+        Ok(c) => Arc::new(c),
+        Err(e) => panic!("Core::start failed: {e}"),
+    };
+    let any = "127.0.0.1:0".parse().unwrap();
+    let servers = wysiwyd_server::start(core.clone(), any, any).await.unwrap();
+    wait_ready(&core).await;
+    (core, servers)
+}
+
+/// The car's virtual points (no edge trim, so one per lattice vertex).
+async fn car_points(servers: &wysiwyd_server::Servers) -> (usize, proto::InstanceResult) {
+    let mut f = synthetic_frame("caps");
+    f.request.options.as_mut().unwrap().edge_trim_px = Some(0);
+    let car_pixels = f.masks[0].1.pixel_count();
+    let resp = grpc_client(servers).await.densify(f.request.clone()).await.unwrap().into_inner();
+    check_response(&f, &resp);
+    (car_pixels, resp.instances[0].clone())
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_server_with_raised_caps_serves_more_points_per_instance() {
+    let raised = Caps { ifst_points: 2048, mdc_vertices: 512 };
+    let (default_core, default_servers) = servers_with(Caps::DEFAULT).await;
+    let (raised_core, raised_servers) = servers_with(raised).await;
+
+    let (pixels, small) = car_points(&default_servers).await;
+    let (_, large) = car_points(&raised_servers).await;
+    assert!(pixels > 2 * raised.mdc_vertices, "the car's mask ({pixels} px) no longer tests the cap");
+    for car in [&small, &large] {
+        assert_eq!(car.method, proto::Method::Wysiwyd as i32, "{car:?}");
+        assert!(!car.abstained, "{car:?}");
+    }
+    let (small_n, large_n) = (small.virtual_count as usize, large.virtual_count as usize);
+    assert!(small_n <= Caps::DEFAULT.mdc_vertices && small_n > Caps::DEFAULT.mdc_vertices / 2, "{small_n}");
+    assert!(large_n <= raised.mdc_vertices && large_n > raised.mdc_vertices / 2, "{large_n}");
+    assert!(large_n > small_n, "{large_n} vs {small_n}");
+
+    // The MDCNet batcher of each warmed and serves the buckets up to its cap only.
+    let buckets = |core: &Core| core.models()[1].buckets.to_vec();
+    assert_eq!(buckets(&default_core).last(), Some(&Caps::DEFAULT.mdc_vertices));
+    assert_eq!(buckets(&raised_core).last(), Some(&raised.mdc_vertices));
+    assert!(buckets(&raised_core).len() < MDC_BUCKETS.len());
+}
