@@ -59,7 +59,7 @@ impl Caps {
     /// The service's default, and what the shipped weights were trained at
     /// (`train/run.sh` cuts its samples with these explicitly). Served at
     /// 2048 / 512 the same weights do better on the synthetic test split
-    /// (per-pixel MAE 14-16 % lower) but take 1.3-1.4x the time at one
+    /// (per-pixel MAE 13-16 % lower) but take 1.3-1.4x the time at one
     /// frame in flight and 0.75-0.8x the frames per second at eight on the
     /// 2-core machine, past the 58 ms budget whenever the host is slow, so
     /// the larger caps are a flag, not the default (README "Raised caps").
