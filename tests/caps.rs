@@ -1,8 +1,8 @@
 //! The density caps as a user meets them, on real servers: a server started
 //! with `--mdc-max-vertices 512 --ifst-max-points 2048` (`CoreConfig::caps`)
 //! answers a large mask with up to 512 virtual points where the default
-//! answers with up to 256, from the same bundled models, and the model
-//! stages' warm buckets follow the cap.
+//! answers with up to 256, from the same bundled models, the model stages'
+//! warm buckets follow the cap, and `/v1/info` says which caps are served.
 
 mod common;
 
@@ -56,4 +56,12 @@ async fn a_server_with_raised_caps_serves_more_points_per_instance() {
     assert_eq!(buckets(&default_core).last(), Some(&Caps::DEFAULT.mdc_vertices));
     assert_eq!(buckets(&raised_core).last(), Some(&raised.mdc_vertices));
     assert!(buckets(&raised_core).len() < MDC_BUCKETS.len());
+
+    // And /v1/info says what each serves.
+    for (servers, caps) in [(&default_servers, Caps::DEFAULT), (&raised_servers, raised)] {
+        let url = http_url(servers, "/v1/info");
+        let info: serde_json::Value = reqwest::get(url).await.unwrap().json().await.unwrap();
+        let sizes: Vec<_> = (0..2).map(|k| info["models"][k]["max_instance_size"].as_u64()).collect();
+        assert_eq!(sizes, [Some(caps.ifst_points as u64), Some(caps.mdc_vertices as u64)], "{info}");
+    }
 }

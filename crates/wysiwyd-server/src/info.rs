@@ -3,6 +3,7 @@
 //! state on each call; the JSON field names are part of the HTTP API.
 
 use serde::Serialize;
+use wysiwyd_core::contract::{Caps, ModelKind};
 use wysiwyd_core::core::LoadedModel;
 use wysiwyd_core::frame::Method;
 use wysiwyd_core::infer::WorkerCounts;
@@ -42,11 +43,14 @@ pub struct ModelInfo {
     pub rebuilding_workers: usize,
     pub stuck_batches: usize,
     pub intra_threads: usize,
+    /// The largest instance served: IFST points or MDCNet lattice vertices
+    /// (`--ifst-max-points`, `--mdc-max-vertices`); larger ones are thinned.
+    pub max_instance_size: usize,
     pub buckets: Vec<usize>,
 }
 
 impl ModelInfo {
-    fn new(m: &LoadedModel, w: WorkerCounts) -> Self {
+    fn new(m: &LoadedModel, w: WorkerCounts, caps: Caps) -> Self {
         let cfg = &m.batching;
         ModelInfo {
             name: m.meta.kind.name().into(),
@@ -61,6 +65,10 @@ impl ModelInfo {
             rebuilding_workers: w.rebuilding,
             stuck_batches: w.stuck,
             intra_threads: cfg.intra_threads,
+            max_instance_size: match m.meta.kind {
+                ModelKind::Ifst => caps.ifst_points,
+                ModelKind::Mdcnet => caps.mdc_vertices,
+            },
             buckets: m.buckets.to_vec(),
         }
     }
@@ -71,7 +79,11 @@ impl Info {
         let l = core.limits();
         Info {
             contract: contract::CONTRACT.into(),
-            models: core.models().iter().map(|m| ModelInfo::new(m, core.worker_counts(m.meta.kind))).collect(),
+            models: core
+                .models()
+                .iter()
+                .map(|m| ModelInfo::new(m, core.worker_counts(m.meta.kind), core.config().caps))
+                .collect(),
             methods: Method::ALL.iter().map(|m| m.name().to_string()).collect(),
             default_method: Method::default().name().into(),
             limits: LimitsInfo {
