@@ -113,62 +113,18 @@ fn serve_refuses_bad_models_naming_the_file() {
     }
 }
 
-fn free_port() -> u16 {
-    let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap_or_else(|e| panic!("{e}"));
-    l.local_addr().map(|a| a.port()).unwrap_or_else(|e| panic!("{e}"))
-}
-
 #[cfg(unix)]
 #[test]
 fn serve_drains_and_exits_cleanly_on_sigterm() {
-    use std::io::{Read, Write};
-    use std::time::{Duration, Instant};
-    let (grpc, http) = (format!("127.0.0.1:{}", free_port()), format!("127.0.0.1:{}", free_port()));
-    let mut child = Command::new(env!("CARGO_BIN_EXE_wysiwyd"))
-        .args(["serve", "--grpc-addr", &grpc, "--http-addr", &http, "--drain-timeout-s", "5"])
-        .env("RUST_LOG", "warn")
-        .spawn()
-        .unwrap_or_else(|e| panic!("{e}"));
-    let get = |path: &str| -> Option<String> {
-        let mut s = std::net::TcpStream::connect(&http).ok()?;
-        s.set_read_timeout(Some(Duration::from_secs(5))).ok()?;
-        write!(s, "GET {path} HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n").ok()?;
-        let mut out = String::new();
-        s.read_to_string(&mut out).ok()?;
-        Some(out)
-    };
-    let until = Instant::now() + Duration::from_secs(120);
-    let ready = loop {
-        if let Some(r) = get("/health/ready") {
-            if r.starts_with("HTTP/1.1 200") {
-                break true;
-            }
-        }
-        if Instant::now() > until {
-            break false;
-        }
-        std::thread::sleep(Duration::from_millis(200));
-    };
-    if !ready {
-        let _ = child.kill();
-        panic!("the service never became ready");
-    }
-    let status = Command::new("kill").args(["-TERM", &child.id().to_string()]).status();
-    assert!(status.map(|s| s.success()).unwrap_or(false), "could not send SIGTERM");
-    let until = Instant::now() + Duration::from_secs(30);
-    let code = loop {
-        if let Ok(Some(code)) = child.try_wait() {
-            break Some(code);
-        }
-        if Instant::now() > until {
-            let _ = child.kill();
-            break None;
-        }
-        std::thread::sleep(Duration::from_millis(100));
-    };
-    let code = code.unwrap_or_else(|| panic!("serve did not exit within 30 s of SIGTERM"));
-    assert!(code.success(), "serve exited with {code:?} after SIGTERM");
-    assert!(get("/health/live").is_none(), "still answering after exit");
+    use std::time::Duration;
+    // `ServeProcess` starts again on other ports if a picked port was taken
+    // before the server bound it.
+    let mut serve = common::serve_process::ServeProcess::start(&["--drain-timeout-s", "5"], &[]);
+    serve.wait_ready();
+    serve.terminate();
+    let code = serve.wait_exit(Duration::from_secs(30));
+    assert!(code.success(), "serve exited with {code:?} after SIGTERM:\n{}", serve.log());
+    assert!(serve.get("/health/live").is_none(), "still answering after exit");
 }
 
 /// `wysiwyd serve --log-format json`, seen as an operator sees it: the
@@ -180,14 +136,8 @@ fn serve_drains_and_exits_cleanly_on_sigterm() {
 fn serve_logs_json_lines_with_the_request_id() {
     use std::io::{Read, Write};
     use std::time::{Duration, Instant};
-    let (grpc, http) = (format!("127.0.0.1:{}", free_port()), format!("127.0.0.1:{}", free_port()));
-    let mut child = Command::new(env!("CARGO_BIN_EXE_wysiwyd"))
-        .args(["--log-format", "json", "serve", "--grpc-addr", &grpc, "--http-addr", &http])
-        .env("RUST_LOG", "info")
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap_or_else(|e| panic!("{e}"));
-    let probe = || {
+    let mut serve = common::serve_process::ServeProcess::start(&["--log-format", "json"], &[]);
+    let probe = |grpc: &str| {
         let out = Command::new(env!("CARGO_BIN_EXE_wysiwyd"))
             .args(["health", "--grpc", &format!("http://{grpc}"), "--timeout-ms", "2000"])
             .output()
@@ -196,19 +146,17 @@ fn serve_logs_json_lines_with_the_request_id() {
     };
     let until = Instant::now() + Duration::from_secs(120);
     let mut seen = Vec::new();
-    while probe().0 != Some(0) {
-        let p = probe();
+    while probe(&serve.grpc).0 != Some(0) {
+        serve.restart_if_it_lost_a_port();
+        let p = probe(&serve.grpc);
         assert!(matches!(p.0, Some(0 | 1 | 4)), "unexpected probe answer {p:?}");
         seen.push(p);
-        if Instant::now() > until {
-            let _ = child.kill();
-            panic!("never SERVING; probes said {seen:?}");
-        }
+        assert!(Instant::now() < until, "never SERVING; probes said {seen:?}:\n{}", serve.log());
         std::thread::sleep(Duration::from_millis(100));
     }
     // A frame the server refuses (not JSON), with a request id and a trace context.
     let body = "not json";
-    let mut s = std::net::TcpStream::connect(&http).unwrap_or_else(|e| panic!("{e}"));
+    let mut s = std::net::TcpStream::connect(&serve.http).unwrap_or_else(|e| panic!("{e}"));
     s.set_read_timeout(Some(Duration::from_secs(10))).unwrap_or_else(|e| panic!("{e}"));
     write!(
         s,
@@ -224,11 +172,10 @@ fn serve_logs_json_lines_with_the_request_id() {
         resp.starts_with("HTTP/1.1 400") && resp.to_ascii_lowercase().contains("x-request-id: cli-log-7"),
         "{resp}"
     );
-    let status = Command::new("kill").args(["-TERM", &child.id().to_string()]).status();
-    assert!(status.map(|s| s.success()).unwrap_or(false), "could not send SIGTERM");
-    let out = child.wait_with_output().unwrap_or_else(|e| panic!("{e}"));
-    assert!(out.status.success(), "serve exited with {:?}", out.status);
-    let logs = String::from_utf8_lossy(&out.stderr);
+    serve.terminate();
+    let status = serve.wait_exit(Duration::from_secs(30));
+    assert!(status.success(), "serve exited with {status:?}");
+    let logs = serve.log();
     let lines: Vec<serde_json::Value> = logs
         .lines()
         .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("not a JSON line ({e}): {l}")))

@@ -6,6 +6,7 @@
 mod common;
 
 use common::certs::{Pki, TOKENS};
+use common::serve_process::ServeProcess;
 use std::process::{Command, Output};
 use std::time::{Duration, Instant};
 
@@ -15,20 +16,6 @@ fn wysiwyd(args: &[&str]) -> Output {
 
 fn text(out: &Output) -> String {
     format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr))
-}
-
-/// Kills the server if the test fails before it sends SIGTERM.
-struct KillOnDrop(std::process::Child);
-
-impl Drop for KillOnDrop {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
 }
 
 #[test]
@@ -55,34 +42,27 @@ fn serve_refuses_bad_tls_and_token_files_naming_them() {
 #[test]
 fn health_and_send_reach_a_tls_server_with_a_token() {
     let pki = Pki::new();
-    let grpc = format!("127.0.0.1:{}", free_port());
-    let http = format!("127.0.0.1:{}", free_port());
     let (cert, key, tokens) = (pki.str("server.pem"), pki.str("server.key"), pki.str("tokens"));
-    let mut child = KillOnDrop(
-        Command::new(env!("CARGO_BIN_EXE_wysiwyd"))
-            .args(["serve", "--grpc-addr", &grpc, "--http-addr", &http, "--drain-timeout-s", "5"])
-            .env("WYSIWYD_TLS_CERT", &cert)
-            .env("WYSIWYD_TLS_KEY", &key)
-            .env("WYSIWYD_AUTH_TOKEN_FILE", &tokens)
-            .env("RUST_LOG", "warn")
-            .spawn()
-            .unwrap(),
-    );
-    let url = format!("https://{grpc}");
+    let env = [("WYSIWYD_TLS_CERT", cert.as_str()), ("WYSIWYD_TLS_KEY", &key), ("WYSIWYD_AUTH_TOKEN_FILE", &tokens)];
+    let mut serve = ServeProcess::start(&["--drain-timeout-s", "5"], &env);
     std::fs::write(pki.path("my-token"), format!("# mine\n{}\n", TOKENS[1])).unwrap();
     let (ca, mine) = (pki.str("ca.pem"), pki.str("my-token"));
-    let health = |extra: &[&str]| {
+    let health = |grpc: &str, extra: &[&str]| {
+        let url = format!("https://{grpc}");
         let out = wysiwyd(&[&["health", "--grpc", &url, "--timeout-ms", "3000"], extra].concat());
         (out.status.code(), String::from_utf8_lossy(&out.stdout).trim().to_string())
     };
     let until = Instant::now() + Duration::from_secs(120);
-    let mut last = health(&["--tls-ca", &ca, "--token-file", &mine]);
+    let mut last = health(&serve.grpc, &["--tls-ca", &ca, "--token-file", &mine]);
     while last.0 != Some(0) {
         assert!(matches!(last.0, Some(1 | 4)), "unexpected probe answer {last:?}");
-        assert!(Instant::now() < until, "never SERVING; the probe said {last:?}");
+        assert!(Instant::now() < until, "never SERVING; the probe said {last:?}:\n{}", serve.log());
+        serve.restart_if_it_lost_a_port();
         std::thread::sleep(Duration::from_millis(200));
-        last = health(&["--tls-ca", &ca, "--token-file", &mine]);
+        last = health(&serve.grpc, &["--tls-ca", &ca, "--token-file", &mine]);
     }
+    let (grpc, url) = (serve.grpc.clone(), format!("https://{}", serve.grpc));
+    let health = |extra: &[&str]| health(&grpc, extra);
     // No token: exit 5, UNAUTHENTICATED; another CA: unreachable (the handshake fails).
     let (code, line) = health(&["--tls-ca", &ca]);
     assert_eq!(code, Some(5), "{line}");
@@ -102,8 +82,7 @@ fn health_and_send_reach_a_tls_server_with_a_token() {
     let out = wysiwyd(&["send", "--reference", "--grpc", &url, "--tls-ca", &ca]);
     assert!(!out.status.success() && text(&out).contains("bearer token"), "{}", text(&out));
 
-    let status = Command::new("kill").args(["-TERM", &child.0.id().to_string()]).status();
-    assert!(status.map(|s| s.success()).unwrap_or(false), "could not send SIGTERM");
-    let code = child.0.wait().unwrap();
-    assert!(code.success(), "serve exited with {code:?} after SIGTERM");
+    serve.terminate();
+    let code = serve.wait_exit(Duration::from_secs(30));
+    assert!(code.success(), "serve exited with {code:?} after SIGTERM:\n{}", serve.log());
 }

@@ -27,6 +27,8 @@ pub struct ServeProcess {
     /// other ports ([`Self::wait_ready`]).
     extra: Vec<String>,
     env: Vec<(String, String)>,
+    /// Processes started so far.
+    starts: u32,
 }
 
 /// Starts before a port race gives up: a port picked free can be taken by
@@ -42,7 +44,7 @@ impl ServeProcess {
         let (grpc, http) = (format!("127.0.0.1:{grpc}"), format!("127.0.0.1:{http}"));
         let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
         let log = dir.path().join("serve.log");
-        let mut s = ServeProcess { child: None, grpc, http, log, _dir: dir, extra, env };
+        let mut s = ServeProcess { child: None, grpc, http, log, _dir: dir, extra, env, starts: 1 };
         s.spawn();
         s
     }
@@ -89,22 +91,28 @@ impl ServeProcess {
     /// others, up to [`BIND_ATTEMPTS`] times in all.
     pub fn wait_ready(&mut self) {
         let until = Instant::now() + Duration::from_secs(120);
-        let mut attempts = 1;
         while self.get("/health/ready").map(|(c, _)| c) != Some(200) {
-            if let Some(status) = self.child.as_mut().and_then(|c| c.try_wait().ok().flatten()) {
-                let log = self.log();
-                if log.contains("Address already in use") && attempts < BIND_ATTEMPTS {
-                    attempts += 1;
-                    let (grpc, http) = free_ports();
-                    (self.grpc, self.http) = (format!("127.0.0.1:{grpc}"), format!("127.0.0.1:{http}"));
-                    self.spawn();
-                    continue;
-                }
-                panic!("serve exited with {status:?} before it was ready:\n{log}");
-            }
+            self.restart_if_it_lost_a_port();
             assert!(Instant::now() < until, "serve was not ready within 120 s:\n{}", self.log());
             std::thread::sleep(Duration::from_millis(100));
         }
+    }
+
+    /// For a readiness loop of the caller's own (a TLS server, a gRPC
+    /// probe): a server that exited because a picked port was taken is
+    /// started again on others, up to [`BIND_ATTEMPTS`] starts in all; one
+    /// that exited for another reason fails the test with its log.
+    pub fn restart_if_it_lost_a_port(&mut self) {
+        let Some(status) = self.child.as_mut().and_then(|c| c.try_wait().ok().flatten()) else { return };
+        let log = self.log();
+        if log.contains("Address already in use") && self.starts < BIND_ATTEMPTS {
+            self.starts += 1;
+            let (grpc, http) = free_ports();
+            (self.grpc, self.http) = (format!("127.0.0.1:{grpc}"), format!("127.0.0.1:{http}"));
+            self.spawn();
+            return;
+        }
+        panic!("serve exited with {status:?} before it was ready:\n{log}");
     }
 
     /// Sends SIGTERM.
