@@ -68,6 +68,10 @@ fn densify_explains_bad_arguments() {
     let (ok, _, stderr) = run(&["densify", "--out", "/tmp/never.bin"]);
     assert!(!ok);
     assert!(stderr.contains("--reference") || stderr.contains("--kitti"), "{stderr}");
+    // A cap beyond what the contract's size classes hold names the flag and the range.
+    let (ok, _, stderr) = run(&["densify", "--reference", "--mdc-max-vertices", "2000", "--out", "/tmp/never.bin"]);
+    assert!(!ok);
+    assert!(stderr.contains("--mdc-max-vertices") && stderr.contains("64..=1024"), "{stderr}");
     let Some(kitti) = kitti_dir() else { return };
     let k = kitti.to_str().unwrap_or_default();
     let (ok, _, stderr) = run(&["densify", "--kitti", k, "--frame", "000001", "--out", "/tmp/never.bin"]);
