@@ -25,7 +25,14 @@ fn stages(c: &mut Criterion) {
     let mut g = c.benchmark_group("reference_frame");
     g.sample_size(20);
     g.bench_function("decode", |b| {
-        b.iter(|| wysiwyd_server::decode::decode_request(black_box(request.clone()), &limits, Instant::now()))
+        b.iter(|| {
+            wysiwyd_server::decode::decode_request(
+                black_box(request.clone()),
+                &limits,
+                Caps::DEFAULT.mdc_vertices,
+                Instant::now(),
+            )
+        })
     });
     g.bench_function("frustum", |b| b.iter(|| frustum::gather(&frame.points, &frame.calib, w, h, black_box(&masks))));
     g.bench_function("split", |b| {

@@ -186,11 +186,16 @@ pub fn edge_trim_px() -> clap::builder::RangedI64ValueParser<u32> {
 
 /// A number in [0, 1].
 pub fn unit_interval(s: &str) -> Result<f32, String> {
+    number_in(s, 0.0, 1.0, "")
+}
+
+/// `s` as a number in `[lo, hi]`; `unit` follows the value in the error.
+fn number_in(s: &str, lo: f32, hi: f32, unit: &str) -> Result<f32, String> {
     let v: f32 = s.parse().map_err(|e| format!("{s:?}: {e}"))?;
-    if (0.0..=1.0).contains(&v) {
+    if (lo..=hi).contains(&v) {
         Ok(v)
     } else {
-        Err(format!("{v} is not in [0, 1]"))
+        Err(format!("{v}{unit} is not in [{lo}, {hi}]"))
     }
 }
 
@@ -200,43 +205,27 @@ pub fn unit_interval(s: &str) -> Result<f32, String> {
 pub struct CapsArgs {
     /// IFST points per instance at most: larger frustums are subsampled with a fixed stride (the
     /// rest take the label of their nearest sampled point); 32 to 2048.
-    #[arg(long, env = "WYSIWYD_IFST_MAX_POINTS", default_value_t = Caps::DEFAULT.ifst_points,
-          value_parser = cap_in(32, IFST_MAX_POINTS))]
-    pub ifst_max_points: usize,
+    #[arg(long, env = "WYSIWYD_IFST_MAX_POINTS", default_value_t = Caps::DEFAULT.ifst_points as u64,
+          value_parser = clap::value_parser!(u64).range(32..=IFST_MAX_POINTS as u64))]
+    pub ifst_max_points: u64,
 
     /// MDCNet lattice vertices per instance at most (one virtual point each at pixel_stride 0; the
     /// lattice's stride grows until the mask fits); 64 to 1024.
-    #[arg(long, env = "WYSIWYD_MDC_MAX_VERTICES", default_value_t = Caps::DEFAULT.mdc_vertices,
-          value_parser = cap_in(64, MDC_MAX_VERTICES))]
-    pub mdc_max_vertices: usize,
+    #[arg(long, env = "WYSIWYD_MDC_MAX_VERTICES", default_value_t = Caps::DEFAULT.mdc_vertices as u64,
+          value_parser = clap::value_parser!(u64).range(64..=MDC_MAX_VERTICES as u64))]
+    pub mdc_max_vertices: u64,
 }
 
 impl CapsArgs {
+    /// The parsers hold both within the contract's maxima, so they fit a usize.
     pub fn caps(&self) -> Caps {
-        Caps { ifst_points: self.ifst_max_points, mdc_vertices: self.mdc_max_vertices }
-    }
-}
-
-/// A cap in `lo..=hi`.
-fn cap_in(lo: usize, hi: usize) -> impl Fn(&str) -> Result<usize, String> + Clone + Send + Sync + 'static {
-    move |s: &str| {
-        let v: usize = s.parse().map_err(|e| format!("{s:?}: {e}"))?;
-        if (lo..=hi).contains(&v) {
-            Ok(v)
-        } else {
-            Err(format!("{v} is not in {lo}..={hi}"))
-        }
+        Caps { ifst_points: self.ifst_max_points as usize, mdc_vertices: self.mdc_max_vertices as usize }
     }
 }
 
 /// A claim radius: metres in [0, 5] (larger would join separate objects).
 fn claim_radius_m(s: &str) -> Result<f32, String> {
-    let v: f32 = s.parse().map_err(|e| format!("{s:?}: {e}"))?;
-    if (0.0..=5.0).contains(&v) {
-        Ok(v)
-    } else {
-        Err(format!("{v} m is not in [0, 5]"))
-    }
+    number_in(s, 0.0, 5.0, " m")
 }
 
 fn millis(ms: f64) -> Duration {

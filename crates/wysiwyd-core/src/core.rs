@@ -245,10 +245,10 @@ impl Core {
             StageTimings { receive_us: timing.receive_us, decode_us: timing.decode_us, ..StageTimings::default() };
         let deadline = Deadline(frame.options.deadline);
         let (frame_id, method, return_kept) = (frame.frame_id.clone(), frame.options.method, frame.options.return_kept);
-        let before_kept = return_kept.then(|| budget::ResponseEstimate::of(&frame).bytes());
+        let caps = self.config.caps;
+        let before_kept = return_kept.then(|| budget::ResponseEstimate::of(&frame, caps.mdc_vertices).bytes());
         let may_degrade = self.may_degrade(&frame);
         let mut mdcnet_started = None;
-        let caps = self.config.caps;
         let frame = Arc::new(frame);
         let mut clock = Instant::now();
         // A frame whose deadline passed while it waited for a CPU thread

@@ -22,9 +22,16 @@ use wysiwyd_core::pipeline::budget;
 /// Bytes per packed lidar point: four little-endian float32.
 pub const POINT_BYTES: usize = 16;
 
-/// Validates `req` against `limits` and builds the core's frame.
-/// `received` anchors the request's deadline (`options.deadline_ms`).
-pub fn decode_request(req: proto::DensifyRequest, limits: &Limits, received: Instant) -> Result<Frame> {
+/// Validates `req` against `limits` and builds the core's frame; the
+/// response is estimated for lattices of at most `lattice_cap` vertices
+/// (the server's `Caps::mdc_vertices`). `received` anchors the request's
+/// deadline (`options.deadline_ms`).
+pub fn decode_request(
+    req: proto::DensifyRequest,
+    limits: &Limits,
+    lattice_cap: usize,
+    received: Instant,
+) -> Result<Frame> {
     let proto::DensifyRequest { frame_id, points, calibration, image_width, image_height, instances, options } = req;
     check_image_side("image_width", image_width, limits)?;
     check_image_side("image_height", image_height, limits)?;
@@ -35,7 +42,7 @@ pub fn decode_request(req: proto::DensifyRequest, limits: &Limits, received: Ins
     let points = decode_points(&points, limits)?;
     let instances = decode_instances(instances, image_width, image_height, limits)?;
     let frame = Frame { frame_id, points, calib, image_width, image_height, instances, options };
-    budget::check_request(&frame, limits.max_response_bytes)?;
+    budget::check_request(&frame, limits.max_response_bytes, lattice_cap)?;
     Ok(frame)
 }
 
@@ -252,6 +259,9 @@ fn decode_rle(rle: &proto::CocoRle, image_w: u32, image_h: u32, limits: &Limits)
 mod tests {
     use super::*;
 
+    /// The lattice cap the response estimates are made for.
+    const LATTICE: usize = wysiwyd_core::contract::Caps::DEFAULT.mdc_vertices;
+
     fn limits() -> Limits {
         Limits {
             max_points: 10,
@@ -309,7 +319,7 @@ mod tests {
     }
 
     fn field_of(req: proto::DensifyRequest) -> String {
-        match decode_request(req, &limits(), Instant::now()) {
+        match decode_request(req, &limits(), LATTICE, Instant::now()) {
             Ok(_) => "accepted".into(),
             Err(e) => {
                 assert_eq!(e.kind, wysiwyd_core::error::ErrorKind::InvalidArgument, "{e}");
@@ -321,7 +331,7 @@ mod tests {
     #[test]
     fn decodes_a_good_request() {
         let t = Instant::now();
-        let f = decode_request(request(), &limits(), t).unwrap();
+        let f = decode_request(request(), &limits(), LATTICE, t).unwrap();
         assert_eq!(f.points, vec![[5.0, 0.0, 0.0, 0.5], [6.0, 1.0, 0.0, 0.1]]);
         assert_eq!((f.image_width, f.image_height), (20, 10));
         assert_eq!(f.instances.len(), 1);
@@ -333,7 +343,7 @@ mod tests {
         // Default options: server default method, no deadline.
         let mut r = request();
         r.options = None;
-        let f = decode_request(r, &limits(), t).unwrap();
+        let f = decode_request(r, &limits(), LATTICE, t).unwrap();
         assert_eq!((f.options.method, f.options.deadline), (Method::Wysiwyd, None));
     }
 
@@ -350,7 +360,7 @@ mod tests {
         assert_eq!(field_of(r), "points");
         let mut r = request();
         r.points = bytes(&[[1.0, 2.0, 3.0, 0.0], [1.0, f32::NAN, 0.0, 0.0]]);
-        let e = decode_request(r, &limits(), Instant::now()).unwrap_err();
+        let e = decode_request(r, &limits(), LATTICE, Instant::now()).unwrap_err();
         assert_eq!(e.field, "points[1]");
         assert!(e.message.contains("point 1") && e.message.contains("non-finite y"), "{}", e.message);
         let mut r = request();
@@ -391,7 +401,7 @@ mod tests {
         assert_eq!(field_of(r), "instances");
         let mut r = request();
         r.instances.push(r.instances[0].clone());
-        let e = decode_request(r, &limits(), Instant::now()).unwrap_err();
+        let e = decode_request(r, &limits(), LATTICE, Instant::now()).unwrap_err();
         assert_eq!(e.field, "instances[1].id");
         assert!(e.message.contains("duplicate instance id 3"), "{}", e.message);
         let mut r = request();
@@ -405,7 +415,7 @@ mod tests {
         assert_eq!(field_of(r), "instances[0].mask.bitmap.data");
         let mut r = request();
         r.instances[0].mask = bitmap(0, 0, 2, 2, vec![0; 4]);
-        let e = decode_request(r, &limits(), Instant::now()).unwrap_err();
+        let e = decode_request(r, &limits(), LATTICE, Instant::now()).unwrap_err();
         assert_eq!(e.field, "instances[0].mask");
         assert!(e.message.contains("empty mask"), "{}", e.message);
         let mut r = request();
@@ -457,7 +467,7 @@ mod tests {
             let mut r = request();
             (r.image_width, r.image_height) = (100, 100);
             r.instances[0].mask = mask;
-            decode_request(r, &limits(), Instant::now())
+            decode_request(r, &limits(), LATTICE, Instant::now())
         };
         let corners = Mask::from_crop(0, 0, 100, 100, (0..10_000).map(|i| i == 0 || i == 9_999).collect()).unwrap();
         for (mask, field) in [
@@ -508,7 +518,7 @@ mod tests {
     fn unknown_method_is_refused() {
         let mut r = request();
         r.options = Some(proto::Options { method: 9, ..Default::default() });
-        let e = decode_request(r, &limits(), Instant::now()).unwrap_err();
+        let e = decode_request(r, &limits(), LATTICE, Instant::now()).unwrap_err();
         assert_eq!(e.field, "options.method");
         assert!(e.message.contains("unknown method 9"), "{}", e.message);
     }

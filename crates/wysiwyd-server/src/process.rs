@@ -346,7 +346,7 @@ impl Shared {
         let receive_us = us(decode_start.saturating_duration_since(received));
         let req = parse()?;
         span.record("frame_id", req.frame_id.as_str());
-        let frame = decode::decode_request(req, core.limits(), received)?;
+        let frame = decode::decode_request(req, core.limits(), core.config().caps.mdc_vertices, received)?;
         *deadline = frame.options.deadline;
         let decode_us = us(decode_start.elapsed());
         span.record("method", frame.options.method.name());

@@ -9,7 +9,6 @@
 //! the frustums are known (the kept points are a subset of them), before
 //! any later stage runs.
 
-use crate::contract::MDC_MAX_VERTICES;
 use crate::error::{Error, Result};
 use crate::frame::Frame;
 use crate::masks::Mask;
@@ -44,11 +43,13 @@ pub fn check_work(points: usize, instances: usize, max_work: u64) -> Result<()> 
 }
 
 /// Most virtual points one instance can get: one per vertex of its lattice
-/// (stride 0), or one per mask pixel on the stride-k lattice of its box.
-pub fn max_virtual_points(mask: &Mask, pixel_stride: u32) -> u64 {
+/// of at most `lattice_cap` vertices (stride 0; the server's
+/// `Caps::mdc_vertices`), or one per mask pixel on the stride-k lattice of
+/// its box.
+pub fn max_virtual_points(mask: &Mask, pixel_stride: u32, lattice_cap: usize) -> u64 {
     let pixels = mask.pixel_count() as u64;
     if pixel_stride == 0 {
-        return pixels.min(MDC_MAX_VERTICES as u64);
+        return pixels.min(lattice_cap as u64);
     }
     let k = pixel_stride;
     pixels.min(u64::from(mask.width.div_ceil(k)) * u64::from(mask.height.div_ceil(k)))
@@ -63,9 +64,11 @@ pub struct ResponseEstimate {
 }
 
 impl ResponseEstimate {
-    pub fn of(frame: &Frame) -> Self {
+    /// For a server whose lattices hold at most `lattice_cap` vertices.
+    pub fn of(frame: &Frame, lattice_cap: usize) -> Self {
         let o = &frame.options;
-        let virtual_points: u64 = frame.instances.iter().map(|i| max_virtual_points(&i.mask, o.pixel_stride)).sum();
+        let virtual_points: u64 =
+            frame.instances.iter().map(|i| max_virtual_points(&i.mask, o.pixel_stride, lattice_cap)).sum();
         let merged_points = (frame.points.len() as u64).saturating_add(virtual_points);
         ResponseEstimate {
             virtual_points,
@@ -85,9 +88,9 @@ fn mib(bytes: u64) -> String {
 
 /// Refuses a decoded frame whose virtual points (from `pixel_stride`) and
 /// merged cloud would be above `max_response_bytes`, naming the option
-/// that weighs most.
-pub fn check_request(frame: &Frame, max_response_bytes: u64) -> Result<ResponseEstimate> {
-    let e = ResponseEstimate::of(frame);
+/// that weighs most. `lattice_cap` as in [`ResponseEstimate::of`].
+pub fn check_request(frame: &Frame, max_response_bytes: u64, lattice_cap: usize) -> Result<ResponseEstimate> {
+    let e = ResponseEstimate::of(frame, lattice_cap);
     if e.bytes() <= max_response_bytes {
         return Ok(e);
     }
@@ -144,11 +147,12 @@ mod tests {
     #[test]
     fn virtual_points_follow_the_stride() {
         let m = rect(100, 50);
-        assert_eq!(max_virtual_points(&m, 0), MDC_MAX_VERTICES as u64);
-        assert_eq!(max_virtual_points(&m, 1), 5000);
-        assert_eq!(max_virtual_points(&m, 3), 34 * 17);
+        assert_eq!(max_virtual_points(&m, 0, 256), 256);
+        assert_eq!(max_virtual_points(&m, 0, 512), 512, "a server with a larger lattice cap");
+        assert_eq!(max_virtual_points(&m, 1, 256), 5000);
+        assert_eq!(max_virtual_points(&m, 3, 256), 34 * 17);
         // A small mask has fewer vertices than the lattice's cap.
-        assert_eq!(max_virtual_points(&rect(4, 4), 0), 16);
+        assert_eq!(max_virtual_points(&rect(4, 4), 0, 256), 16);
     }
 
     #[test]

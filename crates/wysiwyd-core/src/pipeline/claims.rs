@@ -180,7 +180,8 @@ impl Bounds {
 /// per instance its frustum, its mask, which frustum points IFST kept
 /// (cleared where released) and IFST's per-point probabilities
 /// (`ifst_input::point_probabilities`; empty for an instance IFST did not
-/// score). All four are aligned by instance.
+/// score). All four are aligned by instance. A radius that is not positive
+/// and finite releases nothing ([`release_claimed`]).
 pub fn release_in_frame(
     frustums: &[&Frustum],
     masks: &[&Mask],
@@ -189,9 +190,6 @@ pub fn release_in_frame(
     radius: f32,
     image: (u32, u32),
 ) -> Vec<Option<Claim>> {
-    if !radius.is_finite() || radius <= 0.0 {
-        return vec![None; keep.len()];
-    }
     let interior = |k: usize, p: [f32; 2]| {
         masks.get(k).is_some_and(|m| erode::is_interior(m, p[0] as i64, p[1] as i64, EDGE_PX, image.0, image.1))
     };

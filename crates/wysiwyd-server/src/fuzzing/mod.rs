@@ -23,6 +23,7 @@ use arbitrary::{Arbitrary, Unstructured};
 use prost::Message as _;
 use std::time::Instant;
 use wysiwyd_core::config::Limits;
+use wysiwyd_core::contract::Caps;
 use wysiwyd_core::error::{Error, ErrorKind, Result};
 use wysiwyd_core::frame::Frame;
 use wysiwyd_core::geometry::kitti::{self, KittiCalib, Label};
@@ -78,7 +79,7 @@ pub fn json_request(data: &[u8]) {
 /// them and returns a refusal.
 fn validated(req: proto::DensifyRequest) -> Option<Error> {
     let limits = Limits::default();
-    match decode_request(req, &limits, Instant::now()) {
+    match decode_request(req, &limits, Caps::DEFAULT.mdc_vertices, Instant::now()) {
         Ok(frame) => {
             check_frame(&frame, &limits);
             None

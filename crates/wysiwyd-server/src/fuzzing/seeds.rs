@@ -317,7 +317,8 @@ mod tests {
         use crate::decode::decode_request;
         use wysiwyd_core::config::Limits;
         for kitti in [false, true] {
-            let frame = decode_request(request(kitti), &Limits::default(), std::time::Instant::now()).unwrap();
+            let lattice = wysiwyd_core::contract::Caps::DEFAULT.mdc_vertices;
+            let frame = decode_request(request(kitti), &Limits::default(), lattice, std::time::Instant::now()).unwrap();
             assert_eq!(frame.instances.len(), 4);
         }
         let limits = Limits::default();
