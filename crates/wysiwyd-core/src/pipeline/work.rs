@@ -76,6 +76,8 @@ struct InstanceWork {
     result: InstanceResult,
     /// The mask's vertex lattice (`V2`), built once, on first use.
     grid: Option<Grid>,
+    /// The most vertices that lattice may have (`Caps::mdc_vertices`).
+    lattice_cap: usize,
     kde: Vec<f32>,
     keep: Vec<bool>,
     /// (u, v, z) of the virtual points, whatever method made them.
@@ -83,13 +85,13 @@ struct InstanceWork {
 }
 
 impl InstanceWork {
-    fn grid(&mut self, mask: &Mask, caps: Caps) -> &Grid {
-        self.grid.get_or_insert_with(|| grid_vertices(mask, caps.mdc_vertices))
+    fn grid(&mut self, mask: &Mask) -> &Grid {
+        self.grid.get_or_insert_with(|| grid_vertices(mask, self.lattice_cap))
     }
 
     /// Densifies with a geometric method; `reason` marks a fallback from the
     /// learned path.
-    fn geometric(&mut self, mask: &Mask, caps: Caps, method: Method, reason: Option<String>) {
+    fn geometric(&mut self, mask: &Mask, method: Method, reason: Option<String>) {
         self.result.method = method;
         self.result.fallback_reason = reason;
         if self.frustum.is_empty() {
@@ -98,7 +100,7 @@ impl InstanceWork {
                 Some(self.result.fallback_reason.take().map_or_else(|| why.to_string(), |r| format!("{r}; {why}")));
             return;
         }
-        let grid = self.grid.get_or_insert_with(|| grid_vertices(mask, caps.mdc_vertices));
+        let grid = self.grid.get_or_insert_with(|| grid_vertices(mask, self.lattice_cap));
         self.pixels_depth = match method {
             Method::IpBasic => ipbasic::ipbasic(mask, grid, &self.frustum),
             _ => nearest::nearest(grid, &self.frustum),
@@ -136,6 +138,7 @@ impl FrameWork {
                 },
                 frustum: f,
                 grid: None,
+                lattice_cap: caps.mdc_vertices,
                 kde: Vec::new(),
                 keep: Vec::new(),
                 pixels_depth: Vec::new(),
@@ -174,10 +177,9 @@ impl FrameWork {
     /// Every instance densified by a geometric method (`nearest`, `ipbasic`);
     /// an instance that finds the deadline passed fails the frame.
     pub fn geometric(&mut self, method: Method, deadline: Deadline) -> Result<()> {
-        let caps = self.caps;
         self.par_all(|(k, w, mask)| {
             deadline.check(&format!("in the {} stage (instance {k})", method.name()))?;
-            w.geometric(mask, caps, method, None);
+            w.geometric(mask, method, None);
             Ok(())
         })
         .into_iter()
@@ -215,9 +217,8 @@ impl FrameWork {
     /// Serves instance `index` with `nearest` instead of the learned path
     /// (degradation under load); `reason` goes in its `fallback_reason`.
     pub fn degrade(&mut self, index: usize, reason: String) {
-        let caps = self.caps;
         if let Some((w, mask)) = self.instance(index) {
-            w.geometric(mask, caps, Method::Nearest, Some(reason));
+            w.geometric(mask, Method::Nearest, Some(reason));
         }
     }
 
@@ -226,15 +227,14 @@ impl FrameWork {
     /// out) when MDCNet could not run in time; `reason` goes in its
     /// `fallback_reason`. Without kept points it is [`Self::degrade`].
     pub fn degrade_kept(&mut self, index: usize, reason: String) {
-        let caps = self.caps;
         let Some((w, mask)) = self.instance(index) else { return };
         if !w.keep.iter().any(|k| *k) {
-            return w.geometric(mask, caps, Method::Nearest, Some(reason));
+            return w.geometric(mask, Method::Nearest, Some(reason));
         }
         let kept = w.frustum.subset(&w.keep);
         w.result.method = Method::Nearest;
         w.result.fallback_reason = Some(reason);
-        w.pixels_depth = nearest::nearest(w.grid(mask, caps), &kept);
+        w.pixels_depth = nearest::nearest(w.grid(mask), &kept);
     }
 
     /// Stage "split" (Algorithm 1) and the IFST input of every instance with
@@ -282,7 +282,6 @@ impl FrameWork {
         }
         let claims = self.release_claimed(rule.claim_radius_m, probs);
         let ids: Vec<u64> = self.instances.iter().map(|w| w.result.id).collect();
-        let caps = self.caps;
         let args = self.par_jobs(jobs, |(index, w, mask), (item, logits)| {
             let kept: Vec<usize> = w.keep.iter().enumerate().filter(|(_, k)| **k).map(|(i, _)| i).collect();
             w.result.kept_count = kept.len();
@@ -310,7 +309,7 @@ impl FrameWork {
                     rule.min_kept,
                     claimed.as_deref().unwrap_or("")
                 );
-                w.geometric(mask, caps, Method::Nearest, Some(reason));
+                w.geometric(mask, Method::Nearest, Some(reason));
                 return None;
             }
             Some(MeshArgs {
@@ -341,14 +340,13 @@ impl FrameWork {
     /// coarse lattices (e.g. a two-pixel diagonal) falls back to `nearest`.
     pub fn meshes(&mut self, args: &[MeshArgs], deadline: Deadline) -> Result<Vec<Indexed<MeshItem>>> {
         let jobs = args.iter().map(|a| (a.instance, a)).collect();
-        let caps = self.caps;
         let items = self.par_jobs(jobs, |(index, w, mask), a| {
             deadline.check(&format!("in the mesh stage (instance {index})"))?;
-            let built = mesh::build(mask, w.grid(mask, caps), &a.kept_pixel, &a.kept_depth, &a.kept_kde);
+            let built = mesh::build(mask, w.grid(mask), &a.kept_pixel, &a.kept_depth, &a.kept_kde);
             Ok(match built {
                 Some(m) => Some((index, Arc::new(m))),
                 None => {
-                    w.geometric(mask, caps, Method::Nearest, Some("the mask is too small for the mesh".into()));
+                    w.geometric(mask, Method::Nearest, Some("the mask is too small for the mesh".into()));
                     None
                 }
             })
@@ -369,11 +367,10 @@ impl FrameWork {
         if stride == 0 {
             return Ok(());
         }
-        let caps = self.caps;
         self.par_all(|(k, w, mask)| {
             deadline.check(&format!("in the fill stage (instance {k})"))?;
             if !w.pixels_depth.is_empty() {
-                let lattice = w.grid(mask, caps).stride;
+                let lattice = w.grid(mask).stride;
                 w.pixels_depth = fill::fill(mask, lattice, &w.pixels_depth, stride);
             }
             Ok(())
