@@ -16,6 +16,16 @@
 //! why they are a branch-free merge on packed `(distance, index)` keys.
 //! Sharing the search between the points of a leaf was tried and was slower
 //! (its candidate sets are several times larger than the answers).
+//!
+//! Also measured and not kept (2026-12-21, the reference frame's 13 IFST
+//! items, 3,438 16-NN queries, one thread): this tree 2.4-2.8 ms; kiddo
+//! 5.3's `ImmutableKdTree::nearest_n` (bucket 32) 5.3-6.9 ms with the same
+//! lists; seeding each query with the previous query's answer (a tight
+//! bound from the start) 2.8-3.7 ms, since the near-first descent already
+//! finds that bound in its first leaf and the seeds cost 16 more inserts;
+//! keys as `f64` so the insert vectorises on the x86-64 baseline (it did:
+//! 8 `minpd` + 8 `maxpd`), no faster. A query visits 14 nodes, 4.6 leaves
+//! and makes 29.5 inserts on average.
 
 const LEAF: usize = 16;
 
