@@ -129,6 +129,14 @@ pub struct CoreArgs {
     #[command(flatten)]
     pub caps: CapsArgs,
 
+    /// Density by the time a frame has: serve each frame's MDCNet lattice at the largest size class
+    /// up to --mdc-max-vertices whose forecast still finishes within this many ms of the frame's
+    /// arrival (or by its deadline, if sooner), else at the trained 256; 0 = always at
+    /// --mdc-max-vertices. With --mdc-max-vertices 1024 and 58 (the paper's budget), an idle machine
+    /// serves the paper's density and a busy one keeps the budget.
+    #[arg(long, env = "WYSIWYD_DENSITY_BUDGET_MS", default_value_t = 0)]
+    pub density_budget_ms: u64,
+
     /// ms kept free before every deadline for the answer's way back (encode, the wire, the client):
     /// admission, degradation and the models' latest starts plan to finish this much earlier; the
     /// deadline itself still decides what is late.
@@ -272,6 +280,7 @@ impl CoreArgs {
             edge_trim_px: self.edge_trim_px,
             claim_radius_m: self.claim_radius_m,
             caps: self.caps.caps(),
+            density_budget: (self.density_budget_ms > 0).then(|| Duration::from_millis(self.density_budget_ms)),
             drain_timeout: d.drain_timeout,
             overload_policy: self.overload_policy.into(),
             answer_margin: Duration::from_millis(self.answer_margin_ms),

@@ -139,6 +139,13 @@ pub struct CoreConfig {
     pub claim_radius_m: f32,
     /// IFST points and MDCNet vertices per instance at most.
     pub caps: Caps,
+    /// Density by the time a frame has (`infer::density`): each frame's
+    /// MDCNet lattice is served at the largest size class up to
+    /// `caps.mdc_vertices` whose forecast finishes within this long of the
+    /// frame's arrival (or by its deadline, if sooner), and at the trained
+    /// cap (`Caps::DEFAULT`) when no larger one fits. `None`: always at
+    /// `caps.mdc_vertices`.
+    pub density_budget: Option<Duration>,
     /// How long in-flight frames may take to finish after SIGTERM.
     pub drain_timeout: Duration,
     pub overload_policy: OverloadPolicy,
@@ -172,6 +179,7 @@ impl Default for CoreConfig {
             edge_trim_px: 1,
             claim_radius_m: 0.3,
             caps: Caps::DEFAULT,
+            density_budget: None,
             drain_timeout: Duration::from_secs(10),
             overload_policy: OverloadPolicy::default(),
             answer_margin: Duration::from_millis(10),

@@ -17,11 +17,13 @@ use crate::cpu_pool::CpuPool;
 use crate::error::{ErrorKind, Result};
 use crate::frame::{Deadline, Frame, FrameResult, Method, StageTimings};
 use crate::infer::admission::{self, Candidate, Decision, Forecast};
+use crate::infer::density;
 use crate::infer::estimate::{Calibration, Recent, ServiceRate};
 use crate::infer::late::{self, Sorted};
 use crate::infer::{self, Batcher, Done, IfstModel, MdcnetModel, MdcnetOutput, ModelMeta};
 use crate::metrics;
 use crate::pipeline::budget;
+use crate::pipeline::ifst_input::IfstItem;
 use crate::pipeline::mesh::MeshItem;
 use crate::pipeline::work::{FrameWork, Indexed, KeepRule};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -69,6 +71,9 @@ pub struct Core {
     /// From the start of their last MDCNet batch to their answer, of the
     /// frames served: how long before the deadline MDCNet must start.
     mdcnet_tail: Mutex<Recent>,
+    /// The mesh stage's time per MDCNet padded unit of the frames served
+    /// with a density budget (units = the lattices' buckets at their cap).
+    lattice_cpu: Mutex<ServiceRate>,
 }
 
 /// Quantile of the recent MDCNet tails that the start-by time reserves.
@@ -131,6 +136,7 @@ impl Core {
             cpu: Mutex::default(),
             calibration: Mutex::default(),
             mdcnet_tail: Mutex::new(Recent::new(TAIL_QUANTILE)),
+            lattice_cpu: Mutex::default(),
         })
     }
 
@@ -249,6 +255,7 @@ impl Core {
         let before_kept = return_kept.then(|| budget::ResponseEstimate::of(&frame, caps.mdc_vertices).bytes());
         let may_degrade = self.may_degrade(&frame);
         let mut mdcnet_started = None;
+        let density_by = self.config.density_budget.and_then(|b| timing.received.checked_add(b));
         let frame = Arc::new(frame);
         let mut clock = Instant::now();
         // A frame whose deadline passed while it waited for a CPU thread
@@ -272,8 +279,8 @@ impl Core {
         let (work, depths) = match method {
             Method::Wysiwyd => {
                 let work = if decision == Decision::Degrade { self.degrade(work, deadline).await? } else { work };
-                let (work, depths) =
-                    self.learned(work, deadline, may_degrade, &mut t, &mut clock, &mut mdcnet_started).await?;
+                let plan = Plan { deadline, may_degrade, density_by };
+                let (work, depths) = self.learned(work, plan, &mut t, &mut clock, &mut mdcnet_started).await?;
                 (work, Some(depths))
             }
             geometric => {
@@ -431,12 +438,12 @@ impl Core {
     async fn learned(
         &self,
         work: FrameWork,
-        deadline: Deadline,
-        may_degrade: bool,
+        plan: Plan,
         t: &mut StageTimings,
         clock: &mut Instant,
         mdcnet_started: &mut Option<Instant>,
     ) -> Result<(FrameWork, MdcDepths)> {
+        let Plan { deadline, may_degrade, density_by } = plan;
         let (work, items) = self.on_cpu(work, move |w| w.ifst_inputs(deadline)).await?;
         let items = items?;
         t.split_us = lap(clock);
@@ -453,10 +460,14 @@ impl Core {
         let served = ifst_done.served_of(&items);
 
         let rule = self.keep_rule();
+        let lattice = density_by.map(|by| self.lattice_cap(&work, &served, by, deadline));
         let (work, meshes) = self
             .on_cpu(work, move |w| {
                 for (instance, reason) in late_ifst {
                     w.degrade(instance, reason);
+                }
+                if let Some((cap, _)) = lattice {
+                    w.set_lattice_cap(cap);
                 }
                 let logits: Vec<&[f32]> = ifst_done.served.iter().map(|(_, d)| d.output.as_slice()).collect();
                 let args = w.keep(&served, &logits, rule);
@@ -465,6 +476,10 @@ impl Core {
             .await?;
         let meshes = meshes?;
         t.mesh_us = lap(clock);
+        if let Some((_, units)) = lattice {
+            let mesh = Duration::from_micros(t.mesh_us);
+            self.lattice_cpu.lock().unwrap_or_else(|p| p.into_inner()).observe(1, units, mesh);
+        }
 
         let started = Instant::now();
         let mdc_by = late::start_by(deadline.0, self.after_mdcnet(meshes.len(), may_degrade));
@@ -476,6 +491,35 @@ impl Core {
         *clock = Instant::now();
         let late = late_instances(&meshes, &mdc_done, "MDCNet", "LATE_MDCNET");
         Ok((work, MdcDepths { meshes, done: mdc_done, late, late_ifst: late_ifst_count }))
+    }
+
+    /// The lattice cap for a frame whose instances `served` passed IFST, to
+    /// finish by `by` (or its deadline, if sooner; `infer::density`), and
+    /// MDCNet's padded units at that cap.
+    fn lattice_cap(
+        &self,
+        work: &FrameWork,
+        served: &[Indexed<IfstItem>],
+        by: Instant,
+        deadline: Deadline,
+    ) -> (usize, usize) {
+        let instances = &work.frame().instances;
+        let pixels: Vec<usize> =
+            served.iter().filter_map(|(i, _)| instances.get(*i)).map(|inst| inst.mask.pixel_count()).collect();
+        let server = self.config.caps.mdc_vertices;
+        let bucket_of = |v: usize| self.mdcnet.bucket_for(v).unwrap_or(server);
+        let target = deadline.0.map_or(by, |d| d.min(by));
+        let available =
+            target.saturating_duration_since(Instant::now()).saturating_sub(self.config.answer_margin + self.tail());
+        let lattice_cpu = *self.lattice_cpu.lock().unwrap_or_else(|p| p.into_inner());
+        let needed = |cap: usize| {
+            let units = density::units_at(&pixels, cap, bucket_of);
+            self.calibrated(self.mdcnet.predict(units).unwrap_or_default())
+                + lattice_cpu.time_for(units, 1).unwrap_or_default()
+        };
+        let cap = density::choose(&density::candidates(server), available, needed).unwrap_or(server);
+        metrics::record_lattice_cap(cap);
+        (cap, density::units_at(&pixels, cap, bucket_of))
     }
 
     /// What must still run once a frame's IFST batch starts: that batch,
@@ -516,6 +560,15 @@ impl Core {
     fn planning_remaining(&self, deadline: Deadline, now: Instant) -> Option<Duration> {
         deadline.remaining(now).map(|r| r.saturating_sub(self.config.answer_margin))
     }
+}
+
+/// How a frame's learned path is to run: its deadline, whether its
+/// instances may be degraded, and when its density budget ends.
+#[derive(Clone, Copy)]
+struct Plan {
+    deadline: Deadline,
+    may_degrade: bool,
+    density_by: Option<Instant>,
 }
 
 /// MDCNet's outputs for a frame's meshes, not yet turned into virtual

@@ -22,6 +22,9 @@ pub const ABSTAINED_INSTANCES_TOTAL: &str = "wysiwyd_abstained_instances_total";
 /// Points IFST kept for one instance and left to another whose surface they
 /// lie on (`pipeline::claims`).
 pub const RELEASED_POINTS_TOTAL: &str = "wysiwyd_released_points_total";
+/// Frames served with a density budget, by the lattice cap they got
+/// (`vertices`; `infer::density`).
+pub const DENSITY_FRAMES_TOTAL: &str = "wysiwyd_density_frames_total";
 /// Per item, submit to the start of its batch, by `model` (seconds).
 pub const QUEUE_WAIT: &str = "wysiwyd_queue_wait_seconds";
 /// Admitted frames: the completion predicted at admission (seconds).
@@ -68,6 +71,10 @@ pub fn record_abstained(instances: usize) {
 
 pub fn record_released(points: usize) {
     metrics::counter!(RELEASED_POINTS_TOTAL).increment(points as u64);
+}
+
+pub fn record_lattice_cap(vertices: usize) {
+    metrics::counter!(DENSITY_FRAMES_TOTAL, "vertices" => vertices.to_string()).increment(1);
 }
 
 pub fn record_batch(model: &'static str, size: usize) {

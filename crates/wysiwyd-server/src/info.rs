@@ -1,5 +1,5 @@
 //! What `GET /v1/info` reports: the contract, both models with their
-//! batching, the methods and the request limits. Built from the core's
+//! batching, the methods, the request limits and the density budget. Built from the core's
 //! state on each call; the JSON field names are part of the HTTP API.
 
 use serde::Serialize;
@@ -16,6 +16,10 @@ pub struct Info {
     pub methods: Vec<String>,
     pub default_method: String,
     pub limits: LimitsInfo,
+    /// `--density-budget-ms`: each frame's MDCNet lattice at the largest
+    /// size class (up to its `max_instance_size`) that fits this budget;
+    /// `null` = always at `max_instance_size`.
+    pub density_budget_ms: Option<u64>,
 }
 
 #[derive(Clone, Debug, Serialize)]
@@ -92,6 +96,7 @@ impl Info {
                 max_mask_pixels: l.max_mask_pixels,
                 max_mask_box_pixels: l.max_mask_box_pixels,
             },
+            density_budget_ms: core.config().density_budget.map(|b| u64::try_from(b.as_millis()).unwrap_or(u64::MAX)),
         }
     }
 }

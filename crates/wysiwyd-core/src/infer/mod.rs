@@ -6,10 +6,12 @@
 //! into the contract's tensors (`pad`) and split the outputs back; `warmup`
 //! runs every bucket shape once before the service reports ready; `start`
 //! puts it together for `serve`; `late` gives each batch the latest start
-//! that still meets its frame's deadline.
+//! that still meets its frame's deadline; `density` picks a frame's lattice
+//! cap for the time it has.
 
 pub mod admission;
 pub mod batcher;
+pub mod density;
 pub mod estimate;
 #[cfg(feature = "fault-injection")]
 pub mod fault;

@@ -147,6 +147,17 @@ impl FrameWork {
         FrameWork { frame, caps, instances }
     }
 
+    /// Serves every instance's lattice at `cap` vertices at most from here
+    /// on (a lattice already built at another cap is built again).
+    pub fn set_lattice_cap(&mut self, cap: usize) {
+        for w in &mut self.instances {
+            if w.lattice_cap != cap {
+                w.lattice_cap = cap;
+                w.grid = None;
+            }
+        }
+    }
+
     /// The frame being worked on.
     pub fn frame(&self) -> &Frame {
         &self.frame
