@@ -17,8 +17,10 @@ use wysiwyd_proto::{self as proto, densify_stream_response::Outcome as StreamOut
 /// What one request came to.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Outcome {
-    /// Served: instances in the response and the server's stage timings.
-    Ok { instances: u32, timings: proto::StageTimings, degraded: u32 },
+    /// Served: instances in the response, the server's stage timings, the
+    /// instances degraded under load and the virtual points (the density
+    /// the frame got).
+    Ok { instances: u32, timings: proto::StageTimings, degraded: u32, virtual_points: u64 },
     /// Refused or failed, with its status code name (gRPC spelling, e.g.
     /// `RESOURCE_EXHAUSTED`; `CONNECTION` when no answer came at all).
     Err(String),
@@ -134,7 +136,13 @@ impl Conn {
 
 fn ok(r: &proto::DensifyResponse) -> Outcome {
     let degraded = r.instances.iter().filter(|i| i.fallback_reason.starts_with(DEGRADED_PREFIX)).count() as u32;
-    Outcome::Ok { instances: r.instances.len() as u32, timings: r.timings.unwrap_or_default(), degraded }
+    let virtual_points = r.instances.iter().map(|i| u64::from(i.virtual_count)).sum();
+    Outcome::Ok {
+        instances: r.instances.len() as u32,
+        timings: r.timings.unwrap_or_default(),
+        degraded,
+        virtual_points,
+    }
 }
 
 /// The in-band result of one stream frame.
@@ -197,7 +205,7 @@ async fn http_send(client: &reqwest::Client, url: &str, body: bytes::Bytes, kind
     }
 }
 
-/// Reads the instance count and timings of a JSON response body.
+/// Reads the instance count, timings and virtual points of a JSON response body.
 pub fn json_outcome(body: &[u8]) -> Outcome {
     let Ok(v) = serde_json::from_slice::<serde_json::Value>(body) else {
         return Outcome::Err("BAD_RESPONSE".into());
@@ -209,7 +217,8 @@ pub fn json_outcome(body: &[u8]) -> Outcome {
     let is_degraded =
         |i: &serde_json::Value| i["fallbackReason"].as_str().is_some_and(|r| r.starts_with(DEGRADED_PREFIX));
     let degraded = list.map_or(0, |a| a.iter().filter(|i| is_degraded(i)).count() as u32);
-    Outcome::Ok { instances, timings, degraded }
+    let virtual_points = list.map_or(0, |a| a.iter().filter_map(|i| i["virtualCount"].as_u64()).sum());
+    Outcome::Ok { instances, timings, degraded, virtual_points }
 }
 
 /// The HTTP client pool every HTTP worker shares.
@@ -235,9 +244,9 @@ mod tests {
 
     #[test]
     fn reads_a_json_response() {
-        let body = br#"{"frameId": "a", "instances": [{}, {}], "timings": {"totalUs": "9", "ifstComputeUs": "4"}}"#;
-        let Outcome::Ok { instances, timings, .. } = json_outcome(body) else { panic!("not ok") };
-        assert_eq!((instances, timings.total_us, timings.ifst_compute_us), (2, 9, 4));
+        let body = br#"{"frameId": "a", "instances": [{"virtualCount": 7}, {}], "timings": {"totalUs": "9", "ifstComputeUs": "4"}}"#;
+        let Outcome::Ok { instances, timings, virtual_points, .. } = json_outcome(body) else { panic!("not ok") };
+        assert_eq!((instances, timings.total_us, timings.ifst_compute_us, virtual_points), (2, 9, 4, 7));
         assert_eq!(json_outcome(b"<html>"), Outcome::Err("BAD_RESPONSE".into()));
     }
 }

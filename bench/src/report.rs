@@ -52,6 +52,9 @@ pub struct Level {
     pub seconds: f64,
     pub throughput_fps: f64,
     pub throughput_ips: f64,
+    /// Virtual points per served frame, on average: the density the
+    /// frames got (`--density-budget-ms` moves it with the load).
+    pub virtual_per_frame: f64,
     pub p50_ms: f64,
     pub p90_ms: f64,
     pub p95_ms: f64,
@@ -87,12 +90,13 @@ impl Level {
         let deadline = (deadline_ms > 0).then_some(f64::from(deadline_ms));
         let (mut on_time, mut degraded_frames, mut degraded_instances) = (0, 0, 0);
         let mut ms = Vec::new();
-        let mut instances = 0u64;
+        let (mut instances, mut virtual_points) = (0u64, 0u64);
         let mut errors = BTreeMap::new();
         let mut timings = Vec::new();
         for s in &m.samples {
             match &s.outcome {
-                Outcome::Ok { instances: n, timings: t, degraded } => {
+                Outcome::Ok { instances: n, timings: t, degraded, virtual_points: v } => {
+                    virtual_points += v;
                     let latency_ms = s.latency.as_secs_f64() * 1000.0;
                     on_time += usize::from(deadline.is_none_or(|d| latency_ms <= d));
                     degraded_frames += usize::from(*degraded > 0);
@@ -118,6 +122,7 @@ impl Level {
             seconds: m.seconds,
             throughput_fps: ms.len() as f64 / secs,
             throughput_ips: instances as f64 / secs,
+            virtual_per_frame: virtual_points as f64 / ms.len().max(1) as f64,
             p50_ms: p(0.5),
             p90_ms: p(0.9),
             p95_ms: p(0.95),
@@ -211,18 +216,19 @@ pub struct Report {
     pub op_profile: Option<crate::profile::OpProfile>,
 }
 
-pub const TABLE_HEADER: &str = "transport      load  req   ok     fps  inst/s   p50ms   p90ms   p95ms   p99ms   maxms  ifst q/c ms   mdc q/c ms  srv ms  stable ontime% degr.f/i errors";
+pub const TABLE_HEADER: &str = "transport      load  req   ok     fps  inst/s  virt/f   p50ms   p90ms   p95ms   p99ms   maxms  ifst q/c ms   mdc q/c ms  srv ms  stable ontime% degr.f/i errors";
 
 pub fn table_row(l: &Level) -> String {
     let s = &l.stages_p50_ms;
     format!(
-        "{:<13} {:>5} {:>4} {:>4} {:>7.2} {:>7.1} {:>7.1} {:>7.1} {:>7.1} {:>7.1} {:>7.1} {:>5.1}/{:<6.1} {:>5.1}/{:<6.1} {:>6.1}  {:<6} {:>7} {:>8} {}",
+        "{:<13} {:>5} {:>4} {:>4} {:>7.2} {:>7.1} {:>7.0} {:>7.1} {:>7.1} {:>7.1} {:>7.1} {:>7.1} {:>5.1}/{:<6.1} {:>5.1}/{:<6.1} {:>6.1}  {:<6} {:>7} {:>8} {}",
         l.transport,
         l.load_label(),
         l.requests,
         l.ok,
         l.throughput_fps,
         l.throughput_ips,
+        l.virtual_per_frame,
         l.p50_ms,
         l.p90_ms,
         l.p95_ms,
@@ -296,6 +302,7 @@ pub fn csv_header() -> String {
         "seconds",
         "throughput_fps",
         "throughput_ips",
+        "virtual_per_frame",
         "p50_ms",
         "p90_ms",
         "p95_ms",
@@ -324,6 +331,7 @@ pub fn csv_row(l: &Level) -> String {
         format!("{:.3}", l.seconds),
         format!("{:.3}", l.throughput_fps),
         format!("{:.3}", l.throughput_ips),
+        format!("{:.1}", l.virtual_per_frame),
         format!("{:.3}", l.p50_ms),
         format!("{:.3}", l.p90_ms),
         format!("{:.3}", l.p95_ms),
@@ -369,6 +377,7 @@ mod tests {
                 instances: 3,
                 timings: StageTimings { total_us, ..Default::default() },
                 degraded: 0,
+                virtual_points: ms * 10,
             },
         };
         let err = |c: &str| Sample { done: t, latency: Duration::ZERO, outcome: Outcome::Err(c.into()) };
@@ -389,6 +398,8 @@ mod tests {
         assert_eq!((l.requests, l.ok), (6, 3));
         assert_eq!((l.throughput_fps, l.throughput_ips), (1.5, 4.5));
         assert_eq!((l.p50_ms, l.max_ms), (20.0, 30.0));
+        // Virtual points per served frame: (100 + 200 + 300) / 3.
+        assert_eq!(l.virtual_per_frame, 200.0);
         assert_eq!(l.errors.get("RESOURCE_EXHAUSTED"), Some(&2));
         assert_eq!(l.errors.get("DEADLINE_EXCEEDED"), Some(&1));
         assert_eq!(l.stages_p50_ms.get("total"), 19.0);

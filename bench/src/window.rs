@@ -178,7 +178,7 @@ mod tests {
             done: t,
             latency: Duration::from_millis(ms),
             outcome: if ok {
-                Outcome::Ok { instances: 1, timings: Default::default(), degraded: 0 }
+                Outcome::Ok { instances: 1, timings: Default::default(), degraded: 0, virtual_points: 0 }
             } else {
                 Outcome::Err("RESOURCE_EXHAUSTED".into())
             },
@@ -200,7 +200,7 @@ mod tests {
                 let sample = Sample {
                     done: Instant::now(),
                     latency: latency((start.elapsed().as_secs_f64()) as usize),
-                    outcome: Outcome::Ok { instances: 2, timings: Default::default(), degraded: 0 },
+                    outcome: Outcome::Ok { instances: 2, timings: Default::default(), degraded: 0, virtual_points: 0 },
                 };
                 if tx.send(sample).is_err() || k > 1_000_000 {
                     break;

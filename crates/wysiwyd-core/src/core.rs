@@ -463,11 +463,11 @@ impl Core {
         let lattice = density_by.map(|by| self.lattice_cap(&work, &served, by, deadline));
         let (work, meshes) = self
             .on_cpu(work, move |w| {
-                for (instance, reason) in late_ifst {
-                    w.degrade(instance, reason);
-                }
                 if let Some((cap, _)) = lattice {
                     w.set_lattice_cap(cap);
+                }
+                for (instance, reason) in late_ifst {
+                    w.degrade(instance, reason);
                 }
                 let logits: Vec<&[f32]> = ifst_done.served.iter().map(|(_, d)| d.output.as_slice()).collect();
                 let args = w.keep(&served, &logits, rule);

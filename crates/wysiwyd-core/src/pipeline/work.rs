@@ -147,14 +147,12 @@ impl FrameWork {
         FrameWork { frame, caps, instances }
     }
 
-    /// Serves every instance's lattice at `cap` vertices at most from here
-    /// on (a lattice already built at another cap is built again).
+    /// Builds every lattice not built yet at `cap` vertices at most. An
+    /// instance already served (degraded, or fallen back) keeps the lattice
+    /// its virtual points were made on, which `fill` reads again.
     pub fn set_lattice_cap(&mut self, cap: usize) {
-        for w in &mut self.instances {
-            if w.lattice_cap != cap {
-                w.lattice_cap = cap;
-                w.grid = None;
-            }
+        for w in self.instances.iter_mut().filter(|w| w.grid.is_none()) {
+            w.lattice_cap = cap;
         }
     }
 
