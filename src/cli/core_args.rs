@@ -132,8 +132,8 @@ pub struct CoreArgs {
     /// Density by the time a frame has: serve each frame's MDCNet lattice at the largest size class
     /// up to --mdc-max-vertices whose forecast still finishes within this many ms of the frame's
     /// arrival (or by its deadline, if sooner), else at the trained 256; 0 = always at
-    /// --mdc-max-vertices. With --mdc-max-vertices 1024 and 58 (the paper's budget), an idle machine
-    /// serves the paper's density and a busy one keeps the budget.
+    /// --mdc-max-vertices. With --mdc-max-vertices 1024 and 58 (the paper's budget), frames get more
+    /// vertices while the machine has time to spare and the trained 256 when it is busy.
     #[arg(long, env = "WYSIWYD_DENSITY_BUDGET_MS", default_value_t = 0)]
     pub density_budget_ms: u64,
 

@@ -1,6 +1,7 @@
 //! What `GET /v1/info` reports: the contract, both models with their
-//! batching, the methods, the request limits and the density budget. Built from the core's
-//! state on each call; the JSON field names are part of the HTTP API.
+//! batching, the methods, the request limits and the density budget. Built
+//! from the core's state on each call; the JSON field names are part of the
+//! HTTP API.
 
 use serde::Serialize;
 use wysiwyd_core::contract::{Caps, ModelKind};

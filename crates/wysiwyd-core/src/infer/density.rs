@@ -4,8 +4,11 @@
 //! largest of MDCNet's size classes that its forecast still finishes within
 //! the budget (from the frame's arrival, or its deadline if that is sooner),
 //! and at the trained cap (`Caps::DEFAULT`) when even the next one up does
-//! not fit. On an idle machine frames get the paper's density; on a busy one
-//! they keep the budget at the density the weights were trained at.
+//! not fit. While the machine has time to spare frames get a raised density
+//! (with 1024 and 58 ms on the 2-core VM, mostly 384-768 vertices); on a busy
+//! one they keep the budget at the density the weights were trained at.
+//! Only the learned path's lattices are chosen so; the geometric methods,
+//! and instances degraded before IFST, are served at the server's cap.
 //!
 //! The choice is made once per frame, after IFST, when the time left and
 //! MDCNet's backlog are known and before any lattice is built: the lattice
