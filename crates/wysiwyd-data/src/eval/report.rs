@@ -170,6 +170,15 @@ fn split_table(r: &Record<DenseMetrics>) -> String {
         hist(&s.fallback_kept_points),
         hist(&s.fallback_foreground_points)
     );
+    let c = &r.groups.overall.claims;
+    let _ = writeln!(
+        out,
+        "claims: {} instances left {} kept points to a larger instance whose surface they lie on; {} of them were then abstained on, {} served",
+        c.instances,
+        c.points,
+        c.abstained,
+        c.instances.saturating_sub(c.abstained)
+    );
     let d = &r.groups.overall.depth;
     let before = d.virtual_points + d.edge_trimmed_points;
     let _ = writeln!(

@@ -52,6 +52,29 @@ pub struct DenseTally {
     pub kept_on_other: u64,
     /// The depth error split by what went wrong ([`super::breakdown`]).
     pub breakdown: Breakdown,
+    /// The claim rule (`pipeline::claims`): instances that left kept points
+    /// to a larger instance whose surface they lie on, those points, and of
+    /// those instances the ones then abstained on.
+    pub claims: Claims,
+}
+
+/// What the claim rule took from a group's instances.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct Claims {
+    /// Instances that gave up at least one kept point.
+    pub instances: u64,
+    /// Kept points they gave up.
+    pub points: u64,
+    /// Of those instances, the ones then abstained on (served: the rest).
+    pub abstained: u64,
+}
+
+impl Claims {
+    fn merge(&mut self, o: &Claims) {
+        self.instances += o.instances;
+        self.points += o.points;
+        self.abstained += o.abstained;
+    }
 }
 
 impl Tally for DenseTally {
@@ -71,6 +94,7 @@ impl Tally for DenseTally {
         self.kept += o.kept;
         self.kept_on_other += o.kept_on_other;
         self.breakdown.merge(&o.breakdown);
+        self.claims.merge(&o.claims);
     }
 }
 
@@ -148,6 +172,9 @@ pub fn score_instance(
     t.edge_trimmed = result.edge_trimmed as u64;
     t.empty = u64::from(result.virtual_points.is_empty());
     t.abstained = u64::from(result.abstained);
+    if result.released > 0 {
+        t.claims = Claims { instances: 1, points: result.released as u64, abstained: t.abstained };
+    }
     t.in_box = in_box_count(&result.virtual_points, frame.calib, inst.label, BOX_MARGIN_M);
     for p in &result.virtual_points {
         let cam = frame.calib.lidar_to_camera([p[0], p[1], p[2]]);
@@ -196,6 +223,7 @@ pub struct DenseMetrics {
     pub depth: DepthMetrics,
     /// The depth error split into fallbacks, IFST mistakes and the rest.
     pub error_split: ErrorSplit,
+    pub claims: Claims,
 }
 
 #[derive(Clone, Debug, Serialize, PartialEq)]
@@ -260,6 +288,7 @@ impl DenseTally {
                 box_margin_m: BOX_MARGIN_M,
             },
             error_split: self.breakdown.metrics(),
+            claims: self.claims,
         }
     }
 }
@@ -362,6 +391,13 @@ mod tests {
         assert_eq!(t.breakdown.bucket(Bucket::KeptBackground).depth, t.depth);
         assert_eq!(t.breakdown.bucket(Bucket::WellSegmented).instances, 0);
         assert_eq!(t.kept, 2, "the result's kept_count");
+        assert_eq!(t.claims, Claims::default(), "nothing was released");
+        // An instance that left 3 points to another, served, then one abstained on, merged.
+        let gave = InstanceResult { released: 3, ..result.clone() };
+        let mut claims = score_instance(&frame, &inst, &gave, Method::Wysiwyd).unwrap();
+        let quit = InstanceResult { released: 4, abstained: true, virtual_points: Vec::new(), ..result.clone() };
+        claims.merge(&score_instance(&frame, &inst, &quit, Method::Wysiwyd).unwrap());
+        assert_eq!(claims.metrics().claims, Claims { instances: 2, points: 7, abstained: 1 });
         // The same result scored as a geometric method keeps every frustum point.
         let g = InstanceResult { method: Method::Nearest, ..result };
         let t = score_instance(&frame, &inst, &g, Method::Nearest).unwrap();
