@@ -7,6 +7,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 use wysiwyd_core::config::{BatchConfig, CoreConfig, Limits, OverloadPolicy, MAX_EDGE_TRIM_PX};
 use wysiwyd_core::contract::{Caps, IFST_MAX_POINTS, MDC_MAX_VERTICES};
+use wysiwyd_core::core::ms;
 
 #[derive(Args, Debug, Clone)]
 pub struct CoreArgs {
@@ -141,7 +142,7 @@ pub struct CoreArgs {
     /// admission, degradation and the models' latest starts plan to finish this much earlier; the
     /// deadline itself still decides what is late.
     #[arg(long, env = "WYSIWYD_ANSWER_MARGIN_MS",
-          default_value_t = whole_ms(CoreConfig::default().answer_margin))]
+          default_value_t = ms(CoreConfig::default().answer_margin))]
     pub answer_margin_ms: u64,
 
     /// Threads for the CPU stages (frustum, split, mesh, fill, unproject), off the async runtime; 0 = one per core.
@@ -175,12 +176,7 @@ impl From<Policy> for OverloadPolicy {
 }
 
 fn default_deadline_ms() -> u64 {
-    Limits::default().default_deadline.map_or(0, whole_ms)
-}
-
-/// A default duration as a flag's whole milliseconds (saturating).
-fn whole_ms(d: Duration) -> u64 {
-    u64::try_from(d.as_millis()).unwrap_or(u64::MAX)
+    Limits::default().default_deadline.map_or(0, ms)
 }
 
 fn default_delay_ms() -> f64 {

@@ -11,6 +11,7 @@ use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::time::Duration;
 use wysiwyd_core::config::CoreConfig;
+use wysiwyd_core::core::ms;
 use wysiwyd_core::Core;
 use wysiwyd_server::{FrameLimits, ServeConfig, TlsPaths, TransportConfig};
 
@@ -152,7 +153,7 @@ fn window_bytes() -> clap::builder::RangedI64ValueParser<u32> {
 }
 
 fn millis(d: Option<Duration>) -> u64 {
-    d.map_or(0, |d| u64::try_from(d.as_millis()).unwrap_or(u64::MAX))
+    d.map_or(0, ms)
 }
 
 fn secs(d: Option<Duration>) -> f64 {

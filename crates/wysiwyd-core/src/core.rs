@@ -89,6 +89,11 @@ pub fn us(d: Duration) -> u64 {
     u64::try_from(d.as_micros()).unwrap_or(u64::MAX)
 }
 
+/// Saturating whole milliseconds.
+pub fn ms(d: Duration) -> u64 {
+    u64::try_from(d.as_millis()).unwrap_or(u64::MAX)
+}
+
 /// One model stage of one frame, its wall time split into compute (the
 /// longest batch run that carried one of the frame's instances) and queue
 /// (the rest), so queue + compute is the stage's wall time for the frame.

@@ -5,7 +5,7 @@
 
 use serde::Serialize;
 use wysiwyd_core::contract::{Caps, ModelKind};
-use wysiwyd_core::core::LoadedModel;
+use wysiwyd_core::core::{ms, LoadedModel};
 use wysiwyd_core::frame::Method;
 use wysiwyd_core::infer::WorkerCounts;
 use wysiwyd_core::{contract, Core};
@@ -97,7 +97,7 @@ impl Info {
                 max_mask_pixels: l.max_mask_pixels,
                 max_mask_box_pixels: l.max_mask_box_pixels,
             },
-            density_budget_ms: core.config().density_budget.map(|b| u64::try_from(b.as_millis()).unwrap_or(u64::MAX)),
+            density_budget_ms: core.config().density_budget.map(ms),
         }
     }
 }
