@@ -17,6 +17,7 @@ use crate::cpu_pool::CpuPool;
 use crate::error::{ErrorKind, Result};
 use crate::frame::{Deadline, Frame, FrameResult, Method, StageTimings};
 use crate::infer::admission::{self, Candidate, Decision, Forecast};
+use crate::infer::ahead::{Ahead, Pending, Units};
 use crate::infer::density;
 use crate::infer::estimate::{Calibration, Recent, ServiceRate};
 use crate::infer::late::{self, Sorted};
@@ -65,8 +66,8 @@ pub struct Core {
     /// CPU-stage time per instance of the frames served (units = instances).
     cpu: Mutex<ServiceRate>,
     /// Actual over predicted duration of admitted frames: corrects the
-    /// forecasts for what they do not model (frames still in CPU stages,
-    /// the two models and other processes sharing the cores).
+    /// forecasts for what they do not model (the two models and other
+    /// processes sharing the cores, batches formed out of order).
     calibration: Mutex<Calibration>,
     /// From the start of their last MDCNet batch to their answer, of the
     /// frames served: how long before the deadline MDCNet must start.
@@ -74,6 +75,8 @@ pub struct Core {
     /// The mesh stage's time per MDCNet padded unit of the frames served
     /// with a density budget (units = the lattices' buckets at their cap).
     lattice_cpu: Mutex<ServiceRate>,
+    /// Model work admitted frames have not submitted yet (`infer::ahead`).
+    ahead: Ahead,
 }
 
 /// Quantile of the recent MDCNet tails that the start-by time reserves.
@@ -142,6 +145,7 @@ impl Core {
             calibration: Mutex::default(),
             mdcnet_tail: Mutex::new(Recent::new(TAIL_QUANTILE)),
             lattice_cpu: Mutex::default(),
+            ahead: Ahead::default(),
         })
     }
 
@@ -216,14 +220,16 @@ impl Core {
     pub async fn densify(&self, frame: Frame, timing: RequestTiming) -> Result<FrameResult> {
         let deadline = Deadline(frame.options.deadline);
         deadline.check("before the frame was processed").inspect_err(|_| metrics::record_refusal("DEADLINE_PASSED"))?;
-        let (decision, forecast) = self.admit(&frame);
+        let (decision, forecast, own) = self.admit(&frame);
         if let Decision::Refuse(err) = decision {
             metrics::record_refusal(err.reason());
             return Err(err);
         }
         let admitted = Instant::now();
         let learned = frame.options.method == Method::Wysiwyd;
-        let result = self.run_stages(frame, timing, decision).await;
+        let mut pending = self.ahead.enter(own);
+        let result = self.run_stages(frame, timing, decision, &mut pending).await;
+        drop(pending);
         // Served frames, and frames stopped by their deadline, correct the
         // forecasts; refusals for other reasons say nothing about time. A
         // frame stopped, or one that kept its time only because a model
@@ -251,6 +257,7 @@ impl Core {
         frame: Frame,
         timing: RequestTiming,
         decision: Decision,
+        pending: &mut Pending<'_>,
     ) -> Result<(FrameResult, usize)> {
         let mut t =
             StageTimings { receive_us: timing.receive_us, decode_us: timing.decode_us, ..StageTimings::default() };
@@ -283,9 +290,10 @@ impl Core {
 
         let (work, depths) = match method {
             Method::Wysiwyd => {
-                let work = if decision == Decision::Degrade { self.degrade(work, deadline).await? } else { work };
+                let work =
+                    if decision == Decision::Degrade { self.degrade(work, deadline, pending).await? } else { work };
                 let plan = Plan { deadline, may_degrade, density_by };
-                let (work, depths) = self.learned(work, plan, &mut t, &mut clock, &mut mdcnet_started).await?;
+                let (work, depths) = self.learned(work, plan, pending, &mut t, &mut clock, &mut mdcnet_started).await?;
                 (work, Some(depths))
             }
             geometric => {
@@ -358,30 +366,46 @@ impl Core {
         self.calibration.lock().unwrap_or_else(|p| p.into_inner()).apply(d)
     }
 
-    /// The frame's forecast (before any compute) and what it gets.
-    fn admit(&self, frame: &Frame) -> (Decision, Forecast) {
+    /// Both models' backlogs with `ahead` more units each: the work ahead
+    /// of a frame in the whole pipeline, the frames in flight before their
+    /// model stages included.
+    fn backlog(&self, ahead: Units) -> Duration {
+        self.ifst.predict(ahead.ifst).unwrap_or_default() + self.mdcnet.predict(ahead.mdcnet).unwrap_or_default()
+    }
+
+    /// The frame's forecast (before any compute), what it gets, and its own
+    /// expected model units (for [`Ahead`]).
+    fn admit(&self, frame: &Frame) -> (Decision, Forecast, Units) {
         let n = frame.instances.len();
         // Each hand-off to the CPU pool waits behind the jobs already there.
         let wait = self.cpu_pool.wait_estimate();
         let cheap = self.cpu_time(n) + wait * CHEAP_HOPS;
         // The frame's own model work, at the average padded size per item.
         let frame_units = |per_item: Option<f64>| per_item.map(|u| (u * n as f64).ceil() as usize);
-        let ifst = frame_units(self.ifst.item_units()).and_then(|u| self.ifst.predict(u));
-        let mdc = frame_units(self.mdcnet.item_units()).and_then(|u| self.mdcnet.predict(u));
-        let backlog = self.ifst.predict(0).unwrap_or_default() + self.mdcnet.predict(0).unwrap_or_default();
+        let (ifst_units, mdc_units) = (frame_units(self.ifst.item_units()), frame_units(self.mdcnet.item_units()));
+        let ahead = self.ahead.units();
+        let ifst = ifst_units.and_then(|u| self.ifst.predict(ahead.ifst.saturating_add(u)));
+        let mdc = mdc_units.and_then(|u| self.mdcnet.predict(ahead.mdcnet.saturating_add(u)));
+        let backlog = self.backlog(ahead);
         let raw_learned = ifst.zip(mdc).map(|(i, m)| cheap + wait * (LEARNED_HOPS - CHEAP_HOPS) + i + m);
+        let learned = frame.options.method == Method::Wysiwyd;
+        let own = if learned {
+            Units { ifst: ifst_units.unwrap_or_default(), mdcnet: mdc_units.unwrap_or_default() }
+        } else {
+            Units::default()
+        };
         let forecast = Forecast {
             remaining: self.planning_remaining(Deadline(frame.options.deadline), Instant::now()),
             learned: raw_learned.map(|d| self.calibrated(d)),
             raw_learned,
             cheap: self.calibrated(cheap),
             backlog: self.calibrated(backlog),
-            idle: self.ifst.backlog_units() == 0 && self.mdcnet.backlog_units() == 0,
+            idle: self.ifst.backlog_units() == 0 && self.mdcnet.backlog_units() == 0 && ahead == Units::default(),
         };
-        if frame.options.method != Method::Wysiwyd {
-            return (Decision::Learned, forecast);
+        if !learned {
+            return (Decision::Learned, forecast, own);
         }
-        (admission::decide(&forecast, self.may_degrade(frame)), forecast)
+        (admission::decide(&forecast, self.may_degrade(frame)), forecast, own)
     }
 
     /// The frame's instances may be served by a cheaper method when the
@@ -393,10 +417,10 @@ impl Core {
     /// Serves by `nearest` the instances the time left cannot carry through
     /// both models, keeping the learned path for those with the most
     /// expected MAE gain per second of model time.
-    async fn degrade(&self, work: FrameWork, deadline: Deadline) -> Result<FrameWork> {
+    async fn degrade(&self, work: FrameWork, deadline: Deadline, pending: &mut Pending<'_>) -> Result<FrameWork> {
         let sizes = work.sizes();
         let now = Instant::now();
-        let backlog = self.ifst.predict(0).unwrap_or_default() + self.mdcnet.predict(0).unwrap_or_default();
+        let backlog = self.backlog(pending.others());
         let budget = self
             .planning_remaining(deadline, now)
             .unwrap_or_default()
@@ -416,6 +440,13 @@ impl Core {
             .collect();
         let keep = admission::choose(&candidates, budget);
         let kept = keep.iter().filter(|k| **k).count();
+        // Only the kept instances will reach the models: the frames behind
+        // this one are forecast with that, not with its admission estimate.
+        let kept_units = sizes.iter().zip(&keep).filter(|(_, keep)| **keep).fold(Units::default(), |u, (s, _)| Units {
+            ifst: u.ifst + self.ifst.bucket_for(s.ifst_points).unwrap_or_default(),
+            mdcnet: u.mdcnet + self.mdcnet.bucket_for(s.mdc_vertices).unwrap_or_default(),
+        });
+        pending.revise(kept_units);
         let reason = format!(
             "{DEGRADED_PREFIX}: the learned path could not finish by the deadline for every instance \
              ({kept} of {} kept it, ranked by expected gain per model time)",
@@ -444,6 +475,7 @@ impl Core {
         &self,
         work: FrameWork,
         plan: Plan,
+        pending: &mut Pending<'_>,
         t: &mut StageTimings,
         clock: &mut Instant,
         mdcnet_started: &mut Option<Instant>,
@@ -456,6 +488,7 @@ impl Core {
 
         let started = Instant::now();
         let ifst_by = late::start_by(deadline.0, self.after_ifst(items.len(), may_degrade));
+        pending.ifst_submitted();
         let outcomes = self.ifst.submit_group_each(items.iter().map(|(_, item)| item.clone()).collect(), ifst_by).await;
         let ifst_done = late::sort_out(outcomes, items.len(), may_degrade)?;
         (t.ifst_queue_us, t.ifst_compute_us) = stage_split(started.elapsed(), &ifst_done.outputs());
@@ -465,7 +498,8 @@ impl Core {
         let served = ifst_done.served_of(&items);
 
         let rule = self.keep_rule();
-        let lattice = density_by.map(|by| self.lattice_cap(&work, &served, by, deadline));
+        let ahead = pending.others().mdcnet;
+        let lattice = density_by.map(|by| self.lattice_cap(&work, &served, ahead, by, deadline));
         let (work, meshes) = self
             .on_cpu(work, move |w| {
                 if let Some((cap, _)) = lattice {
@@ -488,6 +522,7 @@ impl Core {
 
         let started = Instant::now();
         let mdc_by = late::start_by(deadline.0, self.after_mdcnet(meshes.len(), may_degrade));
+        pending.mdcnet_submitted();
         let outcomes =
             self.mdcnet.submit_group_each(meshes.iter().map(|(_, item)| item.clone()).collect(), mdc_by).await;
         let mdc_done = late::sort_out(outcomes, meshes.len(), may_degrade)?;
@@ -499,12 +534,14 @@ impl Core {
     }
 
     /// The lattice cap for a frame whose instances `served` passed IFST, to
-    /// finish by `by` (or its deadline, if sooner; `infer::density`), and
-    /// MDCNet's padded units at that cap.
+    /// finish by `by` (or its deadline, if sooner; `infer::density`) behind
+    /// MDCNet's backlog and `ahead` units other frames will still submit,
+    /// and MDCNet's padded units at that cap.
     fn lattice_cap(
         &self,
         work: &FrameWork,
         served: &[Indexed<IfstItem>],
+        ahead: usize,
         by: Instant,
         deadline: Deadline,
     ) -> (usize, usize) {
@@ -519,7 +556,7 @@ impl Core {
         let lattice_cpu = *self.lattice_cpu.lock().unwrap_or_else(|p| p.into_inner());
         let needed = |cap: usize| {
             let units = density::units_at(&pixels, cap, bucket_of);
-            self.calibrated(self.mdcnet.predict(units).unwrap_or_default())
+            self.calibrated(self.mdcnet.predict(ahead.saturating_add(units)).unwrap_or_default())
                 + lattice_cpu.time_for(units, 1).unwrap_or_default()
         };
         let cap = density::choose(&density::candidates(server), available, needed).unwrap_or(server);

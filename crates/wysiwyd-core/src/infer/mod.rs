@@ -7,9 +7,11 @@
 //! runs every bucket shape once before the service reports ready; `start`
 //! puts it together for `serve`; `late` gives each batch the latest start
 //! that still meets its frame's deadline; `density` picks a frame's lattice
-//! cap for the time it has.
+//! cap for the time it has; `ahead` counts the model work admitted frames
+//! have not submitted yet, for admission.
 
 pub mod admission;
+pub mod ahead;
 pub mod batcher;
 pub mod density;
 pub mod estimate;
