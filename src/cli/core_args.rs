@@ -175,6 +175,11 @@ impl From<Policy> for OverloadPolicy {
     }
 }
 
+/// A flag's "0 = none" duration.
+pub fn positive_ms(ms: u64) -> Option<Duration> {
+    (ms > 0).then(|| Duration::from_millis(ms))
+}
+
 fn default_deadline_ms() -> u64 {
     Limits::default().default_deadline.map_or(0, ms)
 }
@@ -250,8 +255,7 @@ impl CoreArgs {
                 max_mask_box_pixels: self.max_mask_box_pixels,
                 max_work: self.max_work,
                 max_response_bytes: self.max_response_bytes,
-                default_deadline: (self.default_deadline_ms > 0)
-                    .then(|| Duration::from_millis(self.default_deadline_ms)),
+                default_deadline: positive_ms(self.default_deadline_ms),
                 ..d.limits
             },
             ifst: BatchConfig {
@@ -276,7 +280,7 @@ impl CoreArgs {
             edge_trim_px: self.edge_trim_px,
             claim_radius_m: self.claim_radius_m,
             caps: self.caps.caps(),
-            density_budget: (self.density_budget_ms > 0).then(|| Duration::from_millis(self.density_budget_ms)),
+            density_budget: positive_ms(self.density_budget_ms),
             drain_timeout: d.drain_timeout,
             overload_policy: self.overload_policy.into(),
             answer_margin: Duration::from_millis(self.answer_margin_ms),

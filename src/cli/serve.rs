@@ -5,7 +5,7 @@
 //! NOT_SERVING); the models are then loaded, checked and warmed, and the
 //! service turns ready. A model that fails its checks stops the process.
 
-use super::core_args::CoreArgs;
+use super::core_args::{positive_ms, CoreArgs};
 use clap::{Args, ValueEnum};
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -158,11 +158,6 @@ fn millis(d: Option<Duration>) -> u64 {
 
 fn secs(d: Option<Duration>) -> f64 {
     d.map_or(0.0, |d| d.as_secs_f64())
-}
-
-/// A flag's "0 = none" duration.
-fn positive_ms(ms: u64) -> Option<Duration> {
-    (ms > 0).then(|| Duration::from_millis(ms))
 }
 
 /// (An absurd value, too large for a Duration, is no limit either.)

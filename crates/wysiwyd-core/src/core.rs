@@ -426,12 +426,19 @@ impl Core {
             .unwrap_or_default()
             .saturating_sub(self.cpu_time(sizes.len()) + self.cpu_pool.wait_estimate() * LEARNED_HOPS)
             .saturating_sub(self.calibrated(backlog));
-        let units = |b: Result<usize>| b.unwrap_or(usize::MAX / 4);
+        // Each instance's padded units in IFST and MDCNet (`None`: over the
+        // largest bucket), for its cost and, if kept, for `pending`.
+        let buckets: Vec<(Option<usize>, Option<usize>)> = sizes
+            .iter()
+            .map(|s| (self.ifst.bucket_for(s.ifst_points).ok(), self.mdcnet.bucket_for(s.mdc_vertices).ok()))
+            .collect();
+        let units = |b: Option<usize>| b.unwrap_or(usize::MAX / 4);
         let candidates: Vec<Candidate> = sizes
             .iter()
-            .map(|s| {
-                let ifst = self.ifst.compute_time(units(self.ifst.bucket_for(s.ifst_points)));
-                let mdc = self.mdcnet.compute_time(units(self.mdcnet.bucket_for(s.mdc_vertices)));
+            .zip(&buckets)
+            .map(|(s, &(ifst, mdc))| {
+                let ifst = self.ifst.compute_time(units(ifst));
+                let mdc = self.mdcnet.compute_time(units(mdc));
                 Candidate {
                     gain: admission::expected_gain_of(s.depth_m, s.off_share, s.mdc_vertices),
                     cost: self.calibrated(ifst.unwrap_or_default() + mdc.unwrap_or_default()),
@@ -442,10 +449,11 @@ impl Core {
         let kept = keep.iter().filter(|k| **k).count();
         // Only the kept instances will reach the models: the frames behind
         // this one are forecast with that, not with its admission estimate.
-        let kept_units = sizes.iter().zip(&keep).filter(|(_, keep)| **keep).fold(Units::default(), |u, (s, _)| Units {
-            ifst: u.ifst + self.ifst.bucket_for(s.ifst_points).unwrap_or_default(),
-            mdcnet: u.mdcnet + self.mdcnet.bucket_for(s.mdc_vertices).unwrap_or_default(),
-        });
+        let kept_units =
+            buckets.iter().zip(&keep).filter(|(_, keep)| **keep).fold(Units::default(), |u, (&(ifst, mdc), _)| Units {
+                ifst: u.ifst + ifst.unwrap_or_default(),
+                mdcnet: u.mdcnet + mdc.unwrap_or_default(),
+            });
         pending.revise(kept_units);
         let reason = format!(
             "{DEGRADED_PREFIX}: the learned path could not finish by the deadline for every instance \
@@ -498,8 +506,7 @@ impl Core {
         let served = ifst_done.served_of(&items);
 
         let rule = self.keep_rule();
-        let ahead = pending.others().mdcnet;
-        let lattice = density_by.map(|by| self.lattice_cap(&work, &served, ahead, by, deadline));
+        let lattice = density_by.map(|by| self.lattice_cap(&work, &served, pending.others().mdcnet, by, deadline));
         let (work, meshes) = self
             .on_cpu(work, move |w| {
                 if let Some((cap, _)) = lattice {

@@ -116,9 +116,9 @@ impl Recent {
 /// ([`Calibration::QUANTILE`]), not their mean. The forecast's error is
 /// wide (what it does not model: later frames batched ahead in another
 /// bucket, the two models and other processes sharing the cores; the
-/// frames still before a model stage are modelled, `infer::ahead`), and a frame admitted on the mean ratio misses its
-/// deadline about half the time it is close to it, after the machine has
-/// done its work for nothing. 1 until enough frames were observed.
+/// frames still before a model stage are modelled, `infer::ahead`), and a
+/// frame admitted on the mean ratio misses its deadline about half the
+/// time it is close to it, after the machine has done its work for nothing. 1 until enough frames were observed.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Calibration {
     recent: Recent,
