@@ -14,9 +14,13 @@
 # DEADLINE_X (2), RATE (frames/s; default FACTOR x the saturation measured
 # in the same run: set it and DEADLINE_MS to compare two binaries at the
 # same load on a machine whose speed drifts), BENCH_ARGS (extra
-# wysiwyd-bench flags for the open-loop level). At the end it prints the
-# server's refusal and degradation counters and its predicted-vs-actual
-# ratio (from /metrics).
+# wysiwyd-bench flags for the open-loop level), ADMISSION_LOG (1 = the
+# server logs one JSON event per frame, target wysiwyd::admission, and
+# scripts/admission_report.py summarises the open loop's into
+# $OUT/admission.json). At the end it prints the server's refusal and
+# degradation counters and its predicted-vs-actual ratio (from /metrics),
+# then measures the 8-in-flight saturation again: the machine's speed can
+# drift during the run, and the goodput is quoted against both.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=${WYSIWYD_BIN:-target/release/wysiwyd}
@@ -28,12 +32,17 @@ DEADLINE_MS=${DEADLINE_MS:-0}
 DEADLINE_X=${DEADLINE_X:-2}
 [[ "${1:-}" == "--" ]] && shift
 mkdir -p "$OUT"
+SERVE_LOG=()
+if [[ "${ADMISSION_LOG:-0}" == 1 ]]; then
+  SERVE_LOG=(--log-format json)
+  export RUST_LOG="${RUST_LOG:-info},wysiwyd::admission=debug"
+fi
 
 # shellcheck source=scripts/lib/serve.sh
 . scripts/lib/serve.sh
 GRPC=$(free_port)
 HTTP=$(free_port)
-"$BIN" serve --grpc-addr "127.0.0.1:$GRPC" --http-addr "127.0.0.1:$HTTP" "$@" >"$OUT/server.log" 2>&1 &
+"$BIN" serve --grpc-addr "127.0.0.1:$GRPC" --http-addr "127.0.0.1:$HTTP" "${SERVE_LOG[@]}" "$@" >"$OUT/server.log" 2>&1 &
 PID=$!
 SAMPLER=
 cleanup() {
@@ -91,3 +100,21 @@ EOF
 echo "server counters after the run (/metrics):"
 curl -s "http://127.0.0.1:$HTTP/metrics" |
   grep -E '^wysiwyd_(in_flight_limit|refusals_total|degraded_instances_total|instances_total|deadline_outcomes_total|late_by_seconds_(sum|count)|prediction_ratio(_sum|_count)?|prediction_ratio\{quantile)' || true
+if [[ "${ADMISSION_LOG:-0}" == 1 ]]; then
+  echo "admission events of the open loop (scripts/admission_report.py):"
+  python3 scripts/admission_report.py "$OUT/server.log" --last-seconds "$DURATION" --json "$OUT/admission.json"
+fi
+"$BENCH" --target "grpc://127.0.0.1:$GRPC" --reference --concurrency 8 --duration 5 --warmup 1 \
+  --max-windows 3 --json "$OUT/closed_after.json" >"$OUT/closed_after.txt"
+python3 - "$OUT" <<'EOF'
+import json, sys
+d = sys.argv[1]
+sat = lambda f: [l["throughput_fps"] for l in json.load(open(f"{d}/{f}"))["levels"] if l["concurrency"] == 8][0]
+before, after = sat("closed.json"), sat("closed_after.json")
+o = json.load(open(f"{d}/open.json"))["levels"][0]
+good = (o["ok"] if o.get("on_time") is None else o["on_time"]) / o["seconds"]
+degraded = (o.get("degraded_frames") or 0) / o["seconds"]
+print(f"saturation (8 in flight) before the open loop {before:.1f} frames/s, after {after:.1f} ({100 * (after - before) / before:+.0f} %);"
+      f" goodput {good:.1f} frames/s on time = {100 * good / before:.0f} % of the first, {100 * good / after:.0f} % of the second"
+      + (f" ({degraded:.1f}/s of them degraded)" if degraded else ""))
+EOF

@@ -135,6 +135,75 @@ async fn a_frame_whose_mdcnet_cannot_start_in_time_keeps_ifst_and_the_nearest_ke
     occupier.await.unwrap();
 }
 
+/// With `RUST_LOG=...,wysiwyd::admission=debug` and `--log-format json`,
+/// every frame that reached admission leaves one JSON event saying what
+/// the forecast saw and how the frame ended (served, stopped, cancelled),
+/// and `scripts/admission_report.py` reads them.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_admitted_frame_leaves_one_admission_event() {
+    let mut server = tokio::task::spawn_blocking(|| {
+        let extra = ["--ifst-workers", "1", "--mdcnet-workers", "1", "--log-format", "json"];
+        let env = [("WYSIWYD_FAULTS", "ifst:sleep=4000@1"), ("RUST_LOG", "info,wysiwyd::admission=debug")];
+        let mut s = ServeProcess::start(&extra, &env);
+        s.wait_ready();
+        s
+    })
+    .await
+    .unwrap();
+    let occupier = occupy(&server).await;
+    let mut c = client(&server).await;
+    let err = c.densify(frame("stopped", 1000, false).request).await.unwrap_err();
+    assert_eq!(err.code(), tonic::Code::DeadlineExceeded, "{err:?}");
+    let mut dropping = client(&server).await;
+    let dropped = tokio::spawn(async move { dropping.densify(frame("dropped", 10_000, false).request).await });
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    dropped.abort();
+    occupier.await.unwrap();
+    server.terminate();
+    let status = tokio::task::block_in_place(|| server.wait_exit(Duration::from_secs(30)));
+    assert!(status.success(), "serve exited with {status:?}");
+
+    let log = server.log();
+    let events: Vec<serde_json::Value> = log
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter(|v| v["target"] == "wysiwyd::admission")
+        .map(|v| v["fields"].clone())
+        .collect();
+    let of = |id: &str| {
+        let mine: Vec<&serde_json::Value> = events.iter().filter(|e| e["frame_id"] == id).collect();
+        assert_eq!(mine.len(), 1, "one event for {id} in:\n{log}");
+        mine[0].clone()
+    };
+    let (occ, stopped, dropped) = (of("occupier"), of("stopped"), of("dropped"));
+    assert_eq!((occ["decision"].as_str(), occ["outcome"].as_str()), (Some("learned"), Some("served")), "{occ}");
+    assert_eq!(occ["remaining_ms"], -1.0, "no deadline: {occ}");
+    assert!(occ["elapsed_ms"].as_f64().unwrap() >= 4000.0, "it held IFST for the injected 4 s: {occ}");
+    assert_eq!(stopped["outcome"], "stopped", "{stopped}");
+    // Admitted while the occupier was in flight, on a forecast, with time left.
+    assert_eq!(stopped["frames_ahead"], 1, "{stopped}");
+    assert!(stopped["remaining_ms"].as_f64().unwrap() > 0.0 && stopped["raw_ms"].as_f64().unwrap() > 0.0, "{stopped}");
+    assert!(stopped["own_ifst_units"].as_u64().unwrap() > 0 && stopped["instances"] == 2, "{stopped}");
+    assert_eq!(dropped["outcome"], "cancelled", "{dropped}");
+
+    // The report reads the same log.
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("serve.log");
+    std::fs::write(&path, &log).unwrap();
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/scripts/admission_report.py");
+    match std::process::Command::new("python3").arg(script).arg(&path).output() {
+        Ok(out) => {
+            let text = String::from_utf8_lossy(&out.stdout);
+            assert!(out.status.success(), "{text}{}", String::from_utf8_lossy(&out.stderr));
+            assert!(text.starts_with("3 frames over"), "{text}");
+            for want in ["learned/served 1", "learned/stopped 1", "learned/cancelled 1"] {
+                assert!(text.contains(want), "{want} in:\n{text}");
+            }
+        }
+        Err(e) => eprintln!("skipped the report check: python3 is not runnable here ({e})"),
+    }
+}
+
 /// The frame limit in force, from `/metrics`.
 fn limit_in_force(server: &ServeProcess) -> usize {
     let (_, metrics) = server.get("/metrics").unwrap();

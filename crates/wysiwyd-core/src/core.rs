@@ -17,6 +17,7 @@ use crate::cpu_pool::CpuPool;
 use crate::error::{ErrorKind, Result};
 use crate::frame::{Deadline, Frame, FrameResult, Method, StageTimings};
 use crate::infer::admission::{self, Candidate, Decision, Forecast};
+use crate::infer::admission_event::{AdmissionEvent, Outcome, Seen};
 use crate::infer::ahead::{Ahead, Pending, Units};
 use crate::infer::density;
 use crate::infer::estimate::{Calibration, Recent, ServiceRate};
@@ -77,6 +78,8 @@ pub struct Core {
     lattice_cpu: Mutex<ServiceRate>,
     /// Model work admitted frames have not submitted yet (`infer::ahead`).
     ahead: Ahead,
+    /// When the core started: the admission events' time base.
+    started: Instant,
 }
 
 /// Quantile of the recent MDCNet tails that the start-by time reserves.
@@ -146,6 +149,7 @@ impl Core {
             mdcnet_tail: Mutex::new(Recent::new(TAIL_QUANTILE)),
             lattice_cpu: Mutex::default(),
             ahead: Ahead::default(),
+            started: Instant::now(),
         })
     }
 
@@ -220,16 +224,31 @@ impl Core {
     pub async fn densify(&self, frame: Frame, timing: RequestTiming) -> Result<FrameResult> {
         let deadline = Deadline(frame.options.deadline);
         deadline.check("before the frame was processed").inspect_err(|_| metrics::record_refusal("DEADLINE_PASSED"))?;
-        let (decision, forecast, own) = self.admit(&frame);
+        let (decision, forecast, seen) = self.admit(&frame);
+        let learned = frame.options.method == Method::Wysiwyd;
+        let mut event = if learned {
+            AdmissionEvent::new(&frame.frame_id, frame.instances.len(), decision.name(), forecast, seen, self.started)
+        } else {
+            None
+        };
         if let Decision::Refuse(err) = decision {
             metrics::record_refusal(err.reason());
+            if let Some(e) = event.as_mut() {
+                e.end(Outcome::Refused);
+            }
             return Err(err);
         }
         let admitted = Instant::now();
-        let learned = frame.options.method == Method::Wysiwyd;
-        let mut pending = self.ahead.enter(own);
+        let mut pending = self.ahead.enter(seen.own);
         let result = self.run_stages(frame, timing, decision, &mut pending).await;
         drop(pending);
+        if let Some(e) = event.as_mut() {
+            e.end(match &result {
+                Ok((_, late)) => Outcome::Served { late_instances: *late },
+                Err(err) if err.kind == ErrorKind::DeadlineExceeded => Outcome::Stopped,
+                Err(_) => Outcome::Failed,
+            });
+        }
         // Served frames, and frames stopped by their deadline, correct the
         // forecasts; refusals for other reasons say nothing about time. A
         // frame stopped, or one that kept its time only because a model
@@ -373,9 +392,10 @@ impl Core {
         self.ifst.predict(ahead.ifst).unwrap_or_default() + self.mdcnet.predict(ahead.mdcnet).unwrap_or_default()
     }
 
-    /// The frame's forecast (before any compute), what it gets, and its own
-    /// expected model units (for [`Ahead`]).
-    fn admit(&self, frame: &Frame) -> (Decision, Forecast, Units) {
+    /// What the frame gets, its forecast (before any compute), and what
+    /// admission saw of the pipeline ahead, its own expected model units
+    /// (for [`Ahead`]) included.
+    fn admit(&self, frame: &Frame) -> (Decision, Forecast, Seen) {
         let n = frame.instances.len();
         // Each hand-off to the CPU pool waits behind the jobs already there.
         let wait = self.cpu_pool.wait_estimate();
@@ -384,6 +404,7 @@ impl Core {
         let frame_units = |per_item: Option<f64>| per_item.map(|u| (u * n as f64).ceil() as usize);
         let (ifst_units, mdc_units) = (frame_units(self.ifst.item_units()), frame_units(self.mdcnet.item_units()));
         let ahead = self.ahead.units();
+        let frames_ahead = self.ahead.frames();
         let ifst = ifst_units.and_then(|u| self.ifst.predict(ahead.ifst.saturating_add(u)));
         let mdc = mdc_units.and_then(|u| self.mdcnet.predict(ahead.mdcnet.saturating_add(u)));
         let backlog = self.backlog(ahead);
@@ -402,10 +423,11 @@ impl Core {
             backlog: self.calibrated(backlog),
             idle: self.ifst.backlog_units() == 0 && self.mdcnet.backlog_units() == 0 && ahead == Units::default(),
         };
+        let seen = Seen { ahead, own, frames_ahead, ifst, mdcnet: mdc };
         if !learned {
-            return (Decision::Learned, forecast, own);
+            return (Decision::Learned, forecast, seen);
         }
-        (admission::decide(&forecast, self.may_degrade(frame)), forecast, own)
+        (admission::decide(&forecast, self.may_degrade(frame)), forecast, seen)
     }
 
     /// The frame's instances may be served by a cheaper method when the

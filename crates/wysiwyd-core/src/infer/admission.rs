@@ -23,6 +23,17 @@ pub enum Decision {
     Refuse(Error),
 }
 
+impl Decision {
+    /// `learned`, `degrade` or `refuse` (the admission events' `decision`).
+    pub fn name(&self) -> &'static str {
+        match self {
+            Decision::Learned => "learned",
+            Decision::Degrade => "degrade",
+            Decision::Refuse(_) => "refuse",
+        }
+    }
+}
+
 /// The predictions one frame is admitted on.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Forecast {

@@ -12,11 +12,13 @@
 
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-/// Padded units admitted frames have not yet submitted, per model.
+/// Padded units admitted frames have not yet submitted, per model, and how
+/// many admitted frames are in flight.
 #[derive(Debug, Default)]
 pub struct Ahead {
     ifst: AtomicUsize,
     mdcnet: AtomicUsize,
+    frames: AtomicUsize,
 }
 
 /// Both models' units, IFST first.
@@ -38,8 +40,14 @@ impl Ahead {
         Units { ifst: self.ifst.load(Ordering::SeqCst), mdcnet: self.mdcnet.load(Ordering::SeqCst) }
     }
 
+    /// Admitted frames in flight (each until its [`Pending`] is dropped).
+    pub fn frames(&self) -> usize {
+        self.frames.load(Ordering::SeqCst)
+    }
+
     /// An admitted frame's expected units, counted until it submits them.
     pub fn enter(&self, own: Units) -> Pending<'_> {
+        self.frames.fetch_add(1, Ordering::SeqCst);
         self.ifst.fetch_add(own.ifst, Ordering::SeqCst);
         self.mdcnet.fetch_add(own.mdcnet, Ordering::SeqCst);
         Pending { ahead: self, own }
@@ -86,6 +94,7 @@ impl Drop for Pending<'_> {
     fn drop(&mut self) {
         self.ifst_submitted();
         self.mdcnet_submitted();
+        take(&self.ahead.frames, 1);
     }
 }
 
@@ -99,6 +108,7 @@ mod tests {
         let mut a = ahead.enter(Units { ifst: 1000, mdcnet: 300 });
         let b = ahead.enter(Units { ifst: 500, mdcnet: 200 });
         assert_eq!(ahead.units(), Units { ifst: 1500, mdcnet: 500 });
+        assert_eq!(ahead.frames(), 2);
         assert_eq!(b.others(), Units { ifst: 1000, mdcnet: 300 });
         a.ifst_submitted();
         assert_eq!(ahead.units(), Units { ifst: 500, mdcnet: 500 });
@@ -107,9 +117,11 @@ mod tests {
         assert_eq!(ahead.units(), Units { ifst: 500, mdcnet: 500 });
         drop(b);
         assert_eq!(ahead.units(), Units { ifst: 0, mdcnet: 300 });
+        assert_eq!(ahead.frames(), 1);
         a.mdcnet_submitted();
         drop(a);
         assert_eq!(ahead.units(), Units::default());
+        assert_eq!(ahead.frames(), 0);
         // A degraded frame keeps a share.
         let mut c = ahead.enter(Units { ifst: 800, mdcnet: 400 });
         let d = ahead.enter(Units { ifst: 100, mdcnet: 100 });

@@ -18,7 +18,20 @@ const ALPHA: f64 = 0.2;
 pub struct ServiceRate {
     /// Padded units per second of compute of one worker; 0 = nothing measured yet.
     units_per_s: f64,
-    /// Padded units per item.
+    /// Padded units per item: the average over batches of each batch's
+    /// units per item. That weighs a lone large item like a batch of eight
+    /// small ones, so it overstates IFST's work: for the reference frame
+    /// (3,802 padded rows) a frame's IFST units came out at 8,850 after the
+    /// warm-up and at a median of 4,442 (p90 6,287) under load at 85/s;
+    /// MDCNet's at 2,652 for 2,582. Measured, not yet changed: the ratio of
+    /// the two averages (each item weighing the same) gives 3,390 and
+    /// 2,850, but alone it made `refuse` collapse in 3 of 12 runs at 85-100/s
+    /// and a 100 ms deadline (frames admitted, then stopped before IFST at
+    /// its latest start, almost none served for the rest of the run)
+    /// against none of 6 with this estimate (README "Under load", "Frame by
+    /// frame"). The overstatement now stands in for work the forecast does
+    /// not price (the CPU stages of the frames ahead), so the two have to
+    /// change together.
     item_units: f64,
     /// Padded units per batch.
     batch_units: f64,

@@ -11,6 +11,7 @@
 //! have not submitted yet, for admission.
 
 pub mod admission;
+pub mod admission_event;
 pub mod ahead;
 pub mod batcher;
 pub mod density;
