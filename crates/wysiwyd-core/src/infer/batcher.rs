@@ -445,6 +445,12 @@ impl<M: BatchModel> Batcher<M> {
         let now = Instant::now();
         let deadline = deadline.map(Instant::from_std);
         if deadline.is_some_and(|d| d <= now) {
+            // Counted like the instances dropped from the queue at their
+            // latest start: without it, frames stopped here (most of the
+            // stops when the CPU stages run long) showed in no reason.
+            for _ in &items {
+                metrics::record_refusal("LATEST_START_PASSED");
+            }
             return Err(Error::deadline(format!("{}: the deadline passed before the instance was queued", self.name)));
         }
         let (capacity, n) = (self.capacity, items.len());
