@@ -86,7 +86,12 @@ pub fn set_queue_depth(model: &'static str, depth: usize) {
 }
 
 pub fn record_refusal(reason: &'static str) {
-    metrics::counter!(REFUSALS_TOTAL, "reason" => reason).increment(1);
+    record_refusals(reason, 1);
+}
+
+/// `n` refusals at once (a group of instances refused together).
+pub fn record_refusals(reason: &'static str, n: usize) {
+    metrics::counter!(REFUSALS_TOTAL, "reason" => reason).increment(n as u64);
 }
 
 pub fn record_degraded(reason: &'static str, instances: usize) {

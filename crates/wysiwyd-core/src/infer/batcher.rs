@@ -448,9 +448,7 @@ impl<M: BatchModel> Batcher<M> {
             // Counted like the instances dropped from the queue at their
             // latest start: without it, frames stopped here (most of the
             // stops when the CPU stages run long) showed in no reason.
-            for _ in &items {
-                metrics::record_refusal("LATEST_START_PASSED");
-            }
+            metrics::record_refusals("LATEST_START_PASSED", items.len());
             return Err(Error::deadline(format!("{}: the deadline passed before the instance was queued", self.name)));
         }
         let (capacity, n) = (self.capacity, items.len());
