@@ -31,12 +31,17 @@ MDC_LOC_LOSS=${MDC_LOC_LOSS:-l1}
 # MAE 0.1382 m against the shipped weights' 0.1376 on those items, so the weights were kept
 # (models/README.md, "Claims").
 MDC_CLAIM_RADIUS_M=${MDC_CLAIM_RADIUS_M:-0}
-# The caps the items are cut at: the shipped weights were trained at 1024 IFST points and 256
-# MDCNet vertices per instance (contract::Caps::DEFAULT, also the service's default). Given
-# here so that a change of the service's default does not change what this reproduces; the
-# graphs take larger caps unchanged (serve --ifst-max-points / --mdc-max-vertices, README
-# "Raised caps").
-CAPS=(--ifst-max-points "${TRAIN_IFST_MAX_POINTS:-1024}" --mdc-max-vertices "${TRAIN_MDC_MAX_VERTICES:-256}")
+# The caps the items are cut at: IFST at 1024 points per instance, MDCNet at 256 vertices
+# (contract::Caps::DEFAULT, also the service's default); given here so that a change of the
+# service's default does not change what this reproduces. TRAIN_MDC_MAX_VERTICES may name
+# several lattice caps ("256 512"): MDCNet's items are then cut once per cap and trained on
+# together, the first cap's val items choosing the best epoch and the others scored beside it.
+# The shipped weights serve raised caps (serve --mdc-max-vertices, --density-budget-ms; README
+# "Raised caps") without that: a 16-epoch run on 256 + 512 came within 0-2 % of them on val at
+# 256-1024 vertices and moved the test and real-frame figures both ways, so they were kept
+# (models/README.md, "Training at the raised caps").
+CAPS=(--ifst-max-points "${TRAIN_IFST_MAX_POINTS:-1024}" --mdc-max-vertices 256)
+read -r -a MDC_CAPS <<< "${TRAIN_MDC_MAX_VERTICES:-256}"
 JOBS=${JOBS:-0}
 BIN=target/release/wysiwyd
 
@@ -73,12 +78,24 @@ $PY train/train.py --stage ifst --train "$S/train" --val "$S/val" --ckpt "$CK" -
 
 stamp "export IFST, then re-cut the MDCNet items from IFST-kept points (paper V-A)"
 $PY train/export.py --weights-ifst "$CK/ifst.pt" --out "$S/models" > /dev/null
-cut_samples "$S/synth_train" "$S/train_ifst" --ifst "$S/models/ifst.onnx" --claim-radius-m "$MDC_CLAIM_RADIUS_M"
-cut_samples "$S/synth_val" "$S/val_ifst" --ifst "$S/models/ifst.onnx" --claim-radius-m "$MDC_CLAIM_RADIUS_M"
-grep -h "mIoU" "$S/train_ifst.log" "$S/val_ifst.log" || true
+MDC_TRAIN=() MDC_VAL=()
+for v in "${MDC_CAPS[@]}"; do
+  # One cap keeps the folder names the shipped weights' metadata records (train_ifst, val_ifst).
+  sfx=$([ "${#MDC_CAPS[@]}" -gt 1 ] && echo "_$v" || true)
+  for split in train val; do
+    $BIN export-samples --data "$S/synth_$split" --out "$S/${split}_ifst$sfx" --ifst "$S/models/ifst.onnx" \
+      --claim-radius-m "$MDC_CLAIM_RADIUS_M" --ifst-max-points "${TRAIN_IFST_MAX_POINTS:-1024}" --mdc-max-vertices "$v" \
+      > "$S/${split}_ifst$sfx.log" 2>&1 || { cat "$S/${split}_ifst$sfx.log"; exit 1; }
+    tail -n 1 "$S/${split}_ifst$sfx.log"
+  done
+  MDC_TRAIN+=("$S/train_ifst$sfx") MDC_VAL+=("$S/val_ifst$sfx")
+done
+grep -h "mIoU" "${MDC_TRAIN[0]}.log" "${MDC_VAL[0]}.log" || true
+join() { local IFS=,; echo "$*"; }
 
-stamp "MDCNet (eq. 11)"
-$PY train/train.py --stage mdcnet --train "$S/train_ifst" --val "$S/val_ifst" --ckpt "$CK" --epochs "$MDC_EPOCHS" --lr 3e-3 --max-cost 4096 --max-b 64 \
+stamp "MDCNet (eq. 11), items at ${MDC_CAPS[*]} vertices"
+$PY train/train.py --stage mdcnet --train "$(join "${MDC_TRAIN[@]}")" --val "${MDC_VAL[0]}" \
+  --val-extra "$(join "${MDC_VAL[@]:1}")" --ckpt "$CK" --epochs "$MDC_EPOCHS" --lr 3e-3 --max-cost 4096 --max-b 64 \
   --cfg "$MDC_CFG" --loc-loss "$MDC_LOC_LOSS"
 
 stamp "export both models to $MODELS/ and regenerate the golden pairs"

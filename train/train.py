@@ -248,7 +248,7 @@ def train_ifst(a, device) -> dict:
     facts = {
         "loss": loss_name,
         "init": init_from or "seeded init",
-        "train_samples": os.path.relpath(a.train),
+        "train_samples": ",".join(os.path.relpath(p) for p in a.train.split(",")),
         "val_samples": os.path.relpath(a.val),
         "train_source": tr.index.get("source"),
         "val_source": va.index.get("source"),
@@ -367,20 +367,37 @@ def eval_mdc(model, s: Samples, device, max_cost: int, loc_loss: str = "mse", hu
     }
 
 
+def mdc_train_batches(trs, max_cost: int, max_b: int, rng: np.random.Generator | None):
+    """Batches of similar size within each training folder (a folder is one set of caps, so
+    its items share a lattice scale), every folder's batches in one shuffled order:
+    (folder index, items)."""
+    out = []
+    for k, s in enumerate(trs):
+        sizes = np.array([s.mdc_sizes(j)[3] for j in range(s.n_mdc)])
+        out.extend((k, items) for items in batches_by_size(sizes, max_cost, max_b, None))
+    if rng is not None:
+        rng.shuffle(out)
+    return out
+
+
 def train_mdc(a, device) -> dict:
-    tr, va = Samples(a.train), Samples(a.val)
+    # Several training folders (comma-separated): the same instances cut at other caps
+    # (export-samples --mdc-max-vertices), so one set of weights serves every lattice size.
+    trs = [Samples(p) for p in a.train.split(",")]
+    tr, va = trs[0], Samples(a.val)
+    extra = [(os.path.basename(os.path.normpath(p)), Samples(p)) for p in (a.val_extra or "").split(",") if p]
     cfg = MDCNetConfig(**json.loads(a.cfg or "{}"))
     torch.manual_seed(a.seed + 1)
     model, init_from = init_model(a, "mdcnet", lambda: MDCNet(cfg))
     cfg = model.cfg
     model = model.to(device)
     n_params = sum(p.numel() for p in model.parameters())
-    log(f"MDCNet {cfg.to_json()} params {n_params}; train {tr.n_mdc} items, val {va.n_mdc} items; "
-        f"train V2 with truth {tr.a['v2_target_valid'].mean():.3f}")
-    sizes = np.array([tr.mdc_sizes(j)[3] for j in range(tr.n_mdc)])
+    n_train = sum(s.n_mdc for s in trs)
+    log(f"MDCNet {cfg.to_json()} params {n_params}; train {n_train} items ({len(trs)} folder(s)), "
+        f"val {va.n_mdc} items; train V2 with truth {np.mean([s.a['v2_target_valid'].mean() for s in trs]):.3f}")
     rng = np.random.default_rng(a.seed + 1)
     opt = torch.optim.AdamW(model.parameters(), lr=a.lr, weight_decay=1e-4)
-    steps_per_epoch = len(batches_by_size(sizes, a.max_cost, a.max_b, None))
+    steps_per_epoch = len(mdc_train_batches(trs, a.max_cost, a.max_b, None))
     total = steps_per_epoch * a.epochs
     best, hist, step, t0 = None, [], 0, time.time()
     ev0 = eval_mdc(model, va, device, a.max_cost, a.loc_loss, a.huber_delta)
@@ -392,8 +409,8 @@ def train_mdc(a, device) -> dict:
     for ep in range(a.epochs):
         model.train()
         tl, tn, parts_sum = 0.0, 0, {}
-        for items in batches_by_size(sizes, a.max_cost, a.max_b, rng):
-            x = tr.mdc_batch(items)
+        for k, items in mdc_train_batches(trs, a.max_cost, a.max_b, rng):
+            x = trs[k].mdc_batch(items)
             t = to_t(x, device, MDC_INPUTS + MDC_EXTRA)
             cosine_lr(opt, a.lr, step, total, warm=min(200, total // 10))
             loss, parts = mdc_loss(mdc_forward(model, t), t, a.loc_loss, a.huber_delta)
@@ -417,6 +434,11 @@ def train_mdc(a, device) -> dict:
             f"con {parts_mean['con']:.4f})  val L {ev['loss']:.4f}  val MAE {ev['mae_m']:.4f} m (boundary {ev['mae_boundary_m']:.4f}) "
             f"vs nearest {ev['nearest_mae_m']:.4f} m; by z_ref 0-20/20-40/40+ {ev['mae_0-20m_m']:.4f}/{ev['mae_20-40m_m']:.4f}/"
             f"{ev['mae_40m+_m']:.4f} m; reachable {ev['mae_reachable_m']:.4f} m  {rec['elapsed_s']:.0f}s")
+        for name, s in extra:
+            ex = eval_mdc(model, s, device, a.max_cost, a.loc_loss, a.huber_delta)
+            rec[f"extra_{name}"] = ex
+            log(f"  {name}: val MAE {ex['mae_m']:.4f} m vs nearest kept {ex['kept_nearest_mae_m']:.4f} m; "
+                f"reachable {ex['mae_reachable_m']:.4f} m vs {ex['kept_nearest_mae_reachable_m']:.4f} m")
         save_epoch(a, "mdcnet", cfg, model, ep + 1)
         if best is None or ev["mae_m"] < best["val_mae_m"]:
             best = rec
@@ -429,12 +451,12 @@ def train_mdc(a, device) -> dict:
         "loss": f"eq. 11: sum_k lambda_k {loc_name}_k (lambda {list(LAMBDA_STAGE)}) + {OMEGA_EDGE} L_edge "
                 f"+ {OMEGA_CON} L_con, lambda_m 1.0",
         "init": init_from or "seeded init",
-        "train_samples": os.path.relpath(a.train),
+        "train_samples": ",".join(os.path.relpath(p) for p in a.train.split(",")),
         "val_samples": os.path.relpath(a.val),
         "train_source": tr.index.get("source"),
         "val_source": va.index.get("source"),
         "kept_from": tr.index.get("kept_from"),
-        "train_items": tr.n_mdc,
+        "train_items": n_train,
         "epochs": len(hist),
         "best_epoch": best["epoch"],
         "optimizer": f"AdamW lr {a.lr} cosine, wd 1e-4, clip 1.0, batch <= {a.max_b} items / {a.max_cost} padded V2",
@@ -454,8 +476,11 @@ def train_mdc(a, device) -> dict:
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--stage", choices=["ifst", "mdcnet"], required=True)
-    ap.add_argument("--train", required=True, help="sample folder (export-samples --out)")
-    ap.add_argument("--val", required=True)
+    ap.add_argument("--train", required=True,
+                    help="sample folder (export-samples --out); MDCNet: several, comma-separated (e.g. the same "
+                         "frames cut at two --mdc-max-vertices)")  # fmt: skip
+    ap.add_argument("--val", required=True, help="val sample folder (chooses the best epoch)")
+    ap.add_argument("--val-extra", help="MDCNet: more val folders, comma-separated, scored and logged each epoch")
     ap.add_argument("--ckpt", default=os.path.join(os.path.dirname(os.path.abspath(__file__)), "checkpoints"))
     ap.add_argument("--cfg", help="JSON overrides of the model config")
     ap.add_argument("--epochs", type=int, default=8)
@@ -481,6 +506,8 @@ def main():
     device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
     if device.type == "cpu":
         torch.set_num_threads(a.threads)
+    if a.stage == "ifst" and "," in a.train:
+        ap.error("--train takes one folder for --stage ifst")
     out = train_ifst(a, device) if a.stage == "ifst" else train_mdc(a, device)
     os.makedirs(a.ckpt, exist_ok=True)
     path = os.path.join(a.ckpt, f"{out['model']}.pt")
