@@ -37,10 +37,10 @@ MDC_CLAIM_RADIUS_M=${MDC_CLAIM_RADIUS_M:-0}
 # several lattice caps ("256 512"): MDCNet's items are then cut once per cap and trained on
 # together, the first cap's val items choosing the best epoch and the others scored beside it.
 # The shipped weights serve raised caps (serve --mdc-max-vertices, --density-budget-ms; README
-# "Raised caps") without that: a 16-epoch run on 256 + 512 came within 0-2 % of them on val at
-# 256-1024 vertices and moved the test and real-frame figures both ways, so they were kept
-# (models/README.md, "Training at the raised caps").
-CAPS=(--ifst-max-points "${TRAIN_IFST_MAX_POINTS:-1024}" --mdc-max-vertices 256)
+# "Raised caps") without that: a 16-epoch run on 256 + 512 came out 0-2 % better than them on
+# val at 256-1024 vertices and moved the test and real-frame figures both ways, so they were
+# kept (models/README.md, "Training at the raised caps").
+CAPS=(--ifst-max-points "${TRAIN_IFST_MAX_POINTS:-1024}")
 read -r -a MDC_CAPS <<< "${TRAIN_MDC_MAX_VERTICES:-256}"
 JOBS=${JOBS:-0}
 BIN=target/release/wysiwyd
@@ -70,8 +70,8 @@ cut_samples() { # data out [extra args]
   $BIN export-samples --data "$data" --out "$out" "${CAPS[@]}" "$@" > "$out.log" 2>&1 || { cat "$out.log"; exit 1; }
   tail -n 1 "$out.log"
 }
-cut_samples "$S/synth_train" "$S/train" --derived-share "$DERIVED_SHARE"
-cut_samples "$S/synth_val" "$S/val" --derived-share "$DERIVED_SHARE"
+cut_samples "$S/synth_train" "$S/train" --mdc-max-vertices 256 --derived-share "$DERIVED_SHARE"
+cut_samples "$S/synth_val" "$S/val" --mdc-max-vertices 256 --derived-share "$DERIVED_SHARE"
 
 stamp "IFST (eq. 10)"
 $PY train/train.py --stage ifst --train "$S/train" --val "$S/val" --ckpt "$CK" --epochs "$IFST_EPOCHS" --lr 3e-3 --max-cost 8192 --max-b 128
@@ -83,10 +83,8 @@ for v in "${MDC_CAPS[@]}"; do
   # One cap keeps the folder names the shipped weights' metadata records (train_ifst, val_ifst).
   sfx=$([ "${#MDC_CAPS[@]}" -gt 1 ] && echo "_$v" || true)
   for split in train val; do
-    $BIN export-samples --data "$S/synth_$split" --out "$S/${split}_ifst$sfx" --ifst "$S/models/ifst.onnx" \
-      --claim-radius-m "$MDC_CLAIM_RADIUS_M" --ifst-max-points "${TRAIN_IFST_MAX_POINTS:-1024}" --mdc-max-vertices "$v" \
-      > "$S/${split}_ifst$sfx.log" 2>&1 || { cat "$S/${split}_ifst$sfx.log"; exit 1; }
-    tail -n 1 "$S/${split}_ifst$sfx.log"
+    cut_samples "$S/synth_$split" "$S/${split}_ifst$sfx" --mdc-max-vertices "$v" --ifst "$S/models/ifst.onnx" \
+      --claim-radius-m "$MDC_CLAIM_RADIUS_M"
   done
   MDC_TRAIN+=("$S/train_ifst$sfx") MDC_VAL+=("$S/val_ifst$sfx")
 done

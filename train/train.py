@@ -248,7 +248,7 @@ def train_ifst(a, device) -> dict:
     facts = {
         "loss": loss_name,
         "init": init_from or "seeded init",
-        "train_samples": ",".join(os.path.relpath(p) for p in a.train.split(",")),
+        "train_samples": os.path.relpath(a.train),
         "val_samples": os.path.relpath(a.val),
         "train_source": tr.index.get("source"),
         "val_source": va.index.get("source"),
@@ -367,16 +367,15 @@ def eval_mdc(model, s: Samples, device, max_cost: int, loc_loss: str = "mse", hu
     }
 
 
-def mdc_train_batches(trs, max_cost: int, max_b: int, rng: np.random.Generator | None):
+def mdc_train_batches(trs, max_cost: int, max_b: int):
     """Batches of similar size within each training folder (a folder is one set of caps, so
-    its items share a lattice scale), every folder's batches in one shuffled order:
-    (folder index, items)."""
+    its items share a lattice scale), every folder's batches in one list: (folder index,
+    items). Built once; each epoch shuffles a copy (the same order batches_by_size's own
+    shuffle gave for one folder)."""
     out = []
     for k, s in enumerate(trs):
         sizes = np.array([s.mdc_sizes(j)[3] for j in range(s.n_mdc)])
         out.extend((k, items) for items in batches_by_size(sizes, max_cost, max_b, None))
-    if rng is not None:
-        rng.shuffle(out)
     return out
 
 
@@ -397,7 +396,8 @@ def train_mdc(a, device) -> dict:
         f"val {va.n_mdc} items; train V2 with truth {np.mean([s.a['v2_target_valid'].mean() for s in trs]):.3f}")
     rng = np.random.default_rng(a.seed + 1)
     opt = torch.optim.AdamW(model.parameters(), lr=a.lr, weight_decay=1e-4)
-    steps_per_epoch = len(mdc_train_batches(trs, a.max_cost, a.max_b, None))
+    batches = mdc_train_batches(trs, a.max_cost, a.max_b)
+    steps_per_epoch = len(batches)
     total = steps_per_epoch * a.epochs
     best, hist, step, t0 = None, [], 0, time.time()
     ev0 = eval_mdc(model, va, device, a.max_cost, a.loc_loss, a.huber_delta)
@@ -409,7 +409,9 @@ def train_mdc(a, device) -> dict:
     for ep in range(a.epochs):
         model.train()
         tl, tn, parts_sum = 0.0, 0, {}
-        for k, items in mdc_train_batches(trs, a.max_cost, a.max_b, rng):
+        order = list(batches)
+        rng.shuffle(order)
+        for k, items in order:
             x = trs[k].mdc_batch(items)
             t = to_t(x, device, MDC_INPUTS + MDC_EXTRA)
             cosine_lr(opt, a.lr, step, total, warm=min(200, total // 10))
