@@ -32,6 +32,7 @@ use std::sync::Arc;
 use std::time::Duration;
 use target::{Endpoint, GrpcMode, Target};
 use window::{Plan, WindowSize};
+use wysiwyd_core::contract::Caps;
 use wysiwyd_core::Core;
 
 fn plan(args: &BenchArgs) -> anyhow::Result<Plan> {
@@ -88,7 +89,7 @@ pub async fn run(args: BenchArgs) -> anyhow::Result<Report> {
         anyhow::bail!("give --target grpc://host:port or http://host:port, --spawn-server, or --model-only");
     }
     let needs_models = args.model_only || args.overhead || !args.batch_sizes.is_empty() || args.profile_ops.is_some();
-    let config = args.core.to_config();
+    let config = args.core.to_config(wysiwyd::cli::core_args::Density::Service);
 
     // The in-process service, when asked for; its core also serves the model-only mode.
     let mut spawned = None;
@@ -160,13 +161,22 @@ pub async fn run(args: BenchArgs) -> anyhow::Result<Report> {
         s.stop().await?;
     }
 
-    let overhead = model_only.as_ref().map(|m| overheads(&levels, m)).unwrap_or_default();
+    // With a density budget the frames' lattices follow the time they had;
+    // the model-only pass runs them all at the cap.
+    let like_for_like = config.density_budget.is_none() || config.caps.mdc_vertices <= Caps::DEFAULT.mdc_vertices;
+    let overhead = model_only.as_ref().map(|m| overheads(&levels, m, like_for_like)).unwrap_or_default();
     for o in &overhead {
         println!(
             "service overhead ({} {}): end-to-end p50 {:.1} ms / model compute {:.1} ms = {:.2}x (over model wall {:.1} ms: {:.2}x)",
             o.transport, o.level, o.end_to_end_p50_ms, o.model_compute_p50_ms, o.ratio_over_compute,
             o.model_wall_p50_ms, o.ratio_over_model_wall
         );
+        if !o.like_for_like {
+            println!(
+                "  not like for like: the density budget gave these frames {:.0} virtual points each, the model-only pass ran every lattice at --mdc-max-vertices {}; --density-budget-ms 0 compares the same work",
+                o.virtual_per_frame, config.caps.mdc_vertices
+            );
+        }
     }
     machine.load_avg_end = report::load_avg();
     let report = Report {
@@ -229,7 +239,7 @@ async fn run_endpoint(
 }
 
 /// Service overhead per endpoint, at its lightest level.
-fn overheads(levels: &[Level], m: &models::ModelOnly) -> Vec<Overhead> {
+fn overheads(levels: &[Level], m: &models::ModelOnly, like_for_like: bool) -> Vec<Overhead> {
     let mut out: Vec<Overhead> = Vec::new();
     for l in levels {
         if out.iter().any(|o| o.transport == l.transport) {
@@ -248,6 +258,8 @@ fn overheads(levels: &[Level], m: &models::ModelOnly) -> Vec<Overhead> {
             model_wall_p50_ms: m.model_wall_p50_ms,
             ratio_over_compute: x.p50_ms / m.model_compute_p50_ms,
             ratio_over_model_wall: x.p50_ms / m.model_wall_p50_ms,
+            like_for_like,
+            virtual_per_frame: x.virtual_per_frame,
         });
     }
     out

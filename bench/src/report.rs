@@ -196,6 +196,12 @@ pub struct Overhead {
     pub ratio_over_compute: f64,
     /// `end_to_end_p50_ms / model_wall_p50_ms` (the models' stages with their batching waits).
     pub ratio_over_model_wall: f64,
+    /// False when a density budget chose each frame's lattice (`--density-budget-ms`, on by
+    /// default for the bench's server): the model-only pass runs every lattice at the cap, the
+    /// frames at this level may have got fewer vertices, so the ratios compare unlike work.
+    pub like_for_like: bool,
+    /// Virtual points per frame that this level's frames got.
+    pub virtual_per_frame: f64,
 }
 
 /// Everything one run measured.

@@ -5,7 +5,9 @@
 use clap::{Args, ValueEnum};
 use std::path::PathBuf;
 use std::time::Duration;
-use wysiwyd_core::config::{BatchConfig, CoreConfig, Limits, OverloadPolicy, MAX_EDGE_TRIM_PX};
+use wysiwyd_core::config::{
+    BatchConfig, CoreConfig, Limits, OverloadPolicy, MAX_EDGE_TRIM_PX, SERVICE_DENSITY_BUDGET, SERVICE_MDC_MAX_VERTICES,
+};
 use wysiwyd_core::contract::{Caps, IFST_MAX_POINTS, MDC_MAX_VERTICES};
 use wysiwyd_core::core::ms;
 
@@ -133,10 +135,11 @@ pub struct CoreArgs {
     /// Density by the time a frame has: serve each frame's MDCNet lattice at the largest size class
     /// up to --mdc-max-vertices whose forecast still finishes within this many ms of the frame's
     /// arrival (or by its deadline, if sooner), else at the trained 256; 0 = always at
-    /// --mdc-max-vertices. With --mdc-max-vertices 1024 and 58 (the paper's budget), frames get more
-    /// vertices while the machine has time to spare and the trained 256 when it is busy.
-    #[arg(long, env = "WYSIWYD_DENSITY_BUDGET_MS", default_value_t = 0)]
-    pub density_budget_ms: u64,
+    /// --mdc-max-vertices. Default: 58 (the paper's budget) for serve and the bench's server, so
+    /// frames get up to 1024 vertices while the machine has time to spare and the trained 256 when
+    /// it is busy; 0 for eval, densify and densify-dataset.
+    #[arg(long, env = "WYSIWYD_DENSITY_BUDGET_MS")]
+    pub density_budget_ms: Option<u64>,
 
     /// ms kept free before every deadline for the answer's way back (encode, the wire, the client):
     /// admission, degradation and the models' latest starts plan to finish this much earlier; the
@@ -219,16 +222,36 @@ pub struct CapsArgs {
     pub ifst_max_points: u64,
 
     /// MDCNet lattice vertices per instance at most (one virtual point each at pixel_stride 0; the
-    /// lattice's stride grows until the mask fits); 64 to 1024.
-    #[arg(long, env = "WYSIWYD_MDC_MAX_VERTICES", default_value_t = Caps::DEFAULT.mdc_vertices as u64,
+    /// lattice's stride grows until the mask fits); 64 to 1024. Default: 1024 for serve and the
+    /// bench's server (with the density budget choosing per frame), 256 (the trained cap) for eval,
+    /// densify, densify-dataset and export-samples.
+    #[arg(long, env = "WYSIWYD_MDC_MAX_VERTICES",
           value_parser = clap::value_parser!(u64).range(64..=MDC_MAX_VERTICES as u64))]
-    pub mdc_max_vertices: u64,
+    pub mdc_max_vertices: Option<u64>,
+}
+
+/// The density a subcommand serves where `--mdc-max-vertices` and
+/// `--density-budget-ms` are not given.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Density {
+    /// `serve` and the bench's in-process server: lattices up to
+    /// `SERVICE_MDC_MAX_VERTICES` as each frame's time allows
+    /// (`SERVICE_DENSITY_BUDGET`, `wysiwyd_core::config`).
+    Service,
+    /// The offline tools: the caps the weights were trained at, fixed, so
+    /// that a figure does not depend on how busy the machine was.
+    Trained,
 }
 
 impl CapsArgs {
     /// The parsers hold both within the contract's maxima, so they fit a usize.
-    pub fn caps(&self) -> Caps {
-        Caps { ifst_points: self.ifst_max_points as usize, mdc_vertices: self.mdc_max_vertices as usize }
+    pub fn caps(&self, density: Density) -> Caps {
+        let mdc_default = match density {
+            Density::Service => SERVICE_MDC_MAX_VERTICES,
+            Density::Trained => Caps::DEFAULT.mdc_vertices,
+        };
+        let mdc = self.mdc_max_vertices.map_or(mdc_default, |v| v as usize);
+        Caps { ifst_points: self.ifst_max_points as usize, mdc_vertices: mdc }
     }
 }
 
@@ -242,7 +265,12 @@ fn millis(ms: f64) -> Duration {
 }
 
 impl CoreArgs {
-    pub fn to_config(&self) -> CoreConfig {
+    pub fn to_config(&self, density: Density) -> CoreConfig {
+        let budget = match (self.density_budget_ms, density) {
+            (Some(ms), _) => positive_ms(ms),
+            (None, Density::Service) => Some(SERVICE_DENSITY_BUDGET),
+            (None, Density::Trained) => None,
+        };
         let d = CoreConfig::default();
         let batch_timeout = (self.batch_timeout_ms > 0.0).then(|| millis(self.batch_timeout_ms));
         CoreConfig {
@@ -279,12 +307,46 @@ impl CoreArgs {
             min_confidence: self.min_confidence,
             edge_trim_px: self.edge_trim_px,
             claim_radius_m: self.claim_radius_m,
-            caps: self.caps.caps(),
-            density_budget: positive_ms(self.density_budget_ms),
+            caps: self.caps.caps(density),
+            density_budget: budget,
             drain_timeout: d.drain_timeout,
             overload_policy: self.overload_policy.into(),
             answer_margin: Duration::from_millis(self.answer_margin_ms),
             cpu_threads: self.cpu_threads,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        core: CoreArgs,
+    }
+
+    fn config(argv: &[&str], density: Density) -> CoreConfig {
+        let mut all = vec!["x"];
+        all.extend_from_slice(argv);
+        Cli::try_parse_from(all).unwrap_or_else(|e| panic!("{e}")).core.to_config(density)
+    }
+
+    #[test]
+    fn the_service_offers_raised_density_by_time_and_the_offline_tools_the_trained_caps() {
+        let served = config(&[], Density::Service);
+        assert_eq!(served.caps, Caps { ifst_points: Caps::DEFAULT.ifst_points, mdc_vertices: MDC_MAX_VERTICES });
+        assert_eq!(served.density_budget, Some(Duration::from_millis(58)));
+        let offline = config(&[], Density::Trained);
+        assert_eq!((offline.caps, offline.density_budget), (Caps::DEFAULT, None));
+        // Flags win over either default: a fixed raised cap, or the trained one on the service.
+        let fixed = config(&["--mdc-max-vertices", "512", "--density-budget-ms", "0"], Density::Service);
+        assert_eq!((fixed.caps.mdc_vertices, fixed.density_budget), (512, None));
+        let trained = config(&["--mdc-max-vertices", "256"], Density::Service);
+        assert_eq!(trained.caps.mdc_vertices, 256);
+        let budgeted = config(&["--mdc-max-vertices", "1024", "--density-budget-ms", "40"], Density::Trained);
+        assert_eq!((budgeted.caps.mdc_vertices, budgeted.density_budget), (1024, Some(Duration::from_millis(40))));
     }
 }

@@ -1,6 +1,6 @@
 //! `wysiwyd densify`: the service's pipeline offline on one KITTI frame.
 
-use super::core_args::CoreArgs;
+use super::core_args::{CoreArgs, Density};
 use super::output_args::OutputArgs;
 use super::report::{print_instances, print_timings};
 use crate::client::{SourceArgs, SourceFrame};
@@ -45,7 +45,7 @@ pub struct DensifyArgs {
 pub async fn run(args: DensifyArgs) -> anyhow::Result<()> {
     let method = args.output.method()?;
     let source = args.source.load()?;
-    let core = Core::start(args.core.to_config()).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    let core = Core::start(args.core.to_config(Density::Trained)).await.map_err(|e| anyhow::anyhow!("{e}"))?;
     let options = args.output.options(method);
     let frame = source.to_frame(options).map_err(|e| anyhow::anyhow!("{e}"))?;
     println!(

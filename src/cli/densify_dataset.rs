@@ -23,7 +23,7 @@
 //! processes over one folder write exactly the files one run writes, and a
 //! rerun of any shard skips what it finished.
 
-use super::core_args::CoreArgs;
+use super::core_args::{CoreArgs, Density};
 use super::output_args::OutputArgs;
 use crate::client::SourceArgs;
 use anyhow::{bail, Context};
@@ -263,7 +263,7 @@ pub async fn run(args: DensifyDatasetArgs) -> anyhow::Result<()> {
     }
     let dir = args.out.join(args.output.cloud_folder());
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-    let core = Core::start(args.core.to_config()).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    let core = Core::start(args.core.to_config(Density::Trained)).await.map_err(|e| anyhow::anyhow!("{e}"))?;
     eprintln!(
         "densify-dataset: {} frames from {}, method {}, {} in flight; core {}",
         ids.len(),

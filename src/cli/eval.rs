@@ -1,7 +1,8 @@
 //! `wysiwyd eval`: the quality report on synthetic frames (dense truth) or,
 //! with `--leave-out`, on frames without it (KITTI with box-derived masks).
 
-use super::core_args::CoreArgs;
+use super::core_args::{CoreArgs, Density};
+
 use anyhow::{bail, Context};
 use clap::{Args, ValueEnum};
 use serde::Serialize;
@@ -20,6 +21,10 @@ use wysiwyd_data::eval::{
     band, groups, load_kitti_frame, load_synth_frame, EvalFrame, MaskChoice, Record, Report, Run,
 };
 use wysiwyd_data::plot::bars::{plot_by_distance, Series};
+
+/// Quality is quoted at fixed caps (the trained ones unless the flags say):
+/// a density budget would make it depend on how busy the machine was.
+const DENSITY: Density = Density::Trained;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum MasksArg {
@@ -215,7 +220,7 @@ pub async fn run(args: EvalArgs) -> anyhow::Result<()> {
     }
     super::degrade_curve::check_args(&args)?;
     let source = Source::from_args(&args)?;
-    let core = Core::start(args.core.to_config()).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    let core = Core::start(args.core.to_config(DENSITY)).await.map_err(|e| anyhow::anyhow!("{e}"))?;
     let served_by = core.served_by();
     println!("eval: {} frames from {}; core {served_by}", source.ids.len(), source.root.display());
     if served_by.contains("untrained") {
@@ -284,7 +289,7 @@ async fn dense_eval(
         "box_margin_m": BOX_MARGIN_M,
         "distance_bins": groups::DISTANCE_BINS,
         "distance_by": "label camera depth (z of the 3D box's bottom centre)",
-        "max_vertices_per_instance": args.core.caps.mdc_max_vertices,
+        "max_vertices_per_instance": args.core.caps.caps(DENSITY).mdc_vertices,
         "pixel_stride": args.stride.pixel_stride,
         "kept_background_below_precision": KEPT_BACKGROUND_PRECISION,
         "lost_foreground_below_recall": LOST_FOREGROUND_RECALL,
@@ -400,7 +405,7 @@ async fn leave_out_eval(
         ),
         "distance_bins": groups::DISTANCE_BINS,
         // The vertex grid gets coarser as masks grow past this; coverage depends on it.
-        "max_vertices_per_instance": args.core.caps.mdc_max_vertices,
+        "max_vertices_per_instance": args.core.caps.caps(DENSITY).mdc_vertices,
         "pixel_stride": args.stride.pixel_stride,
     });
     write_outputs(args, "leave_out", &source.root, settings, &records, (None, None), |m: &LeaveOutMetrics| m.mae_m)

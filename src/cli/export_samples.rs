@@ -1,7 +1,7 @@
 //! `wysiwyd export-samples`: training samples cut with the service's own
 //! preprocessing (see `wysiwyd_data::samples`).
 
-use super::core_args::CapsArgs;
+use super::core_args::{CapsArgs, Density};
 use std::path::PathBuf;
 use wysiwyd_core::config::CoreConfig;
 use wysiwyd_data::samples::{export, ExportConfig, Source};
@@ -73,7 +73,7 @@ pub fn run(args: ExportSamplesArgs) -> anyhow::Result<()> {
         jobs: args.jobs,
         derived_share: args.derived_share,
         claim_radius_m: args.claim_radius_m,
-        caps: args.caps.caps(),
+        caps: args.caps.caps(Density::Trained),
     };
     let report = export(&cfg)?;
     if args.table || args.reference {

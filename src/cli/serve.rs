@@ -5,7 +5,7 @@
 //! NOT_SERVING); the models are then loaded, checked and warmed, and the
 //! service turns ready. A model that fails its checks stops the process.
 
-use super::core_args::{positive_ms, CoreArgs};
+use super::core_args::{positive_ms, CoreArgs, Density};
 use clap::{Args, ValueEnum};
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -195,7 +195,7 @@ impl ServeArgs {
 }
 
 pub async fn run(args: ServeArgs) -> anyhow::Result<()> {
-    let mut config = args.core.to_config();
+    let mut config = args.core.to_config(Density::Service);
     config.drain_timeout = Duration::from_secs_f64(args.drain_timeout_s.max(0.0));
     let (frames, transport) = (args.frames(), args.transport());
     let tls = match (args.tls_cert, args.tls_key) {

@@ -25,7 +25,7 @@ def test_pixel_stride_1_with_merged_cloud(server, reference):
     virtual = r.virtual_points()
     payload = r.merged_points.nbytes + virtual.nbytes + sum(i.kept_points.nbytes for i in r.instances)
     assert payload > FOUR_MIB, f"only {payload} bytes: the test no longer exercises the limit"
-    assert len(virtual) > 20 * 256  # far more than the lattice's at most 256 per instance (the default cap)
+    assert len(virtual) > 20 * 1024  # far more than the lattice's at most 1024 per instance (serve's cap)
     assert np.isfinite(virtual).all()
     assert r.merged_points.shape == (len(points) + len(virtual), 5)
     np.testing.assert_array_equal(r.merged_points[: len(points), :4], points)

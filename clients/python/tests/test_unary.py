@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import json
+import urllib.request
+
 import numpy as np
 import pytest
 from pycocotools import mask as mask_util
@@ -20,6 +23,14 @@ def client(server):
 @pytest.fixture(scope="module")
 def frame():
     return box_frame()
+
+
+def _lattice_cap(server) -> int:
+    """MDCNet's largest instance as this server serves it (`/v1/info`: its `--mdc-max-vertices`)."""
+    with urllib.request.urlopen(f"{server.http}/v1/info", timeout=10) as r:
+        models = json.load(r)["models"]
+    (mdcnet,) = [m for m in models if m["name"] == "mdcnet"]
+    return mdcnet["max_instance_size"]
 
 
 def _masks(frame):
@@ -50,7 +61,7 @@ def test_ready(client):
 
 
 @pytest.mark.parametrize("form", ["rle_bytes", "rle_str", "rle_runs", "bool_array", "crop", "polygon"])
-def test_mask_forms(client, frame, form):
+def test_mask_forms(server, client, frame, form):
     mask = _masks(frame)[form]
     r = client.densify(
         frame.points, CALIB, [Instance(7, mask, "Car", 0.9)], image_size=(HEIGHT, WIDTH), frame_id=form, return_kept=True
@@ -59,7 +70,8 @@ def test_mask_forms(client, frame, form):
     (inst,) = r.instances
     assert (inst.id, inst.class_name, inst.method, inst.fallback_reason) == (7, "Car", "wysiwyd", None)
     v = inst.virtual_points
-    assert v.dtype == np.float32 and v.ndim == 2 and v.shape[1] == 4 and 0 < len(v) <= 256
+    # One point per lattice vertex: at most the server's cap (serve offers up to 1024 as time allows).
+    assert v.dtype == np.float32 and v.ndim == 2 and v.shape[1] == 4 and 0 < len(v) <= _lattice_cap(server)
     assert np.isfinite(v).all()
     # Virtual points lie on the mask, at the box's depth (its front face is 12 m ahead).
     assert inside_box(project(v), frame.box_px).all()

@@ -1,8 +1,9 @@
 //! Service configuration shared by `serve`, `densify` and the tests: request
 //! limits, batching knobs, worker pools. The CLI fills it from flags and
-//! environment variables (see `main.rs`); `Default` is what `serve` uses.
+//! environment variables (see `main.rs`); `Default` is what `serve` uses,
+//! but for its density (`SERVICE_MDC_MAX_VERTICES`, `SERVICE_DENSITY_BUDGET`).
 
-use crate::contract::Caps;
+use crate::contract::{Caps, MDC_MAX_VERTICES};
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -160,6 +161,18 @@ pub struct CoreConfig {
     /// Threads of the CPU-stage pool (frustum, split, mesh, fill, unproject); 0 = one per core.
     pub cpu_threads: usize,
 }
+
+/// The density `wysiwyd serve` (and the bench's in-process server) offers
+/// where its flags do not say: MDCNet lattices up to the contract's largest
+/// size class, each frame's fitted to the paper's 58 ms (`density_budget`),
+/// so an idle machine serves several times the trained density and a busy
+/// one falls back to the trained cap at the trained cap's throughput (README,
+/// *Density by default*). `CoreConfig::default()` keeps the trained caps and
+/// no budget: what it answers does not depend on the machine's speed, which
+/// the offline tools (eval, densify, export-samples) and the tests need.
+pub const SERVICE_MDC_MAX_VERTICES: usize = MDC_MAX_VERTICES;
+/// See [`SERVICE_MDC_MAX_VERTICES`].
+pub const SERVICE_DENSITY_BUDGET: Duration = Duration::from_millis(58);
 
 /// The widest `edge_trim_px` a server or request may ask for (the erosion
 /// costs the mask's area times this).
