@@ -7,8 +7,9 @@
 //! not fit. While the machine has time to spare frames get a raised density
 //! (with 1024 and 58 ms on the 2-core VM, mostly 384-768 vertices); on a busy
 //! one they keep the budget at the density the weights were trained at.
-//! Only the learned path's lattices are chosen so; the geometric methods,
-//! and instances degraded before IFST, are served at the server's cap.
+//! Only the learned path's lattices are chosen so; the geometric methods
+//! are served at the server's cap, and instances degraded to `nearest` at
+//! admission (shed for lack of time, before the choice) at the [`floor`].
 //!
 //! The choice is made once per frame, after IFST, when the time left and
 //! MDCNet's backlog are known and before any lattice is built: the lattice
@@ -22,13 +23,20 @@ use std::time::Duration;
 /// MDCNet's size classes below it down to the trained cap (or the server's
 /// cap, when that is lower).
 pub fn candidates(server_cap: usize) -> Vec<usize> {
-    let floor = Caps::DEFAULT.mdc_vertices.min(server_cap);
+    let floor = floor(server_cap);
     let mut caps = vec![server_cap];
     caps.extend(MDC_BUCKETS.iter().rev().copied().filter(|&b| b < server_cap && b >= floor));
     if caps.last() != Some(&floor) {
         caps.push(floor);
     }
     caps
+}
+
+/// The least a frame gets: the trained cap (or the server's, when lower).
+/// Also the lattice of instances degraded to `nearest` at admission, which
+/// were shed for lack of time before the choice is made.
+pub fn floor(server_cap: usize) -> usize {
+    Caps::DEFAULT.mdc_vertices.min(server_cap)
 }
 
 /// MDCNet's padded units for masks of `pixels` pixels at lattice cap `cap`:

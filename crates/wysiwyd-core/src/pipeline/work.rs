@@ -231,6 +231,16 @@ impl FrameWork {
         }
     }
 
+    /// [`Self::degrade`] on a lattice of at most `cap` vertices, unless its
+    /// lattice is built already (under a density budget an instance shed for
+    /// lack of time gets the budget's floor, not the server's raised cap).
+    pub fn degrade_on(&mut self, index: usize, reason: String, cap: usize) {
+        if let Some(w) = self.instances.get_mut(index).filter(|w| w.grid.is_none()) {
+            w.lattice_cap = cap;
+        }
+        self.degrade(index, reason);
+    }
+
     /// Serves instance `index` by `nearest` over its IFST-kept points only
     /// (MDCNet's own starting point, so the background IFST removed stays
     /// out) when MDCNet could not run in time; `reason` goes in its

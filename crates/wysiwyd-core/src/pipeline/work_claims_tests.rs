@@ -1,6 +1,7 @@
 //! `FrameWork::keep` with the claim rule, on a frame built by hand: an
 //! occluder at 10 m and a far object at 40 m whose mask bleeds 2 px over
-//! the occluder, with IFST logits chosen per instance.
+//! the occluder, with IFST logits chosen per instance. And the lattice an
+//! instance degraded to `nearest` gets, on the same frame.
 
 use super::*;
 use crate::frame::{Instance, Point};
@@ -99,4 +100,21 @@ fn an_instance_left_with_nothing_abstains_and_says_where_its_points_went() {
     assert!(far.abstained && far.kept_count == 0 && far.released == 80, "{far:?}");
     let reason = far.fallback_reason.as_deref().unwrap_or_default();
     assert!(reason.contains("80 more lay on the surface of instance 1"), "{reason}");
+}
+
+#[test]
+fn an_instance_degraded_on_the_floor_gets_the_smaller_lattice() {
+    // The occluder's mask has 1,200 pixels: more than either cap.
+    let raised = Caps { mdc_vertices: 1024, ..Caps::DEFAULT };
+    let mut work = FrameWork::gather(frame(), raised);
+    work.degrade(0, "shed".into());
+    work.degrade_on(1, "shed".into(), Caps::DEFAULT.mdc_vertices);
+    let [at_cap, at_floor] = [&work.instances[0], &work.instances[1]];
+    assert!(at_cap.pixels_depth.len() > Caps::DEFAULT.mdc_vertices, "{}", at_cap.pixels_depth.len());
+    let n = at_floor.pixels_depth.len();
+    assert!(n <= Caps::DEFAULT.mdc_vertices && n > Caps::DEFAULT.mdc_vertices / 4, "{n}");
+    assert_eq!(at_floor.result.method, Method::Nearest);
+    // A lattice built already is kept: a second degrade does not rebuild it.
+    work.degrade_on(0, "again".into(), 64);
+    assert!(work.instances[0].pixels_depth.len() > Caps::DEFAULT.mdc_vertices);
 }
