@@ -32,8 +32,8 @@ MDC_LOC_LOSS=${MDC_LOC_LOSS:-l1}
 # (models/README.md, "Claims").
 MDC_CLAIM_RADIUS_M=${MDC_CLAIM_RADIUS_M:-0}
 # The caps the items are cut at: IFST at 1024 points per instance, MDCNet at 256 vertices
-# (contract::Caps::DEFAULT, also the service's default); given here so that a change of the
-# service's default does not change what this reproduces. TRAIN_MDC_MAX_VERTICES may name
+# (contract::Caps::DEFAULT, the offline tools' default; serve offers up to 1024 as time
+# allows); given here so that a change of a default does not change what this reproduces. TRAIN_MDC_MAX_VERTICES may name
 # several lattice caps ("256 512"): MDCNet's items are then cut once per cap and trained on
 # together, the first cap's val items choosing the best epoch and the others scored beside it.
 # The shipped weights serve raised caps (serve --mdc-max-vertices, --density-budget-ms; README

@@ -32,7 +32,7 @@ use std::sync::Arc;
 use std::time::Duration;
 use target::{Endpoint, GrpcMode, Target};
 use window::{Plan, WindowSize};
-use wysiwyd_core::contract::Caps;
+use wysiwyd_core::infer::density;
 use wysiwyd_core::Core;
 
 fn plan(args: &BenchArgs) -> anyhow::Result<Plan> {
@@ -163,7 +163,8 @@ pub async fn run(args: BenchArgs) -> anyhow::Result<Report> {
 
     // With a density budget the frames' lattices follow the time they had;
     // the model-only pass runs them all at the cap.
-    let like_for_like = config.density_budget.is_none() || config.caps.mdc_vertices <= Caps::DEFAULT.mdc_vertices;
+    let cap = config.caps.mdc_vertices;
+    let like_for_like = config.density_budget.is_none() || density::floor(cap) == cap;
     let overhead = model_only.as_ref().map(|m| overheads(&levels, m, like_for_like)).unwrap_or_default();
     for o in &overhead {
         println!(

@@ -2,7 +2,6 @@
 //! with `--leave-out`, on frames without it (KITTI with box-derived masks).
 
 use super::core_args::{CoreArgs, Density};
-
 use anyhow::{bail, Context};
 use clap::{Args, ValueEnum};
 use serde::Serialize;
@@ -289,7 +288,7 @@ async fn dense_eval(
         "box_margin_m": BOX_MARGIN_M,
         "distance_bins": groups::DISTANCE_BINS,
         "distance_by": "label camera depth (z of the 3D box's bottom centre)",
-        "max_vertices_per_instance": args.core.caps.caps(DENSITY).mdc_vertices,
+        "max_vertices_per_instance": core.config().caps.mdc_vertices,
         "pixel_stride": args.stride.pixel_stride,
         "kept_background_below_precision": KEPT_BACKGROUND_PRECISION,
         "lost_foreground_below_recall": LOST_FOREGROUND_RECALL,
@@ -405,7 +404,7 @@ async fn leave_out_eval(
         ),
         "distance_bins": groups::DISTANCE_BINS,
         // The vertex grid gets coarser as masks grow past this; coverage depends on it.
-        "max_vertices_per_instance": args.core.caps.caps(DENSITY).mdc_vertices,
+        "max_vertices_per_instance": core.config().caps.mdc_vertices,
         "pixel_stride": args.stride.pixel_stride,
     });
     write_outputs(args, "leave_out", &source.root, settings, &records, (None, None), |m: &LeaveOutMetrics| m.mae_m)

@@ -485,14 +485,12 @@ impl Core {
         let degraded: Vec<usize> = sizes.iter().zip(keep).filter(|(_, keep)| !keep).map(|(s, _)| s.instance).collect();
         metrics::record_degraded("DEADLINE", degraded.len());
         // With a density budget, at the budget's floor: they lacked the time for more.
-        let floor = self.config.density_budget.map(|_| density::floor(self.config.caps.mdc_vertices));
+        let server = self.config.caps.mdc_vertices;
+        let cap = if self.config.density_budget.is_some() { density::floor(server) } else { server };
         let (work, ()) = self
             .on_cpu(work, move |w| {
                 for instance in degraded {
-                    match floor {
-                        Some(cap) => w.degrade_on(instance, reason.clone(), cap),
-                        None => w.degrade(instance, reason.clone()),
-                    }
+                    w.degrade_on(instance, reason.clone(), cap);
                 }
             })
             .await?;
