@@ -11,7 +11,9 @@
 # OUT (default /tmp/overload), DURATION (60), FACTOR (2), DEADLINE_MS (0 =
 # none; `auto` = DEADLINE_X x the unloaded p99 measured at 1 in flight in
 # the same run, so the run means the same on a fast or a slow machine),
-# DEADLINE_X (2), RATE (frames/s; default FACTOR x the saturation measured
+# DEADLINE_X (2), GRPC_TIMEOUT (1 = the open loop also sends the deadline
+# as each call's grpc-timeout, as gRPC clients do, so the server can refuse
+# a call at its headers, unread; 0 = options.deadline_ms only), RATE (frames/s; default FACTOR x the saturation measured
 # in the same run: set it and DEADLINE_MS to compare two binaries at the
 # same load on a machine whose speed drifts), BENCH_ARGS (extra
 # wysiwyd-bench flags for the open-loop level), ADMISSION_LOG (1 = the
@@ -71,12 +73,16 @@ if [[ "$DEADLINE_MS" == auto ]]; then
   DEADLINE_MS=$(python3 -c "print(round($DEADLINE_X * $P99))")
   echo "deadline $DEADLINE_MS ms = $DEADLINE_X x the unloaded p99 ($P99 ms)"
 fi
+CALL_DEADLINE=()
+if [[ "$DEADLINE_MS" != 0 && "${GRPC_TIMEOUT:-1}" == 1 ]]; then
+  CALL_DEADLINE=(--grpc-timeout)
+fi
 echo "saturation $SAT frames/s -> open loop at $RATE/s ($(python3 -c "print(round($RATE / $SAT, 2))") x) for $DURATION s"
 START=$(date +%s%3N)
 # shellcheck disable=SC2086
 "$BENCH" --target "grpc://127.0.0.1:$GRPC" --reference --rate "$RATE" --arrivals poisson \
   --duration "$DURATION" --warmup 0 --max-windows 1 --deadline-ms "$DEADLINE_MS" --max-in-flight 1024 \
-  ${BENCH_ARGS:-} --json "$OUT/open.json" | tee "$OUT/open.txt"
+  "${CALL_DEADLINE[@]}" ${BENCH_ARGS:-} --json "$OUT/open.json" | tee "$OUT/open.txt"
 END=$(date +%s%3N)
 echo "load average after: $(cut -d' ' -f1-3 /proc/loadavg)"
 python3 - "$OUT/rss.txt" "$START" "$END" <<'EOF'

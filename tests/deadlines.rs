@@ -4,7 +4,9 @@
 //! that cannot start in time for a frame's deadline either stops the frame
 //! before computing for it, or, with degradation allowed, serves the late
 //! instances by `nearest` and answers on time. Each frame with a deadline
-//! is counted by where it ended (`wysiwyd_deadline_outcomes_total`).
+//! is counted by where it ended (`wysiwyd_deadline_outcomes_total`). A call
+//! whose `grpc-timeout` its connection's last frame could not meet is
+//! refused at its headers, its body unread.
 //!
 //! Nothing here asserts a duration: the injected sleeps are lower bounds
 //! far past the deadlines, and "on time" is the server's own verdict (a
@@ -17,6 +19,7 @@ use common::serve_process::ServeProcess;
 use common::*;
 use std::time::Duration;
 use tonic::transport::Channel;
+use tonic_types::StatusExt as _;
 use wysiwyd_proto as proto;
 use wysiwyd_proto::densifier_client::DensifierClient;
 
@@ -272,4 +275,77 @@ async fn frames_that_miss_their_deadlines_lower_the_frame_limit_and_it_then_refu
             "{s:?}"
         );
     }
+}
+
+fn reason(s: &tonic::Status) -> String {
+    s.get_details_error_info().map(|i| i.reason).unwrap_or_default()
+}
+
+/// `wysiwyd_refusals_total{reason}` from `/metrics` (0 when absent).
+fn refusals(server: &ServeProcess, reason: &str) -> u64 {
+    let (_, metrics) = server.get("/metrics").unwrap();
+    let prefix = format!("wysiwyd_refusals_total{{reason=\"{reason}\"}} ");
+    metrics.lines().find_map(|l| l.strip_prefix(&prefix)).map_or(0, |n| n.trim().parse().unwrap())
+}
+
+/// A call with a client deadline (`grpc-timeout`) on `c`'s connection;
+/// `broken` sends a body the server refuses once it reads it.
+async fn call_with_timeout(c: &mut DensifierClient<Channel>, id: &str, timeout_ms: u64, broken: bool) -> tonic::Status {
+    let mut f = frame(id, 0, false);
+    if broken {
+        f.request.image_width = 0;
+    }
+    let mut req = tonic::Request::new(f.request);
+    req.set_timeout(Duration::from_millis(timeout_ms));
+    c.densify(req).await.expect_err("no frame here can be answered in time")
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_call_whose_deadline_its_connections_last_frame_could_not_meet_is_refused_unread() {
+    // While the occupier holds IFST's one worker (4 s), a frame's forecast
+    // includes IFST's wait for company (1 s here), so a frame with a 300 ms
+    // deadline cannot be answered in time.
+    let server = tokio::task::spawn_blocking(|| {
+        let extra = ["--ifst-workers", "1", "--mdcnet-workers", "1", "--ifst-max-delay-ms", "1000"];
+        let mut s = ServeProcess::start(&extra, &[("WYSIWYD_FAULTS", "ifst:sleep=4000@1")]);
+        s.wait_ready();
+        s
+    })
+    .await
+    .unwrap();
+    let occupier = occupy(&server).await;
+
+    // The connection's first call is read and refused on its own frame.
+    let mut c = client(&server).await;
+    let s = call_with_timeout(&mut c, "first", 300, false).await;
+    assert_eq!(s.code(), tonic::Code::ResourceExhausted, "{s:?}");
+    assert!(!s.message().contains("refused at its headers"), "{s:?}");
+    assert_eq!(refusals(&server, "DEADLINE_UNREACHABLE_AT_HEADERS"), 0);
+
+    // Its next calls are refused at their headers, judged on that frame:
+    // their bodies, which would fail validation, are never read...
+    for i in 0..3 {
+        let s = call_with_timeout(&mut c, &format!("unread-{i}"), 300, true).await;
+        assert_eq!(s.code(), tonic::Code::ResourceExhausted, "call {i}: {s:?}");
+        assert!(s.message().contains("refused at its headers") && s.message().contains("2 instances"), "{s:?}");
+        assert_eq!(reason(&s), "DEADLINE_UNREACHABLE", "{s:?}");
+        assert!(s.get_details_retry_info().is_some(), "a retry hint: {s:?}");
+    }
+    assert_eq!(refusals(&server, "DEADLINE_UNREACHABLE_AT_HEADERS"), 3);
+    // ... but every fourth in a row is read, so a client whose frames changed is seen.
+    let s = call_with_timeout(&mut c, "probe", 300, true).await;
+    assert_eq!(s.code(), tonic::Code::InvalidArgument, "the probe was read: {s:?}");
+    // A call without a client deadline, or with one its last frame can
+    // meet, or on a connection that has sent no frame, is read too.
+    let mut broken = frame("no-timeout", 0, false);
+    broken.request.image_width = 0;
+    let s = c.densify(broken.request).await.unwrap_err();
+    assert_eq!(s.code(), tonic::Code::InvalidArgument, "{s:?}");
+    let s = call_with_timeout(&mut c, "long-timeout", 60_000, true).await;
+    assert_eq!(s.code(), tonic::Code::InvalidArgument, "{s:?}");
+    let mut d = client(&server).await;
+    let s = call_with_timeout(&mut d, "other-connection", 300, true).await;
+    assert_eq!(s.code(), tonic::Code::InvalidArgument, "{s:?}");
+    assert_eq!(refusals(&server, "DEADLINE_UNREACHABLE_AT_HEADERS"), 3);
+    occupier.await.unwrap();
 }

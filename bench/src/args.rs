@@ -62,6 +62,13 @@ pub struct BenchArgs {
     #[arg(long, env = "WYSIWYD_BENCH_DEADLINE_MS", default_value_t = 0)]
     pub deadline_ms: u32,
 
+    /// Unary gRPC: also set `--deadline-ms` as each call's deadline
+    /// (`grpc-timeout`), as a gRPC client's deadline does: the server may then
+    /// refuse a call at its headers, unread, and the client gives up on a
+    /// call at its deadline.
+    #[arg(long, env = "WYSIWYD_BENCH_GRPC_TIMEOUT")]
+    pub grpc_timeout: bool,
+
     /// `options.pixel_stride` of every request.
     #[command(flatten)]
     pub stride: wysiwyd::cli::output_args::PixelStride,

@@ -42,13 +42,15 @@ pub struct Payloads {
     pub requests: Vec<proto::DensifyRequest>,
     pub protobuf: Vec<bytes::Bytes>,
     pub json: Vec<bytes::Bytes>,
+    /// Each unary gRPC call's deadline (`grpc-timeout`), if set.
+    pub call_timeout: Option<Duration>,
 }
 
 impl Payloads {
-    pub fn new(requests: Vec<proto::DensifyRequest>) -> Arc<Payloads> {
+    pub fn new(requests: Vec<proto::DensifyRequest>, call_timeout: Option<Duration>) -> Arc<Payloads> {
         let protobuf = requests.iter().map(|r| bytes::Bytes::from(r.encode_to_vec())).collect();
         let json = requests.iter().map(|r| bytes::Bytes::from(wysiwyd_server::json::request_to_json(r))).collect();
-        Arc::new(Payloads { requests, protobuf, json })
+        Arc::new(Payloads { requests, protobuf, json, call_timeout })
     }
 
     pub fn len(&self) -> usize {
@@ -116,7 +118,7 @@ impl Conn {
             return Outcome::Err("NO_FRAME".into());
         };
         match self {
-            Conn::Unary(client) => match client.densify(request.clone()).await {
+            Conn::Unary(client) => match client.densify(call(request, payloads.call_timeout)).await {
                 Ok(r) => ok(&r.into_inner()),
                 Err(s) => Outcome::Err(code_name(s.code())),
             },
@@ -132,6 +134,15 @@ impl Conn {
             }
         }
     }
+}
+
+/// A unary call carrying `request`, with its deadline if one is set.
+fn call(request: &proto::DensifyRequest, timeout: Option<Duration>) -> tonic::Request<proto::DensifyRequest> {
+    let mut call = tonic::Request::new(request.clone());
+    if let Some(t) = timeout {
+        call.set_timeout(t);
+    }
+    call
 }
 
 fn ok(r: &proto::DensifyResponse) -> Outcome {

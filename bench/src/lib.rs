@@ -102,7 +102,11 @@ pub async fn run(args: BenchArgs) -> anyhow::Result<Report> {
     let mut levels = Vec::new();
     if wants_load {
         let method = wysiwyd::cli::output_args::parse_method(&args.method)?;
-        let payloads = conn::Payloads::new(inputs::requests(&frames, method, &args));
+        if args.grpc_timeout && args.deadline_ms == 0 {
+            anyhow::bail!("--grpc-timeout sets --deadline-ms as each call's deadline: give --deadline-ms too");
+        }
+        let call_timeout = args.grpc_timeout.then(|| Duration::from_millis(u64::from(args.deadline_ms)));
+        let payloads = conn::Payloads::new(inputs::requests(&frames, method, &args), call_timeout);
         let timeout = Duration::from_secs_f64(args.connect_timeout_s.max(0.0));
         let credentials = args.credentials.load()?;
         for endpoint in target::endpoints(&targets, &grpc_modes(&args), &args.body) {

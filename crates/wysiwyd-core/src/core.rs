@@ -15,7 +15,7 @@ use crate::config::{BatchConfig, CoreConfig, Limits, OverloadPolicy};
 use crate::contract::{self, ModelKind};
 use crate::cpu_pool::CpuPool;
 use crate::error::{ErrorKind, Result};
-use crate::frame::{Deadline, Frame, FrameResult, Method, StageTimings};
+use crate::frame::{Deadline, Frame, FrameLike, FrameResult, Method, StageTimings};
 use crate::infer::admission::{self, Candidate, Decision, Forecast};
 use crate::infer::admission_event::{AdmissionEvent, Outcome, Seen};
 use crate::infer::ahead::{Ahead, Pending, Units};
@@ -392,11 +392,41 @@ impl Core {
         self.ifst.predict(ahead.ifst).unwrap_or_default() + self.mdcnet.predict(ahead.mdcnet).unwrap_or_default()
     }
 
+    /// Refuses, before its body is read, a call whose deadline is at most
+    /// `deadline` and whose frame is expected to be `like` (the last frame
+    /// its connection sent): the same decision as [`Self::densify`]'s
+    /// admission would make on that frame, so a frame refused here would
+    /// have been refused once read, after its transfer and decode. `None`
+    /// lets the call in (to be decided exactly once read).
+    pub fn refuse_unread(&self, like: &FrameLike, deadline: Instant) -> Option<crate::error::Error> {
+        if like.method != Method::Wysiwyd {
+            return None;
+        }
+        let may_degrade = like.allow_degrade || self.config.overload_policy == OverloadPolicy::Degrade;
+        let (forecast, _) = self.forecast(like.instances, Some(deadline));
+        let Decision::Refuse(mut err) = admission::decide(&forecast, may_degrade) else { return None };
+        err.message = format!(
+            "{} (refused at its headers, before its body was read: predicted for a frame like this connection's \
+             previous one, {} instances)",
+            err.message, like.instances
+        );
+        Some(err)
+    }
+
     /// What the frame gets, its forecast (before any compute), and what
     /// admission saw of the pipeline ahead, its own expected model units
     /// (for [`Ahead`]) included.
     fn admit(&self, frame: &Frame) -> (Decision, Forecast, Seen) {
-        let n = frame.instances.len();
+        let (forecast, seen) = self.forecast(frame.instances.len(), frame.options.deadline);
+        if frame.options.method != Method::Wysiwyd {
+            return (Decision::Learned, forecast, Seen { own: Units::default(), ..seen });
+        }
+        (admission::decide(&forecast, self.may_degrade(frame)), forecast, seen)
+    }
+
+    /// The forecast of a learned-path frame of `n` instances with this
+    /// deadline, arriving now, and what it saw of the pipeline ahead.
+    fn forecast(&self, n: usize, deadline: Option<Instant>) -> (Forecast, Seen) {
         // Each hand-off to the CPU pool waits behind the jobs already there.
         let wait = self.cpu_pool.wait_estimate();
         let cheap = self.cpu_time(n) + wait * CHEAP_HOPS;
@@ -409,25 +439,16 @@ impl Core {
         let mdc = mdc_units.and_then(|u| self.mdcnet.predict(ahead.mdcnet.saturating_add(u)));
         let backlog = self.backlog(ahead);
         let raw_learned = ifst.zip(mdc).map(|(i, m)| cheap + wait * (LEARNED_HOPS - CHEAP_HOPS) + i + m);
-        let learned = frame.options.method == Method::Wysiwyd;
-        let own = if learned {
-            Units { ifst: ifst_units.unwrap_or_default(), mdcnet: mdc_units.unwrap_or_default() }
-        } else {
-            Units::default()
-        };
+        let own = Units { ifst: ifst_units.unwrap_or_default(), mdcnet: mdc_units.unwrap_or_default() };
         let forecast = Forecast {
-            remaining: self.planning_remaining(Deadline(frame.options.deadline), Instant::now()),
+            remaining: self.planning_remaining(Deadline(deadline), Instant::now()),
             learned: raw_learned.map(|d| self.calibrated(d)),
             raw_learned,
             cheap: self.calibrated(cheap),
             backlog: self.calibrated(backlog),
             idle: self.ifst.backlog_units() == 0 && self.mdcnet.backlog_units() == 0 && ahead == Units::default(),
         };
-        let seen = Seen { ahead, own, frames_ahead, ifst, mdcnet: mdc };
-        if !learned {
-            return (Decision::Learned, forecast, seen);
-        }
-        (admission::decide(&forecast, self.may_degrade(frame)), forecast, seen)
+        (forecast, Seen { ahead, own, frames_ahead, ifst, mdcnet: mdc })
     }
 
     /// The frame's instances may be served by a cheaper method when the

@@ -12,10 +12,13 @@
 //! ([`Shared::admit`]) as the call's headers arrive and answers a refusal
 //! at once (a trailers-only gRPC status, so hyper resets the stream and the
 //! client stops sending the body); an admitted call carries its slots to
-//! the handler in a [`Ticket`]. HTTP admits in its handler, which runs
+//! the handler in a [`Ticket`]. Before the slots, a call whose
+//! `grpc-timeout` a frame like its connection's last one could not meet is
+//! refused here too ([`crate::refuse_unread`]). HTTP admits in its handler, which runs
 //! before the body is read (`http::densify`); streams keep the check per
 //! frame in [`Shared::densify`]: a stream's call carries many frames.
 
+use crate::grpc::{header_timeout, Arrived};
 use crate::process::{Admitted, Shared, GRPC_UNARY};
 use crate::request_context::RequestContext;
 use crate::status;
@@ -23,6 +26,7 @@ use futures::future::{Either, Ready};
 use std::convert::Infallible;
 use std::sync::{Arc, Mutex};
 use std::task::{Context, Poll};
+use std::time::Instant;
 use tonic::body::Body;
 use tonic::codegen::http;
 use tonic::server::NamedService;
@@ -79,17 +83,28 @@ where
         }
         // tonic's own reading of the peer (TCP, or TCP under TLS).
         let peer = tonic::Request::from_parts(Default::default(), req.extensions().clone(), ()).remote_addr();
+        let arrived = req.extensions().get::<Arrived>().map_or_else(Instant::now, |a| a.0);
+        if let Some(e) = self.shared.refuse_unread(peer, arrived, header_timeout(req.headers())) {
+            return Either::Left(refusal(&req, &e));
+        }
         match self.shared.admit(GRPC_UNARY, peer) {
             Ok(admitted) => {
                 req.extensions_mut().insert(Ticket(Arc::new(Mutex::new(Some(admitted)))));
                 Either::Right(self.inner.call(req))
             }
-            Err(e) => {
-                let metadata = tonic::metadata::MetadataMap::from_headers(req.headers().clone());
-                let mut refusal = status::to_status(&e);
-                RequestContext::from_metadata(&metadata).echo(refusal.metadata_mut());
-                Either::Left(futures::future::ready(Ok(refusal.into_http())))
-            }
+            Err(e) => Either::Left(refusal(&req, &e)),
         }
     }
+}
+
+/// A trailers-only gRPC status for a call refused at its headers, with the
+/// request's context echoed.
+fn refusal<B>(
+    req: &http::Request<B>,
+    e: &wysiwyd_core::error::Error,
+) -> Ready<Result<http::Response<Body>, Infallible>> {
+    let metadata = tonic::metadata::MetadataMap::from_headers(req.headers().clone());
+    let mut refusal = status::to_status(e);
+    RequestContext::from_metadata(&metadata).echo(refusal.metadata_mut());
+    futures::future::ready(Ok(refusal.into_http()))
 }

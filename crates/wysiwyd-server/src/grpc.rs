@@ -109,8 +109,16 @@ impl Densifier for DensifierService {
 /// The client's `grpc-timeout` header (gRPC over HTTP/2: 1-8 digits and a
 /// unit, H M S m u n). `None` when absent or malformed: tonic itself
 /// refuses nothing for a bad header, so neither do we.
-fn grpc_timeout(metadata: &tonic::metadata::MetadataMap) -> Option<Duration> {
-    let v = metadata.get("grpc-timeout")?.to_str().ok()?;
+pub(crate) fn grpc_timeout(metadata: &tonic::metadata::MetadataMap) -> Option<Duration> {
+    parse_grpc_timeout(metadata.get("grpc-timeout")?.to_str().ok()?)
+}
+
+/// [`grpc_timeout`] from the call's raw headers (before tonic has made them metadata).
+pub fn header_timeout(headers: &tonic::codegen::http::HeaderMap) -> Option<Duration> {
+    parse_grpc_timeout(headers.get("grpc-timeout")?.to_str().ok()?)
+}
+
+fn parse_grpc_timeout(v: &str) -> Option<Duration> {
     let (digits, unit) = v.split_at(v.len().checked_sub(1)?);
     if digits.is_empty() || digits.len() > 8 || !digits.bytes().all(|b| b.is_ascii_digit()) {
         return None;

@@ -25,6 +25,7 @@ pub mod limits;
 pub mod otlp;
 pub mod process;
 pub mod proto_map;
+pub mod refuse_unread;
 pub mod request_context;
 pub mod server;
 pub mod status;

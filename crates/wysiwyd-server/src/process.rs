@@ -9,10 +9,12 @@
 //! The frame limits (global and per connection, see [`crate::limits`]) are
 //! checked here ([`Shared::admit`]), first of all, so every transport
 //! refuses alike; a unary gRPC call is admitted at its headers
-//! ([`crate::admit_on_arrival`]) and brings its slots along.
+//! ([`crate::admit_on_arrival`]) and brings its slots along, and may be
+//! refused there by its deadline too ([`crate::refuse_unread`]).
 
 use super::in_flight_limit::{InFlightLimit, Outcome};
 use super::limits::{self, ConnectionSlots, FrameLimits};
+use super::refuse_unread::UnreadRefusals;
 use super::request_context::RequestContext;
 use super::{decode, encode};
 use crate::proto;
@@ -25,6 +27,7 @@ use tracing::Instrument as _;
 use wysiwyd_core::config::Limits;
 use wysiwyd_core::core::us;
 use wysiwyd_core::error::{Error, ErrorKind, Result};
+use wysiwyd_core::frame::FrameLike;
 use wysiwyd_core::frame::StageTimings;
 use wysiwyd_core::infer::WorkerCounts;
 use wysiwyd_core::{Core, RequestTiming};
@@ -34,6 +37,11 @@ use wysiwyd_core::{Core, RequestTiming};
 pub const GRPC_UNARY: &str = "grpc_unary";
 pub const GRPC_STREAM: &str = "grpc_stream";
 pub const HTTP: &str = "http";
+
+/// The `reason` label of `wysiwyd_refusals_total` for a call refused at its
+/// headers ([`crate::refuse_unread`]); the client sees `DEADLINE_UNREACHABLE`,
+/// as for the same refusal made once the body is read.
+pub const UNREAD_REASON: &str = "DEADLINE_UNREACHABLE_AT_HEADERS";
 
 /// How often the drain looks at the in-flight count.
 const IDLE_POLL: Duration = Duration::from_millis(5);
@@ -106,6 +114,8 @@ pub struct Shared {
     in_flight_limit: InFlightLimit,
     /// Frames in flight per client connection.
     connections: Arc<ConnectionSlots>,
+    /// Each connection's last unary frame, to refuse its next calls unread.
+    unread: UnreadRefusals,
 }
 
 /// Counts one frame in flight for as long as it lives (a dropped frame,
@@ -139,6 +149,7 @@ impl Drop for InFlight {
 pub struct Admitted {
     in_flight: InFlight,
     _connection: Option<limits::ConnectionSlot>,
+    peer: Option<SocketAddr>,
 }
 
 impl Shared {
@@ -158,6 +169,7 @@ impl Shared {
                 frame_limits.adaptive,
             ),
             connections: Arc::default(),
+            unread: UnreadRefusals::default(),
         }
     }
 
@@ -283,7 +295,27 @@ impl Shared {
             },
             None => None,
         };
-        Ok(Admitted { in_flight, _connection: connection })
+        Ok(Admitted { in_flight, _connection: connection, peer })
+    }
+
+    /// The refusal of a unary call on `peer` whose headers arrived at
+    /// `arrived` with `grpc-timeout` `timeout`, before its body is read
+    /// ([`crate::refuse_unread`]), counted as such; `None` to read it.
+    pub fn refuse_unread(
+        &self,
+        peer: Option<SocketAddr>,
+        arrived: Instant,
+        timeout: Option<Duration>,
+    ) -> Option<Error> {
+        let (peer, timeout, core) = (peer?, timeout?, self.core()?);
+        if self.is_draining() {
+            return None;
+        }
+        let err = self.unread.check_on(core, peer, arrived, timeout)?;
+        wysiwyd_core::metrics::record_request(GRPC_UNARY, err.kind.code_name());
+        wysiwyd_core::metrics::record_refusal(UNREAD_REASON);
+        tracing::debug!(transport = GRPC_UNARY, reason = UNREAD_REASON, "frame refused before it was read");
+        Some(err)
     }
 
     /// [`Self::densify`] for a frame that [`Self::admit`] let in.
@@ -299,7 +331,8 @@ impl Shared {
         let span = frame_span(transport, ctx);
         crate::otlp::link(&span, ctx);
         let mut watch = DeadlineWatch::default();
-        let outcome = self.run(received, parse, &span, &mut watch.deadline).instrument(span.clone()).await;
+        let remember = admitted.peer.filter(|_| transport == GRPC_UNARY);
+        let outcome = self.run(received, parse, remember, &span, &mut watch.deadline).instrument(span.clone()).await;
         let answered = Instant::now();
         watch.answered(answered, &outcome);
         let deadline = watch.deadline;
@@ -338,6 +371,7 @@ impl Shared {
         &self,
         received: Instant,
         parse: impl FnOnce() -> Result<proto::DensifyRequest>,
+        remember: Option<SocketAddr>,
         span: &tracing::Span,
         deadline: &mut Option<Instant>,
     ) -> Result<(proto::DensifyResponse, StageTimings, Served)> {
@@ -348,6 +382,9 @@ impl Shared {
         span.record("frame_id", req.frame_id.as_str());
         let frame = decode::decode_request(req, core.limits(), core.config().caps.mdc_vertices, received)?;
         *deadline = frame.options.deadline;
+        if let Some(peer) = remember {
+            self.unread.remember(peer, FrameLike::of(&frame));
+        }
         let decode_us = us(decode_start.elapsed());
         span.record("method", frame.options.method.name());
         span.record("instances", frame.instances.len());

@@ -9,11 +9,13 @@ pub use crate::geometry::Point;
 pub(crate) use confidence::sigmoid;
 pub use confidence::Confidence;
 pub use deadline::Deadline;
+pub use like::FrameLike;
 pub use method::Method;
 pub use stages::{Stage, StageTimings};
 
 mod confidence;
 mod deadline;
+mod like;
 mod method;
 mod stages;
 
