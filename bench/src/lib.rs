@@ -167,8 +167,7 @@ pub async fn run(args: BenchArgs) -> anyhow::Result<Report> {
 
     // With a density budget the frames' lattices follow the time they had;
     // the model-only pass runs them all at the cap.
-    let cap = config.caps.mdc_vertices;
-    let like_for_like = config.density_budget.is_none() || density::floor(cap) == cap;
+    let like_for_like = density::least(config.caps.mdc_vertices, config.density_budget) == config.caps.mdc_vertices;
     let overhead = model_only.as_ref().map(|m| overheads(&levels, m, like_for_like)).unwrap_or_default();
     for o in &overhead {
         println!(

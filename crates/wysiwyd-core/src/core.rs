@@ -284,7 +284,7 @@ impl Core {
         let (frame_id, method, return_kept) = (frame.frame_id.clone(), frame.options.method, frame.options.return_kept);
         let caps = self.config.caps;
         let before_kept = return_kept.then(|| budget::ResponseEstimate::of(&frame, caps.mdc_vertices).bytes());
-        let may_degrade = self.may_degrade(&frame);
+        let may_degrade = self.may_degrade(frame.options.allow_degrade);
         let mut mdcnet_started = None;
         let density_by = self.config.density_budget.and_then(|b| timing.received.checked_add(b));
         let frame = Arc::new(frame);
@@ -399,12 +399,7 @@ impl Core {
     /// have been refused once read, after its transfer and decode. `None`
     /// lets the call in (to be decided exactly once read).
     pub fn refuse_unread(&self, like: &FrameLike, deadline: Instant) -> Option<crate::error::Error> {
-        if like.method != Method::Wysiwyd {
-            return None;
-        }
-        let may_degrade = like.allow_degrade || self.config.overload_policy == OverloadPolicy::Degrade;
-        let (forecast, _) = self.forecast(like.instances, Some(deadline));
-        let Decision::Refuse(mut err) = admission::decide(&forecast, may_degrade) else { return None };
+        let (Decision::Refuse(mut err), _, _) = self.judge(like, Some(deadline)) else { return None };
         err.message = format!(
             "{} (refused at its headers, before its body was read: predicted for a frame like this connection's \
              previous one, {} instances)",
@@ -417,11 +412,16 @@ impl Core {
     /// admission saw of the pipeline ahead, its own expected model units
     /// (for [`Ahead`]) included.
     fn admit(&self, frame: &Frame) -> (Decision, Forecast, Seen) {
-        let (forecast, seen) = self.forecast(frame.instances.len(), frame.options.deadline);
-        if frame.options.method != Method::Wysiwyd {
+        self.judge(&FrameLike::of(frame), frame.options.deadline)
+    }
+
+    /// [`Self::admit`] for a frame like `like` with this deadline, arriving now.
+    fn judge(&self, like: &FrameLike, deadline: Option<Instant>) -> (Decision, Forecast, Seen) {
+        let (forecast, seen) = self.forecast(like.instances, deadline);
+        if like.method != Method::Wysiwyd {
             return (Decision::Learned, forecast, Seen { own: Units::default(), ..seen });
         }
-        (admission::decide(&forecast, self.may_degrade(frame)), forecast, seen)
+        (admission::decide(&forecast, self.may_degrade(like.allow_degrade)), forecast, seen)
     }
 
     /// The forecast of a learned-path frame of `n` instances with this
@@ -451,10 +451,11 @@ impl Core {
         (forecast, Seen { ahead, own, frames_ahead, ifst, mdcnet: mdc })
     }
 
-    /// The frame's instances may be served by a cheaper method when the
-    /// learned path cannot finish them by the deadline.
-    fn may_degrade(&self, frame: &Frame) -> bool {
-        frame.options.allow_degrade || self.config.overload_policy == OverloadPolicy::Degrade
+    /// A frame's instances may be served by a cheaper method when the
+    /// learned path cannot finish them by the deadline: it allows it
+    /// (`options.allow_degrade`) or the server's policy does.
+    fn may_degrade(&self, allow_degrade: bool) -> bool {
+        allow_degrade || self.config.overload_policy == OverloadPolicy::Degrade
     }
 
     /// Serves by `nearest` the instances the time left cannot carry through
@@ -505,9 +506,8 @@ impl Core {
         );
         let degraded: Vec<usize> = sizes.iter().zip(keep).filter(|(_, keep)| !keep).map(|(s, _)| s.instance).collect();
         metrics::record_degraded("DEADLINE", degraded.len());
-        // With a density budget, at the budget's floor: they lacked the time for more.
-        let server = self.config.caps.mdc_vertices;
-        let cap = if self.config.density_budget.is_some() { density::floor(server) } else { server };
+        // The least lattice a frame can get: they lacked the time for more.
+        let cap = density::least(self.config.caps.mdc_vertices, self.config.density_budget);
         let (work, ()) = self
             .on_cpu(work, move |w| {
                 for instance in degraded {

@@ -18,7 +18,7 @@
 //! before the body is read (`http::densify`); streams keep the check per
 //! frame in [`Shared::densify`]: a stream's call carries many frames.
 
-use crate::grpc::{header_timeout, Arrived};
+use crate::grpc::{grpc_timeout, Arrived};
 use crate::process::{Admitted, Shared, GRPC_UNARY};
 use crate::request_context::RequestContext;
 use crate::status;
@@ -84,7 +84,7 @@ where
         // tonic's own reading of the peer (TCP, or TCP under TLS).
         let peer = tonic::Request::from_parts(Default::default(), req.extensions().clone(), ()).remote_addr();
         let arrived = req.extensions().get::<Arrived>().map_or_else(Instant::now, |a| a.0);
-        if let Some(e) = self.shared.refuse_unread(peer, arrived, header_timeout(req.headers())) {
+        if let Some(e) = self.shared.refuse_unread(peer, arrived, grpc_timeout(req.headers())) {
             return Either::Left(refusal(&req, &e));
         }
         match self.shared.admit(GRPC_UNARY, peer) {

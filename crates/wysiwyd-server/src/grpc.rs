@@ -64,7 +64,7 @@ pub type ResponseStream = Pin<Box<dyn Stream<Item = Result<DensifyStreamResponse
 impl Densifier for DensifierService {
     async fn densify(&self, request: Request<DensifyRequest>) -> Result<Response<DensifyResponse>, Status> {
         let received = request.extensions().get::<Arrived>().map_or_else(Instant::now, |a| a.0);
-        let timeout = grpc_timeout(request.metadata());
+        let timeout = grpc_timeout(request.metadata().as_ref());
         let ctx = RequestContext::from_metadata(request.metadata());
         let peer = request.remote_addr();
         let ticket = request.extensions().get::<Ticket>().cloned();
@@ -108,17 +108,11 @@ impl Densifier for DensifierService {
 
 /// The client's `grpc-timeout` header (gRPC over HTTP/2: 1-8 digits and a
 /// unit, H M S m u n). `None` when absent or malformed: tonic itself
-/// refuses nothing for a bad header, so neither do we.
-pub(crate) fn grpc_timeout(metadata: &tonic::metadata::MetadataMap) -> Option<Duration> {
-    parse_grpc_timeout(metadata.get("grpc-timeout")?.to_str().ok()?)
-}
-
-/// [`grpc_timeout`] from the call's raw headers (before tonic has made them metadata).
-pub fn header_timeout(headers: &tonic::codegen::http::HeaderMap) -> Option<Duration> {
-    parse_grpc_timeout(headers.get("grpc-timeout")?.to_str().ok()?)
-}
-
-fn parse_grpc_timeout(v: &str) -> Option<Duration> {
+/// refuses nothing for a bad header, so neither do we. Read from the raw
+/// headers, so `admit_on_arrival` can use it before tonic has made them
+/// metadata.
+pub fn grpc_timeout(headers: &tonic::codegen::http::HeaderMap) -> Option<Duration> {
+    let v = headers.get("grpc-timeout")?.to_str().ok()?;
     let (digits, unit) = v.split_at(v.len().checked_sub(1)?);
     if digits.is_empty() || digits.len() > 8 || !digits.bytes().all(|b| b.is_ascii_digit()) {
         return None;
@@ -283,7 +277,7 @@ mod tests {
     fn header(v: &str) -> Option<Duration> {
         let mut m = MetadataMap::new();
         m.insert("grpc-timeout", v.parse().unwrap());
-        grpc_timeout(&m)
+        grpc_timeout(m.as_ref())
     }
 
     #[test]
@@ -296,7 +290,7 @@ mod tests {
         for bad in ["", "m", "12", "123456789m", "-5m", "5x", "5 m"] {
             assert_eq!(header(bad), None, "{bad:?}");
         }
-        assert_eq!(grpc_timeout(&MetadataMap::new()), None);
+        assert_eq!(grpc_timeout(MetadataMap::new().as_ref()), None);
     }
 
     #[test]

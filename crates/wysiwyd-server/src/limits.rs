@@ -176,6 +176,13 @@ impl ConnectionSlots {
     }
 }
 
+impl ConnectionSlot {
+    /// The connection this slot is on.
+    pub fn peer(&self) -> SocketAddr {
+        self.peer
+    }
+}
+
 impl Drop for ConnectionSlot {
     fn drop(&mut self) {
         let counts = &mut self.slots.lock().counts;

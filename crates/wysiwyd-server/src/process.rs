@@ -148,8 +148,8 @@ impl Drop for InFlight {
 /// dropped: a client gone counts out too).
 pub struct Admitted {
     in_flight: InFlight,
-    _connection: Option<limits::ConnectionSlot>,
-    peer: Option<SocketAddr>,
+    /// Its slot on the client's connection (none when the peer is unknown).
+    connection: Option<limits::ConnectionSlot>,
 }
 
 impl Shared {
@@ -295,7 +295,7 @@ impl Shared {
             },
             None => None,
         };
-        Ok(Admitted { in_flight, _connection: connection, peer })
+        Ok(Admitted { in_flight, connection })
     }
 
     /// The refusal of a unary call on `peer` whose headers arrived at
@@ -331,7 +331,7 @@ impl Shared {
         let span = frame_span(transport, ctx);
         crate::otlp::link(&span, ctx);
         let mut watch = DeadlineWatch::default();
-        let remember = admitted.peer.filter(|_| transport == GRPC_UNARY);
+        let remember = admitted.connection.as_ref().map(|c| c.peer()).filter(|_| transport == GRPC_UNARY);
         let outcome = self.run(received, parse, remember, &span, &mut watch.deadline).instrument(span.clone()).await;
         let answered = Instant::now();
         watch.answered(answered, &outcome);

@@ -39,6 +39,18 @@ pub fn floor(server_cap: usize) -> usize {
     Caps::DEFAULT.mdc_vertices.min(server_cap)
 }
 
+/// The least lattice cap a frame can get from a server with this cap and
+/// density budget: the [`floor`] when a budget chooses, else the cap itself
+/// (every frame's). Also the lattice of instances degraded to `nearest` at
+/// admission.
+pub fn least(server_cap: usize, budget: Option<Duration>) -> usize {
+    if budget.is_some() {
+        floor(server_cap)
+    } else {
+        server_cap
+    }
+}
+
 /// MDCNet's padded units for masks of `pixels` pixels at lattice cap `cap`:
 /// each lattice has at most `min(pixels, cap)` vertices and pads to
 /// `bucket_of` that.
@@ -63,6 +75,13 @@ mod tests {
         assert_eq!(candidates(256), vec![256]);
         // A server below the trained cap has nothing to choose.
         assert_eq!(candidates(128), vec![128]);
+    }
+
+    #[test]
+    fn the_least_a_frame_gets_is_the_floor_only_when_a_budget_chooses() {
+        let budget = Some(Duration::from_millis(58));
+        assert_eq!((least(1024, budget), least(1024, None)), (256, 1024));
+        assert_eq!((least(128, budget), least(128, None)), (128, 128));
     }
 
     #[test]
