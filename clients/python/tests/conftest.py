@@ -49,8 +49,13 @@ def ort_lib() -> Path:
 
 @pytest.fixture(scope="session")
 def server(binary: Path, ort_lib: Path, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
-    """The session's server: default settings, free loopback ports."""
-    s = start_server(binary, ort_lib, tmp_path_factory.mktemp("server"))
+    """The session's server: default settings but a fixed density, free loopback ports.
+
+    ``serve`` fits each frame's lattice to the time it has (``--density-budget-ms 58`` by
+    default), so on a busy machine the same request can get fewer vertices than the one
+    before; the tests compare answers across calls, so the lattice stays at the server's
+    cap (1024) whatever the load."""
+    s = start_server(binary, ort_lib, tmp_path_factory.mktemp("server"), extra=["--density-budget-ms", "0"])
     yield s
     s.stop()
 
