@@ -4,7 +4,9 @@
     RUST_LOG=info,wysiwyd::admission=debug wysiwyd serve --log-format json ... 2>server.log
     scripts/admission_report.py server.log [--last-seconds 60] [--json report.json]
 
-Reads the `frame admission` events (one per frame that reached admission;
+Reads the `frame admission` events (one per frame that reached admission,
+and one per call refused at its headers before its body was read, decision
+`refuse_unread`, frame id `(unread)`;
 `crates/wysiwyd-core/src/infer/admission_event.rs`) and prints:
 
 - how the frames ended, by admission's decision;

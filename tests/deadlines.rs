@@ -305,9 +305,11 @@ async fn a_call_whose_deadline_its_connections_last_frame_could_not_meet_is_refu
     // While the occupier holds IFST's one worker (4 s), a frame's forecast
     // includes IFST's wait for company (1 s here), so a frame with a 300 ms
     // deadline cannot be answered in time.
-    let server = tokio::task::spawn_blocking(|| {
-        let extra = ["--ifst-workers", "1", "--mdcnet-workers", "1", "--ifst-max-delay-ms", "1000"];
-        let mut s = ServeProcess::start(&extra, &[("WYSIWYD_FAULTS", "ifst:sleep=4000@1")]);
+    let mut server = tokio::task::spawn_blocking(|| {
+        let extra =
+            ["--ifst-workers", "1", "--mdcnet-workers", "1", "--ifst-max-delay-ms", "1000", "--log-format", "json"];
+        let env = [("WYSIWYD_FAULTS", "ifst:sleep=4000@1"), ("RUST_LOG", "info,wysiwyd::admission=debug")];
+        let mut s = ServeProcess::start(&extra, &env);
         s.wait_ready();
         s
     })
@@ -348,4 +350,25 @@ async fn a_call_whose_deadline_its_connections_last_frame_could_not_meet_is_refu
     assert_eq!(s.code(), tonic::Code::InvalidArgument, "{s:?}");
     assert_eq!(refusals(&server, "DEADLINE_UNREACHABLE_AT_HEADERS"), 3);
     occupier.await.unwrap();
+
+    // Every refusal admission made left its event, the unread ones included.
+    server.terminate();
+    let status = tokio::task::block_in_place(|| server.wait_exit(Duration::from_secs(30)));
+    assert!(status.success(), "serve exited with {status:?}");
+    let log = server.log();
+    let decided: Vec<(String, String, String)> = log
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter(|v| v["target"] == "wysiwyd::admission")
+        .map(|v| {
+            let f = &v["fields"];
+            let s = |k: &str| f[k].as_str().unwrap_or_default().to_string();
+            (s("frame_id"), s("decision"), s("outcome"))
+        })
+        .collect();
+    let count = |id: &str, decision: &str| {
+        decided.iter().filter(|(i, d, o)| i == id && d == decision && o == "refused").count()
+    };
+    assert_eq!(count("first", "refuse"), 1, "{decided:?}");
+    assert_eq!(count(wysiwyd_core::core::UNREAD_FRAME_ID, "refuse_unread"), 3, "{decided:?}");
 }

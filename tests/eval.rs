@@ -117,6 +117,11 @@ fn check_error_split(o: &Value, method: &str, masks: &str, mae: f64, with_truth:
     let hist: u64 =
         o["error_split"]["fallback_kept_points"].as_object().unwrap().values().filter_map(Value::as_u64).sum();
     assert_eq!(hist, fallbacks, "{method}/{masks}: kept-points histogram");
+    let abstained = o["abstained_instances"].as_u64().unwrap();
+    for key in ["abstained_kept_points", "abstained_foreground_points"] {
+        let hist: u64 = o["error_split"][key].as_object().unwrap().values().filter_map(Value::as_u64).sum();
+        assert_eq!(hist, abstained, "{method}/{masks}: {key}");
+    }
     if method != "wysiwyd" {
         assert_eq!(fallbacks, 0, "{method}/{masks}");
     }

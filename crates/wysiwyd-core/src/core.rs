@@ -398,8 +398,15 @@ impl Core {
     /// admission would make on that frame, so a frame refused here would
     /// have been refused once read, after its transfer and decode. `None`
     /// lets the call in (to be decided exactly once read).
+    /// Each refusal leaves an admission event (decision `refuse_unread`, frame
+    /// id [`UNREAD_FRAME_ID`]) like a read frame's, so the admission report
+    /// counts every refusal admission made, not only the read ones.
     pub fn refuse_unread(&self, like: &FrameLike, deadline: Instant) -> Option<crate::error::Error> {
-        let (Decision::Refuse(mut err), _, _) = self.judge(like, Some(deadline)) else { return None };
+        let (Decision::Refuse(mut err), forecast, seen) = self.judge(like, Some(deadline)) else { return None };
+        let event = AdmissionEvent::new(UNREAD_FRAME_ID, like.instances, "refuse_unread", forecast, seen, self.started);
+        if let Some(mut e) = event {
+            e.end(Outcome::Refused);
+        }
         err.message = format!(
             "{} (refused at its headers, before its body was read: predicted for a frame like this connection's \
              previous one, {} instances)",
@@ -710,6 +717,10 @@ const LEARNED_HOPS: u32 = 4;
 /// Reserved after the last model batch for unproject, encode and the wire
 /// (on a loaded two-core machine the answer's way back takes milliseconds).
 const TAIL: Duration = Duration::from_millis(5);
+
+/// The frame id of an admission event for a call refused before its body
+/// (and so its `frame_id`) was read.
+pub const UNREAD_FRAME_ID: &str = "(unread)";
 
 /// How a degraded instance's `fallback_reason` starts (clients and the
 /// bench count degraded instances by it).

@@ -83,17 +83,23 @@ impl UnreadRefusals {
         timeout: Duration,
         judge: impl FnOnce(&FrameLike, Instant) -> Option<Error>,
     ) -> Option<Error> {
-        let like = self.lock().get(&peer)?.like;
+        let like = {
+            let mut map = self.lock();
+            let entry = map.get_mut(&peer)?;
+            if entry.unread_in_row + 1 >= PROBE_EVERY {
+                // The probe: read in full whatever the judge would say, so it
+                // is not asked (a refusal it made would be logged as made).
+                entry.unread_in_row = 0;
+                entry.heard = Instant::now();
+                return None;
+            }
+            entry.like
+        };
         // The lock is not held while the core predicts (it takes its own).
         let err = judge(&like, arrived.checked_add(timeout)?)?;
         let mut map = self.lock();
         let entry = map.get_mut(&peer)?;
         entry.heard = Instant::now();
-        if entry.unread_in_row + 1 >= PROBE_EVERY {
-            // The probe: read in full; its decoded frame resets the count.
-            entry.unread_in_row = 0;
-            return None;
-        }
         entry.unread_in_row += 1;
         Some(err)
     }
@@ -136,8 +142,15 @@ mod tests {
         let r = UnreadRefusals::default();
         let t = Duration::from_millis(50);
         r.remember(peer(1), LEARNED);
-        let refused: Vec<bool> = (0..8).map(|_| r.check(peer(1), Instant::now(), t, busy).is_some()).collect();
+        let judged = std::cell::Cell::new(0);
+        let counting = |l: &FrameLike, d: Instant| {
+            judged.set(judged.get() + 1);
+            busy(l, d)
+        };
+        let refused: Vec<bool> = (0..8).map(|_| r.check(peer(1), Instant::now(), t, counting).is_some()).collect();
         assert_eq!(refused, [true, true, true, false, true, true, true, false]);
+        // The probes are read without being judged.
+        assert_eq!(judged.get(), 6);
         // Another connection has its own history.
         assert!(r.check(peer(2), Instant::now(), t, busy).is_none());
         // A decoded frame restarts the count.

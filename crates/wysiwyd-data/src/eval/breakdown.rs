@@ -13,9 +13,11 @@
 //! frustum point, so for them the buckets sort the same instances by how much
 //! background their frustum holds.
 //!
-//! Fallbacks are also counted by how many points IFST kept and how many
-//! frustum points hit the object at all, which says whether a fallback was
-//! avoidable (the object had returns) or not (it had none).
+//! Fallbacks, and the instances abstained on (`min_confidence`), are also
+//! counted by how many points IFST kept and how many frustum points hit the
+//! object at all, which says whether leaving the object unserved was
+//! avoidable (the object had returns) or not (it had none, or one or two:
+//! less than the mesh stage's three).
 
 use super::metrics::{Confusion, ErrorStats};
 use serde::Serialize;
@@ -105,11 +107,23 @@ pub struct Breakdown {
     pub fallback_kept: [u64; 5],
     /// Fallback instances by frustum points that hit the object ([`COUNT_BINS`]).
     pub fallback_foreground: [u64; 5],
+    /// Abstained instances by IFST-kept points ([`COUNT_BINS`]).
+    pub abstained_kept: [u64; 5],
+    /// Abstained instances by frustum points that hit the object ([`COUNT_BINS`]).
+    pub abstained_foreground: [u64; 5],
 }
 
 impl Breakdown {
-    /// One instance: its bucket, its errors, and for a fallback its counts.
-    pub fn instance(bucket: Bucket, depth: &ErrorStats, frustum: u64, kept: u64, foreground: u64) -> Breakdown {
+    /// One instance: its bucket, its errors, and for a fallback or an
+    /// abstained instance its counts.
+    pub fn instance(
+        bucket: Bucket,
+        abstained: bool,
+        depth: &ErrorStats,
+        frustum: u64,
+        kept: u64,
+        foreground: u64,
+    ) -> Breakdown {
         let mut b = Breakdown::default();
         if let Some(t) = b.buckets.get_mut(bucket.index()) {
             *t = BucketTally { instances: 1, depth: *depth };
@@ -118,6 +132,10 @@ impl Breakdown {
             b.fallback_empty_frustum = u64::from(frustum == 0);
             b.fallback_kept[count_bin(kept)] += 1;
             b.fallback_foreground[count_bin(foreground)] += 1;
+        }
+        if abstained {
+            b.abstained_kept[count_bin(kept)] += 1;
+            b.abstained_foreground[count_bin(foreground)] += 1;
         }
         b
     }
@@ -128,11 +146,14 @@ impl Breakdown {
             a.depth.merge(&b.depth);
         }
         self.fallback_empty_frustum += o.fallback_empty_frustum;
-        for (a, b) in self.fallback_kept.iter_mut().zip(&o.fallback_kept) {
-            *a += b;
-        }
-        for (a, b) in self.fallback_foreground.iter_mut().zip(&o.fallback_foreground) {
-            *a += b;
+        let hists = [
+            (&mut self.fallback_kept, &o.fallback_kept),
+            (&mut self.fallback_foreground, &o.fallback_foreground),
+            (&mut self.abstained_kept, &o.abstained_kept),
+            (&mut self.abstained_foreground, &o.abstained_foreground),
+        ];
+        for (mine, theirs) in hists {
+            mine.iter_mut().zip(theirs).for_each(|(a, b)| *a += b);
         }
     }
 
@@ -165,6 +186,8 @@ impl Breakdown {
             fallback_empty_frustum: self.fallback_empty_frustum,
             fallback_kept_points: hist(&self.fallback_kept),
             fallback_foreground_points: hist(&self.fallback_foreground),
+            abstained_kept_points: hist(&self.abstained_kept),
+            abstained_foreground_points: hist(&self.abstained_foreground),
         }
     }
 }
@@ -193,6 +216,12 @@ pub struct ErrorSplit {
     pub fallback_kept_points: BTreeMap<String, u64>,
     /// Fallback instances by how many of their frustum points hit the object.
     pub fallback_foreground_points: BTreeMap<String, u64>,
+    /// Instances abstained on (`min_confidence`) by how many points IFST kept.
+    pub abstained_kept_points: BTreeMap<String, u64>,
+    /// Instances abstained on by how many of their frustum points hit the
+    /// object: the ones with 0-2 had too few returns for any lidar-based
+    /// depth, the others were IFST's to find.
+    pub abstained_foreground_points: BTreeMap<String, u64>,
 }
 
 #[cfg(test)]
@@ -223,10 +252,13 @@ mod tests {
             v.iter().for_each(|x| e.add(*x));
             e
         };
-        let mut b = Breakdown::instance(Bucket::WellSegmented, &errs(&[0.1, -0.1, 0.2]), 50, 40, 45);
-        b.merge(&Breakdown::instance(Bucket::KeptBackground, &errs(&[3.0]), 20, 10, 8));
-        b.merge(&Breakdown::instance(Bucket::Fallback, &errs(&[1.0, 1.0]), 4, 2, 2));
-        b.merge(&Breakdown::instance(Bucket::Fallback, &ErrorStats::default(), 0, 0, 0));
+        let mut b = Breakdown::instance(Bucket::WellSegmented, false, &errs(&[0.1, -0.1, 0.2]), 50, 40, 45);
+        b.merge(&Breakdown::instance(Bucket::KeptBackground, false, &errs(&[3.0]), 20, 10, 8));
+        b.merge(&Breakdown::instance(Bucket::Fallback, false, &errs(&[1.0, 1.0]), 4, 2, 2));
+        b.merge(&Breakdown::instance(Bucket::Fallback, false, &ErrorStats::default(), 0, 0, 0));
+        // Abstained: no virtual points, counted by its evidence, not as a fallback.
+        b.merge(&Breakdown::instance(Bucket::KeptBackground, true, &ErrorStats::default(), 6, 2, 1));
+        b.merge(&Breakdown::instance(Bucket::LostForeground, true, &ErrorStats::default(), 30, 1, 12));
         let m = b.metrics();
         let total: f64 = m.buckets.values().filter_map(|x| x.mae_contribution_m).sum();
         // All errors: 0.1 0.1 0.2 3 1 1 -> 5.4 over 6 points.
@@ -239,6 +271,12 @@ mod tests {
         assert_eq!(m.fallback_kept_points["2"], 1);
         assert_eq!(m.fallback_kept_points["0"], 1);
         assert_eq!(m.fallback_foreground_points["2"], 1);
+        assert_eq!(m.abstained_kept_points["2"], 1);
+        assert_eq!(m.abstained_kept_points["1"], 1);
+        assert_eq!(m.abstained_foreground_points["1"], 1);
+        assert_eq!(m.abstained_foreground_points["10+"], 1);
+        assert_eq!(m.fallback_kept_points["1"], 0);
+        assert_eq!(m.buckets["kept_background"].instances, 2);
         assert_eq!(count_bin(3), 3);
         assert_eq!(count_bin(10), 4);
     }

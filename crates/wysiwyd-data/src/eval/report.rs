@@ -170,6 +170,14 @@ fn split_table(r: &Record<DenseMetrics>) -> String {
         hist(&s.fallback_kept_points),
         hist(&s.fallback_foreground_points)
     );
+    let _ = writeln!(
+        out,
+        "abstained: {}; by points kept {}: {}; by frustum points on the object: {}",
+        r.groups.overall.abstained_instances,
+        COUNT_BINS.join("/"),
+        hist(&s.abstained_kept_points),
+        hist(&s.abstained_foreground_points)
+    );
     let c = &r.groups.overall.claims;
     let _ = writeln!(
         out,

@@ -207,7 +207,7 @@ pub fn score_instance(
     // IFST's count, which a fallback's result still carries (its kept points are not returned).
     t.kept = if requested == Method::Wysiwyd { result.kept_count as u64 } else { c.total() };
     let bucket = Bucket::of(t.fallbacks > 0, &c);
-    t.breakdown = Breakdown::instance(bucket, &t.depth, c.total(), t.kept, c.tp + c.fn_);
+    t.breakdown = Breakdown::instance(bucket, result.abstained, &t.depth, c.total(), t.kept, c.tp + c.fn_);
     Ok(t)
 }
 
