@@ -65,7 +65,7 @@ pub struct BenchArgs {
     /// Unary gRPC: also set `--deadline-ms` as each call's deadline
     /// (`grpc-timeout`), as a gRPC client's deadline does: the server may then
     /// refuse a call at its headers, unread, and the client gives up on a
-    /// call at its deadline.
+    /// call at its deadline (counted as DEADLINE_EXCEEDED_AT_CLIENT).
     #[arg(long, env = "WYSIWYD_BENCH_GRPC_TIMEOUT")]
     pub grpc_timeout: bool,
 

@@ -62,6 +62,22 @@ impl Payloads {
     }
 }
 
+/// How a failed call is counted: its code in the gRPC spelling, except a
+/// call whose own deadline (`grpc-timeout`) ran out before an answer came,
+/// which tonic reports as CANCELLED "Timeout expired" and is counted as
+/// [`CLIENT_DEADLINE`]: nobody cancelled it. The client's timer starts
+/// before the server's, so it is nearly always this client's own; the
+/// server's tonic layer would give the same status if its timer won.
+pub fn status_name(s: &tonic::Status) -> String {
+    if s.code() == tonic::Code::Cancelled && s.message() == tonic::TimeoutExpired(()).to_string() {
+        return CLIENT_DEADLINE.to_string();
+    }
+    code_name(s.code())
+}
+
+/// A call given up at its deadline by this client (see [`status_name`]).
+pub const CLIENT_DEADLINE: &str = "DEADLINE_EXCEEDED_AT_CLIENT";
+
 /// `ResourceExhausted` -> `RESOURCE_EXHAUSTED`: the gRPC spelling of a code.
 pub fn code_name(code: tonic::Code) -> String {
     let debug = format!("{code:?}");
@@ -120,7 +136,7 @@ impl Conn {
         match self {
             Conn::Unary(client) => match client.densify(call(request, payloads.call_timeout)).await {
                 Ok(r) => ok(&r.into_inner()),
-                Err(s) => Outcome::Err(code_name(s.code())),
+                Err(s) => Outcome::Err(status_name(&s)),
             },
             Conn::Stream(s) => s.send(request.clone()).await,
             Conn::Http { client, url, json } => {
@@ -171,7 +187,7 @@ impl StreamConn {
             let (tx, rx) = mpsc::channel(1);
             match self.client.densify_stream(ReceiverStream::new(rx)).await {
                 Ok(r) => self.open = Some((tx, r.into_inner())),
-                Err(s) => return Outcome::Err(code_name(s.code())),
+                Err(s) => return Outcome::Err(status_name(&s)),
             }
         }
         let Some((tx, rx)) = self.open.as_mut() else { return Outcome::Err("CONNECTION".into()) };
@@ -182,7 +198,7 @@ impl StreamConn {
         let outcome = match rx.message().await {
             Ok(Some(msg)) => return stream_outcome(msg),
             Ok(None) => Outcome::Err("STREAM_ENDED".into()),
-            Err(s) => Outcome::Err(code_name(s.code())),
+            Err(s) => Outcome::Err(status_name(&s)),
         };
         // The stream is over: the next frame opens a new one.
         self.open = None;
@@ -244,6 +260,15 @@ pub fn http_client() -> anyhow::Result<reqwest::Client> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_call_timed_out_in_the_client_is_not_counted_as_cancelled() {
+        let timed_out = tonic::Status::from_error(Box::new(tonic::TimeoutExpired(())));
+        assert_eq!(timed_out.code(), tonic::Code::Cancelled, "tonic's spelling, which this corrects");
+        assert_eq!(status_name(&timed_out), CLIENT_DEADLINE);
+        assert_eq!(status_name(&tonic::Status::cancelled("client went away")), "CANCELLED");
+        assert_eq!(status_name(&tonic::Status::deadline_exceeded("after the split stage")), "DEADLINE_EXCEEDED");
+    }
 
     #[test]
     fn code_names_in_grpc_spelling() {

@@ -189,7 +189,7 @@ fn stream_lane(
                 let _ = tx.send(Sample {
                     done: Instant::now(),
                     latency: Duration::ZERO,
-                    outcome: Outcome::Err(conn::code_name(s.code())),
+                    outcome: Outcome::Err(conn::status_name(&s)),
                 });
                 return;
             }
@@ -198,7 +198,7 @@ fn stream_lane(
             let (outcome, ended) = match stream.message().await {
                 Ok(Some(msg)) => (conn::stream_outcome(msg), false),
                 Ok(None) => (Outcome::Err("STREAM_ENDED".into()), true),
-                Err(s) => (Outcome::Err(conn::code_name(s.code())), true),
+                Err(s) => (Outcome::Err(conn::status_name(&s)), true),
             };
             let at = queue.lock().unwrap_or_else(|p| p.into_inner()).pop_front();
             let done = Instant::now();
