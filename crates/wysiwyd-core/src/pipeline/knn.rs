@@ -26,6 +26,12 @@
 //! keys as `f64` so the insert vectorises on the x86-64 baseline (it did:
 //! 8 `minpd` + 8 `maxpd`), no faster. A query visits 14 nodes, 4.6 leaves
 //! and makes 29.5 inserts on average.
+//!
+//! Kept (2026-12-25): the first leaf's points, which all go in, are sorted
+//! at once by a branch-free network instead of inserted one by one. The
+//! criterion stages bench on one rayon thread (`RAYON_NUM_THREADS=1 cargo
+//! bench -p wysiwyd-bench --bench stages`, two alternations): split 13-20 %
+//! and mesh 5-10 % faster; the lists are the same (the eval is identical).
 
 const LEAF: usize = 16;
 
@@ -126,6 +132,19 @@ impl<const D: usize> KdTree<D> {
                     *dj += t * t;
                 }
             }
+            if K >= SORTED_FILL_MIN && best.first() == Some(&EMPTY) {
+                // The first leaf of a query: every one of its points goes in,
+                // so sort them at once instead of inserting them one by one.
+                let mut keys = [EMPTY; LEAF];
+                for (k, (&dj, &id)) in keys.iter_mut().zip(d.iter().zip(ids)) {
+                    *k = pack(dj, id);
+                }
+                bitonic_sort(&mut keys);
+                for (b, k) in best.iter_mut().zip(keys) {
+                    *b = k;
+                }
+                return;
+            }
             for (&dj, &id) in d.iter().zip(ids) {
                 let cand = pack(dj, id);
                 if best.last().is_some_and(|&worst| cand < worst) {
@@ -153,6 +172,40 @@ impl<const D: usize> KdTree<D> {
 
 /// An unfilled result slot; above every packed key.
 const EMPTY: u64 = u64::MAX;
+
+/// From this many neighbours on, a query's first leaf is sorted into the
+/// results in one go ([`bitonic_sort`]: 80 compare-exchanges for 16 keys)
+/// rather than inserted key by key (up to 16 inserts of `K` steps each, about
+/// 40 % of all inserts); below it the inserts are cheap enough.
+const SORTED_FILL_MIN: usize = 4;
+
+/// Sorts `LEAF` keys ascending with a bitonic network: the compare-exchange
+/// pattern depends only on the indices, so there is no data-dependent branch.
+fn bitonic_sort(a: &mut [u64; LEAF]) {
+    let mut k = 2;
+    while k <= LEAF {
+        let mut j = k / 2;
+        while j > 0 {
+            for i in 0..LEAF {
+                let l = i ^ j;
+                if l > i {
+                    if let (Some(&x), Some(&y)) = (a.get(i), a.get(l)) {
+                        let (lo, hi) = (x.min(y), x.max(y));
+                        let (first, second) = if i & k == 0 { (lo, hi) } else { (hi, lo) };
+                        if let Some(slot) = a.get_mut(i) {
+                            *slot = first;
+                        }
+                        if let Some(slot) = a.get_mut(l) {
+                            *slot = second;
+                        }
+                    }
+                }
+            }
+            j /= 2;
+        }
+        k *= 2;
+    }
+}
 
 /// `(d2, id)` as one integer whose order is the result order: for `d2 >= 0`
 /// the IEEE bits sort like the values (NaN after infinity).
@@ -251,6 +304,41 @@ mod tests {
         for q in [[3.5f32, 2.5], [0.0, 0.0], [100.0, -4.0]] {
             tree.nearest_k::<16>(&q, &mut out);
             assert_eq!(out, brute(&px, &q, 16));
+        }
+    }
+
+    #[test]
+    fn the_network_sorts() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        for _ in 0..200 {
+            let mut a: [u64; LEAF] = std::array::from_fn(|_| rng.random_range(0..40u64));
+            if rng.random_range(0..4) == 0 {
+                a[rng.random_range(0..LEAF)] = EMPTY;
+            }
+            let mut want = a;
+            want.sort_unstable();
+            bitonic_sort(&mut a);
+            assert_eq!(a, want);
+        }
+    }
+
+    #[test]
+    fn few_neighbours_and_small_leaves_match_brute_force() {
+        // K below and above the sorted fill's threshold, and sets smaller than a leaf.
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let pts: Vec<[f32; 2]> =
+            (0..90).map(|_| [rng.random_range(0..12) as f32, rng.random_range(0..12) as f32]).collect();
+        let mut out = Vec::new();
+        for n in [1, 5, 16, 17, 90] {
+            let tree = KdTree::new(&pts[..n]);
+            for q in pts.iter().take(30) {
+                tree.nearest_k::<2>(q, &mut out);
+                assert_eq!(out, brute(&pts[..n], q, 2), "n {n}");
+                tree.nearest_k::<4>(q, &mut out);
+                assert_eq!(out, brute(&pts[..n], q, 4), "n {n}");
+                tree.nearest_k::<16>(q, &mut out);
+                assert_eq!(out, brute(&pts[..n], q, 16), "n {n}");
+            }
         }
     }
 
