@@ -28,10 +28,12 @@
 //! and makes 29.5 inserts on average.
 //!
 //! Kept (2026-12-25): the first leaf's points, which all go in, are sorted
-//! at once by a branch-free network instead of inserted one by one. The
+//! at once by a branch-free sorting network instead of inserted one by one. The
 //! criterion stages bench on one rayon thread (`RAYON_NUM_THREADS=1 cargo
 //! bench -p wysiwyd-bench --bench stages`, two alternations): split 13-20 %
-//! and mesh 5-10 % faster; the lists are the same (the eval is identical).
+//! and mesh 5-10 % faster with a bitonic network (80 compare-exchanges),
+//! mesh another 4.4 % with Green's 60 (split the same); the lists are the
+//! same (the eval is identical).
 
 const LEAF: usize = 16;
 
@@ -139,7 +141,7 @@ impl<const D: usize> KdTree<D> {
                 for (k, (&dj, &id)) in keys.iter_mut().zip(d.iter().zip(ids)) {
                     *k = pack(dj, id);
                 }
-                bitonic_sort(&mut keys);
+                sort_leaf(&mut keys);
                 for (b, k) in best.iter_mut().zip(keys) {
                     *b = k;
                 }
@@ -174,36 +176,42 @@ impl<const D: usize> KdTree<D> {
 const EMPTY: u64 = u64::MAX;
 
 /// From this many neighbours on, a query's first leaf is sorted into the
-/// results in one go ([`bitonic_sort`]: 80 compare-exchanges for 16 keys)
+/// results in one go ([`sort_leaf`]: 60 compare-exchanges for 16 keys)
 /// rather than inserted key by key (up to 16 inserts of `K` steps each, about
 /// 40 % of all inserts); below it the inserts are cheap enough.
 const SORTED_FILL_MIN: usize = 4;
 
-/// Sorts `LEAF` keys ascending with a bitonic network: the compare-exchange
-/// pattern depends only on the indices, so there is no data-dependent branch.
-fn bitonic_sort(a: &mut [u64; LEAF]) {
-    let mut k = 2;
-    while k <= LEAF {
-        let mut j = k / 2;
-        while j > 0 {
-            for i in 0..LEAF {
-                let l = i ^ j;
-                if l > i {
-                    if let (Some(&x), Some(&y)) = (a.get(i), a.get(l)) {
-                        let (lo, hi) = (x.min(y), x.max(y));
-                        let (first, second) = if i & k == 0 { (lo, hi) } else { (hi, lo) };
-                        if let Some(slot) = a.get_mut(i) {
-                            *slot = first;
-                        }
-                        if let Some(slot) = a.get_mut(l) {
-                            *slot = second;
-                        }
-                    }
-                }
+/// A 16-input sorting network of 60 compare-exchanges in 10 layers (Green's;
+/// the test checks it on every 0/1 input, which proves it sorts any input).
+/// One layer a line.
+#[rustfmt::skip]
+const NETWORK_16: [(usize, usize); 60] = [
+    (0, 13), (1, 12), (2, 15), (3, 14), (4, 8), (5, 6), (7, 11), (9, 10),
+    (0, 5), (1, 7), (2, 9), (3, 4), (6, 13), (8, 14), (10, 15), (11, 12),
+    (0, 1), (2, 3), (4, 5), (6, 8), (7, 9), (10, 11), (12, 13), (14, 15),
+    (0, 2), (1, 3), (4, 10), (5, 11), (6, 7), (8, 9), (12, 14), (13, 15),
+    (1, 2), (3, 12), (4, 6), (5, 7), (8, 10), (9, 11), (13, 14),
+    (1, 4), (2, 6), (5, 8), (7, 10), (9, 13), (11, 14),
+    (2, 4), (3, 6), (9, 12), (11, 13),
+    (3, 5), (6, 8), (7, 9), (10, 12),
+    (3, 4), (5, 6), (7, 8), (9, 10), (11, 12),
+    (6, 7), (8, 9),
+];
+
+const _: () = assert!(LEAF == 16, "NETWORK_16 sorts leaves of 16");
+
+/// Sorts a leaf's keys ascending with [`NETWORK_16`]: which slots are
+/// compared depends only on the network, so there is no data-dependent branch.
+fn sort_leaf(a: &mut [u64; LEAF]) {
+    for &(i, j) in &NETWORK_16 {
+        if let (Some(&x), Some(&y)) = (a.get(i), a.get(j)) {
+            if let Some(slot) = a.get_mut(i) {
+                *slot = x.min(y);
             }
-            j /= 2;
+            if let Some(slot) = a.get_mut(j) {
+                *slot = x.max(y);
+            }
         }
-        k *= 2;
     }
 }
 
@@ -309,6 +317,12 @@ mod tests {
 
     #[test]
     fn the_network_sorts() {
+        // The 0-1 principle: a network that sorts every 0/1 input sorts every input.
+        for bits in 0u32..1 << LEAF {
+            let mut a: [u64; LEAF] = std::array::from_fn(|i| u64::from(bits >> i & 1));
+            sort_leaf(&mut a);
+            assert!(a.windows(2).all(|w| w[0] <= w[1]), "{bits:016b}");
+        }
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
         for _ in 0..200 {
             let mut a: [u64; LEAF] = std::array::from_fn(|_| rng.random_range(0..40u64));
@@ -317,7 +331,7 @@ mod tests {
             }
             let mut want = a;
             want.sort_unstable();
-            bitonic_sort(&mut a);
+            sort_leaf(&mut a);
             assert_eq!(a, want);
         }
     }
