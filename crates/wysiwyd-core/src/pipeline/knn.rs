@@ -33,7 +33,10 @@
 //! bench -p wysiwyd-bench --bench stages`, two alternations): split 13-20 %
 //! and mesh 5-10 % faster with a bitonic network (80 compare-exchanges),
 //! mesh another 4.4 % with Green's 60 (split the same); the lists are the
-//! same (the eval is identical).
+//! same (the eval is identical). Also sorting the second leaf while the
+//! list is not yet full (a leaf holds 8-16 points) and merging it in with a
+//! bitonic merge (48 compare-exchanges) was tried: split -0.8 / -8.2 %,
+//! mesh -4.0 / +2.0 % in two alternations, not clearly worth the code.
 
 const LEAF: usize = 16;
 
