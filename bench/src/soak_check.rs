@@ -27,7 +27,7 @@ impl Refusal {
 
     pub fn of_status(s: &tonic::Status) -> Refusal {
         Refusal {
-            code: crate::conn::status_name(&s),
+            code: crate::conn::status_name(s),
             reason: s.get_details_error_info().map(|i| i.reason).unwrap_or_default(),
             field: s
                 .get_details_bad_request()

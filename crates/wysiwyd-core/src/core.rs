@@ -398,6 +398,7 @@ impl Core {
     /// admission would make on that frame, so a frame refused here would
     /// have been refused once read, after its transfer and decode. `None`
     /// lets the call in (to be decided exactly once read).
+    ///
     /// Each refusal leaves an admission event (decision `refuse_unread`, frame
     /// id [`UNREAD_FRAME_ID`]) like a read frame's, so the admission report
     /// counts every refusal admission made, not only the read ones.
