@@ -33,6 +33,33 @@ fn start(faults: &str) -> ServeProcess {
     s
 }
 
+/// [`start`] with IFST's first batch held 4 s, the server logging one JSON
+/// `wysiwyd::admission` event per decision, and `extra` flags.
+fn start_logging_admission(extra: &[&str]) -> ServeProcess {
+    let mut args = vec!["--ifst-workers", "1", "--mdcnet-workers", "1", "--log-format", "json"];
+    args.extend_from_slice(extra);
+    let env = [("WYSIWYD_FAULTS", "ifst:sleep=4000@1"), ("RUST_LOG", "info,wysiwyd::admission=debug")];
+    let mut s = ServeProcess::start(&args, &env);
+    s.wait_ready();
+    s
+}
+
+/// Stops the server (which must exit cleanly) and returns its log and the
+/// fields of its admission events.
+fn stop_and_read_admission_events(server: &mut ServeProcess) -> (String, Vec<serde_json::Value>) {
+    server.terminate();
+    let status = tokio::task::block_in_place(|| server.wait_exit(Duration::from_secs(30)));
+    assert!(status.success(), "serve exited with {status:?}");
+    let log = server.log();
+    let events = log
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter(|v| v["target"] == "wysiwyd::admission")
+        .map(|v| v["fields"].clone())
+        .collect();
+    (log, events)
+}
+
 async fn client(server: &ServeProcess) -> DensifierClient<Channel> {
     let ch = Channel::from_shared(server.grpc_url()).unwrap().connect().await.unwrap();
     DensifierClient::new(ch).max_decoding_message_size(proto::MAX_MESSAGE_BYTES)
@@ -144,15 +171,7 @@ async fn a_frame_whose_mdcnet_cannot_start_in_time_keeps_ifst_and_the_nearest_ke
 /// and `scripts/admission_report.py` reads them.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn every_admitted_frame_leaves_one_admission_event() {
-    let mut server = tokio::task::spawn_blocking(|| {
-        let extra = ["--ifst-workers", "1", "--mdcnet-workers", "1", "--log-format", "json"];
-        let env = [("WYSIWYD_FAULTS", "ifst:sleep=4000@1"), ("RUST_LOG", "info,wysiwyd::admission=debug")];
-        let mut s = ServeProcess::start(&extra, &env);
-        s.wait_ready();
-        s
-    })
-    .await
-    .unwrap();
+    let mut server = tokio::task::spawn_blocking(|| start_logging_admission(&[])).await.unwrap();
     let occupier = occupy(&server).await;
     let mut c = client(&server).await;
     let err = c.densify(frame("stopped", 1000, false).request).await.unwrap_err();
@@ -162,17 +181,7 @@ async fn every_admitted_frame_leaves_one_admission_event() {
     tokio::time::sleep(Duration::from_millis(300)).await;
     dropped.abort();
     occupier.await.unwrap();
-    server.terminate();
-    let status = tokio::task::block_in_place(|| server.wait_exit(Duration::from_secs(30)));
-    assert!(status.success(), "serve exited with {status:?}");
-
-    let log = server.log();
-    let events: Vec<serde_json::Value> = log
-        .lines()
-        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
-        .filter(|v| v["target"] == "wysiwyd::admission")
-        .map(|v| v["fields"].clone())
-        .collect();
+    let (log, events) = stop_and_read_admission_events(&mut server);
     let of = |id: &str| {
         let mine: Vec<&serde_json::Value> = events.iter().filter(|e| e["frame_id"] == id).collect();
         assert_eq!(mine.len(), 1, "one event for {id} in:\n{log}");
@@ -305,16 +314,8 @@ async fn a_call_whose_deadline_its_connections_last_frame_could_not_meet_is_refu
     // While the occupier holds IFST's one worker (4 s), a frame's forecast
     // includes IFST's wait for company (1 s here), so a frame with a 300 ms
     // deadline cannot be answered in time.
-    let mut server = tokio::task::spawn_blocking(|| {
-        let extra =
-            ["--ifst-workers", "1", "--mdcnet-workers", "1", "--ifst-max-delay-ms", "1000", "--log-format", "json"];
-        let env = [("WYSIWYD_FAULTS", "ifst:sleep=4000@1"), ("RUST_LOG", "info,wysiwyd::admission=debug")];
-        let mut s = ServeProcess::start(&extra, &env);
-        s.wait_ready();
-        s
-    })
-    .await
-    .unwrap();
+    let mut server =
+        tokio::task::spawn_blocking(|| start_logging_admission(&["--ifst-max-delay-ms", "1000"])).await.unwrap();
     let occupier = occupy(&server).await;
 
     // The connection's first call is read and refused on its own frame.
@@ -352,16 +353,10 @@ async fn a_call_whose_deadline_its_connections_last_frame_could_not_meet_is_refu
     occupier.await.unwrap();
 
     // Every refusal admission made left its event, the unread ones included.
-    server.terminate();
-    let status = tokio::task::block_in_place(|| server.wait_exit(Duration::from_secs(30)));
-    assert!(status.success(), "serve exited with {status:?}");
-    let log = server.log();
-    let decided: Vec<(String, String, String)> = log
-        .lines()
-        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
-        .filter(|v| v["target"] == "wysiwyd::admission")
-        .map(|v| {
-            let f = &v["fields"];
+    let (_, events) = stop_and_read_admission_events(&mut server);
+    let decided: Vec<(String, String, String)> = events
+        .iter()
+        .map(|f| {
             let s = |k: &str| f[k].as_str().unwrap_or_default().to_string();
             (s("frame_id"), s("decision"), s("outcome"))
         })
