@@ -5,8 +5,10 @@
     scripts/admission_report.py server.log [--last-seconds 60] [--json report.json]
 
 Reads the `frame admission` events (one per frame that reached admission,
-and one per call refused at its headers before its body was read, decision
-`refuse_unread`, frame id `(unread)`;
+one per call refused at its headers before its body was read, decision
+`refuse_unread`, frame id `(unread)`, and one per call the frame limits
+refused, decision `refuse_too_many_frames` or
+`refuse_too_many_on_connection`, with no forecast, logged as -1;
 `crates/wysiwyd-core/src/infer/admission_event.rs`) and prints:
 
 - how the frames ended, by admission's decision;
@@ -56,6 +58,7 @@ def fmt(values):
 def report(ev):
     admitted = [e for e in ev if e["outcome"] != "refused"]
     refused = [e for e in ev if e["outcome"] == "refused"]
+    priced = [e for e in refused if e["forecast_ms"] >= 0 and e["remaining_ms"] >= 0]
     served = [e for e in admitted if e["outcome"] == "served" and e["raw_ms"] > 0]
     # Admitted frames as intervals: [admitted, admitted + elapsed].
     spans = sorted((e["admitted_at_ms"], e["admitted_at_ms"] + e["elapsed_ms"]) for e in admitted)
@@ -91,8 +94,9 @@ def report(ev):
         "by_frames_ahead": by("frames_ahead", served),
         "by_admitted_while_running": by("later", served),
         "refused_frames_ahead": dict(sorted(collections.Counter(min(e["frames_ahead"], 8) for e in refused).items())),
-        "refused_remaining_ms_p10_p50_p90": quantiles([e["remaining_ms"] for e in refused]),
-        "refused_forecast_ms_p10_p50_p90": quantiles([e["forecast_ms"] for e in refused]),
+        # Only the refusals admission priced: the frame limits' carry no forecast (-1).
+        "refused_remaining_ms_p10_p50_p90": quantiles([e["remaining_ms"] for e in priced]),
+        "refused_forecast_ms_p10_p50_p90": quantiles([e["forecast_ms"] for e in priced]),
         "no_frame_in_flight_share": 1.0 - busy / span,
     }
 
@@ -106,7 +110,7 @@ def print_report(r, out=sys.stdout):
         for k, v in r[key].items():
             p(f'    {k:>2}: {v["frames"]:5d} frames, ratio {fmt(v["ratio_p10_p50_p90"])}')
     p("refused: frames in flight at the refusal: " + ", ".join(f"{k}: {v}" for k, v in r["refused_frames_ahead"].items()))
-    p(f'refused: time left {fmt(r["refused_remaining_ms_p10_p50_p90"])} ms, calibrated forecast {fmt(r["refused_forecast_ms_p10_p50_p90"])} ms (p10 / p50 / p90)')
+    p(f'refused by admission: time left {fmt(r["refused_remaining_ms_p10_p50_p90"])} ms, calibrated forecast {fmt(r["refused_forecast_ms_p10_p50_p90"])} ms (p10 / p50 / p90)')
     p(f'no admitted frame in flight: {100 * r["no_frame_in_flight_share"]:.1f} % of the time')
 
 

@@ -367,3 +367,49 @@ async fn a_call_whose_deadline_its_connections_last_frame_could_not_meet_is_refu
     assert_eq!(count("first", "refuse"), 1, "{decided:?}");
     assert_eq!(count(wysiwyd_core::core::UNREAD_FRAME_ID, "refuse_unread"), 3, "{decided:?}");
 }
+
+/// A call the frame limit refuses before admission judges it leaves an
+/// admission event too (no forecast: its times are -1), so the admission
+/// report counts the limit's refusals beside admission's.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_call_the_frame_limit_refuses_leaves_an_admission_event() {
+    let mut server = tokio::task::spawn_blocking(|| {
+        start_logging_admission(&["--in-flight-limit", "fixed", "--max-in-flight-frames", "1"])
+    })
+    .await
+    .unwrap();
+    let occupier = occupy(&server).await;
+    let mut c = client(&server).await;
+    let s = c.densify(frame("over-the-limit", 0, false).request).await.unwrap_err();
+    assert_eq!((s.code(), reason(&s).as_str()), (tonic::Code::ResourceExhausted, "TOO_MANY_FRAMES"), "{s:?}");
+    occupier.await.unwrap();
+
+    let (log, events) = stop_and_read_admission_events(&mut server);
+    let limited: Vec<&serde_json::Value> =
+        events.iter().filter(|e| e["decision"] == "refuse_too_many_frames").collect();
+    assert_eq!(limited.len(), 1, "one event for the refused call in:\n{log}");
+    let e = limited[0];
+    assert_eq!(
+        (e["frame_id"].as_str(), e["outcome"].as_str()),
+        (Some(wysiwyd_core::core::UNREAD_FRAME_ID), Some("refused")),
+        "{e}"
+    );
+    // The occupier held the one slot; nothing was forecast.
+    assert_eq!((e["frames_ahead"].as_u64(), e["forecast_ms"].as_f64()), (Some(1), Some(-1.0)), "{e}");
+    assert_eq!(events.iter().filter(|e| e["frame_id"] == "occupier").count(), 1, "{log}");
+
+    // The report counts it, and keeps it out of the refusals' forecast figures.
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("serve.log");
+    std::fs::write(&path, &log).unwrap();
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/scripts/admission_report.py");
+    match std::process::Command::new("python3").arg(script).arg(&path).output() {
+        Ok(out) => {
+            let text = String::from_utf8_lossy(&out.stdout);
+            assert!(out.status.success(), "{text}{}", String::from_utf8_lossy(&out.stderr));
+            assert!(text.contains("refuse_too_many_frames/refused 1"), "{text}");
+            assert!(text.contains("refused by admission: time left - / - / - ms"), "{text}");
+        }
+        Err(e) => eprintln!("skipped the report check: python3 is not runnable here ({e})"),
+    }
+}

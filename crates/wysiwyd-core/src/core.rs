@@ -416,6 +416,20 @@ impl Core {
         Some(err)
     }
 
+    /// Logs the admission event of a call the server's frame limits refused
+    /// before the core judged it (decision `decision`, e.g.
+    /// `refuse_too_many_frames`; frame id [`UNREAD_FRAME_ID`]): no forecast
+    /// was made, so its times are logged as unknown (-1), and `frames_in_flight`
+    /// is what the limit counted. So the admission report accounts for the
+    /// limit's refusals too, not only admission's.
+    pub fn note_limit_refusal(&self, decision: &'static str, frames_in_flight: usize) {
+        let seen = Seen { frames_ahead: frames_in_flight, ..Seen::default() };
+        if let Some(mut e) = AdmissionEvent::new(UNREAD_FRAME_ID, 0, decision, Forecast::default(), seen, self.started)
+        {
+            e.end(Outcome::Refused);
+        }
+    }
+
     /// What the frame gets, its forecast (before any compute), and what
     /// admission saw of the pipeline ahead, its own expected model units
     /// (for [`Ahead`]) included.

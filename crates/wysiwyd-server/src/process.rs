@@ -276,12 +276,11 @@ impl Shared {
         // over the global limit is not counted: it is refused at once.
         let limit = self.in_flight_limit.current();
         let Some(in_flight) = InFlight::try_enter(&self.in_flight, limit) else {
-            let err = if self.is_draining() {
-                draining_error()
-            } else {
-                limits::too_many_frames(limit, self.in_flight_limit.is_adaptive())
-            };
-            return Err(refuse(transport, err));
+            if self.is_draining() {
+                return Err(refuse(transport, draining_error()));
+            }
+            self.note_limit_refusal("refuse_too_many_frames", self.in_flight.load(Ordering::SeqCst));
+            return Err(refuse(transport, limits::too_many_frames(limit, self.in_flight_limit.is_adaptive())));
         };
         if self.is_draining() {
             return Err(refuse(transport, draining_error()));
@@ -291,11 +290,23 @@ impl Shared {
         let connection = match peer {
             Some(peer) => match self.connections.try_take(peer, cap) {
                 Some(slot) => Some(slot),
-                None => return Err(refuse(transport, limits::too_many_on_connection(cap, per_connection))),
+                None => {
+                    // This frame's own slot in the global count is not one ahead of it.
+                    self.note_limit_refusal("refuse_too_many_on_connection", in_flight.held.saturating_sub(1));
+                    return Err(refuse(transport, limits::too_many_on_connection(cap, per_connection)));
+                }
             },
             None => None,
         };
         Ok(Admitted { in_flight, connection })
+    }
+
+    /// The admission event of a frame the limits refused (with the
+    /// admission events on, and once the models are loaded).
+    fn note_limit_refusal(&self, decision: &'static str, frames_in_flight: usize) {
+        if let Some(core) = self.core() {
+            core.note_limit_refusal(decision, frames_in_flight);
+        }
     }
 
     /// The refusal of a unary call on `peer` whose headers arrived at
