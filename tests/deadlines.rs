@@ -199,20 +199,32 @@ async fn every_admitted_frame_leaves_one_admission_event() {
     assert_eq!(dropped["outcome"], "cancelled", "{dropped}");
 
     // The report reads the same log.
+    if let Some(text) = admission_report(&log) {
+        assert!(text.starts_with("3 frames over"), "{text}");
+        for want in ["learned/served 1", "learned/stopped 1", "learned/cancelled 1"] {
+            assert!(text.contains(want), "{want} in:\n{text}");
+        }
+    }
+}
+
+/// What `scripts/admission_report.py` prints for this server log (which it
+/// must read without error); `None`, with a message, where python3 is not
+/// runnable.
+fn admission_report(log: &str) -> Option<String> {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("serve.log");
-    std::fs::write(&path, &log).unwrap();
+    std::fs::write(&path, log).unwrap();
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/scripts/admission_report.py");
     match std::process::Command::new("python3").arg(script).arg(&path).output() {
         Ok(out) => {
-            let text = String::from_utf8_lossy(&out.stdout);
+            let text = String::from_utf8_lossy(&out.stdout).into_owned();
             assert!(out.status.success(), "{text}{}", String::from_utf8_lossy(&out.stderr));
-            assert!(text.starts_with("3 frames over"), "{text}");
-            for want in ["learned/served 1", "learned/stopped 1", "learned/cancelled 1"] {
-                assert!(text.contains(want), "{want} in:\n{text}");
-            }
+            Some(text)
         }
-        Err(e) => eprintln!("skipped the report check: python3 is not runnable here ({e})"),
+        Err(e) => {
+            eprintln!("skipped the report check: python3 is not runnable here ({e})");
+            None
+        }
     }
 }
 
@@ -399,17 +411,8 @@ async fn a_call_the_frame_limit_refuses_leaves_an_admission_event() {
     assert_eq!(events.iter().filter(|e| e["frame_id"] == "occupier").count(), 1, "{log}");
 
     // The report counts it, and keeps it out of the refusals' forecast figures.
-    let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("serve.log");
-    std::fs::write(&path, &log).unwrap();
-    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/scripts/admission_report.py");
-    match std::process::Command::new("python3").arg(script).arg(&path).output() {
-        Ok(out) => {
-            let text = String::from_utf8_lossy(&out.stdout);
-            assert!(out.status.success(), "{text}{}", String::from_utf8_lossy(&out.stderr));
-            assert!(text.contains("refuse_too_many_frames/refused 1"), "{text}");
-            assert!(text.contains("refused by admission: time left - / - / - ms"), "{text}");
-        }
-        Err(e) => eprintln!("skipped the report check: python3 is not runnable here ({e})"),
+    if let Some(text) = admission_report(&log) {
+        assert!(text.contains("refuse_too_many_frames/refused 1"), "{text}");
+        assert!(text.contains("refused by admission: time left - / - / - ms"), "{text}");
     }
 }
