@@ -1,6 +1,9 @@
 //! One debug event per learned-path frame that reached admission (target
 //! `wysiwyd::admission`; `RUST_LOG=info,wysiwyd::admission=debug`): what the
-//! forecast saw, what the frame got, and how it ended. With
+//! forecast saw, what the frame got, and how it ended. Calls refused before
+//! their body was read leave one too: by admission at their headers
+//! (`Core::refuse_unread`) and by the server's frame limits, which price
+//! nothing (`Core::note_limit_refusal`). With
 //! `--log-format json` the events are one JSON object a line, which
 //! `scripts/admission_report.py` turns into the forecast's error by the load
 //! around each frame (README "Under load").
