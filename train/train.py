@@ -260,6 +260,7 @@ def train_ifst(a, device) -> dict:
         "optimizer": f"AdamW lr {a.lr} cosine, wd 1e-4, clip 1.0, batch <= {a.max_b} items / {a.max_cost} padded points",
         "seed": a.seed,
         "device": str(device),
+        "machine": machine(),
         "train_seconds": round(time.time() - t0, 1),
         "final_train_loss": round(hist[-1]["train_loss"], 5),
         "val_bce": round(best["val_loss"], 5),
@@ -268,6 +269,25 @@ def train_ifst(a, device) -> dict:
     }
     return {"model": "ifst", "config": asdict(cfg), "state_dict": best_sd, "facts": facts, "history": hist,
             "before_training": ev0}  # fmt: skip
+
+
+def machine() -> dict:
+    """What a run's floating point depends on besides its code and data: two
+    machines with different vector units take different kernels, and the
+    same recipe then follows another trajectory (models/README.md, "The
+    quality issue's goals, one by one"), so every checkpoint records it."""
+    cpu = "unknown"
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            cpu = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), cpu)
+    except OSError:
+        pass
+    return {
+        "cpu": cpu,
+        "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
+        "threads": torch.get_num_threads(),
+        "torch": torch.__version__,
+    }
 
 
 # ---------------------------------------------------------------- MDCNet
@@ -464,6 +484,7 @@ def train_mdc(a, device) -> dict:
         "optimizer": f"AdamW lr {a.lr} cosine, wd 1e-4, clip 1.0, batch <= {a.max_b} items / {a.max_cost} padded V2",
         "seed": a.seed + 1,
         "device": str(device),
+        "machine": machine(),
         "train_seconds": round(time.time() - t0, 1),
         "final_train_loss": round(hist[-1]["train_loss"], 5),
         "val_mae_m": round(best["val_mae_m"], 5),
