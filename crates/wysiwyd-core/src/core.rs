@@ -404,10 +404,7 @@ impl Core {
     /// counts every refusal admission made, not only the read ones.
     pub fn refuse_unread(&self, like: &FrameLike, deadline: Instant) -> Option<crate::error::Error> {
         let (Decision::Refuse(mut err), forecast, seen) = self.judge(like, Some(deadline)) else { return None };
-        let event = AdmissionEvent::new(UNREAD_FRAME_ID, like.instances, "refuse_unread", forecast, seen, self.started);
-        if let Some(mut e) = event {
-            e.end(Outcome::Refused);
-        }
+        AdmissionEvent::refused(UNREAD_FRAME_ID, like.instances, "refuse_unread", forecast, seen, self.started);
         err.message = format!(
             "{} (refused at its headers, before its body was read: predicted for a frame like this connection's \
              previous one, {} instances)",
@@ -424,10 +421,7 @@ impl Core {
     /// limit's refusals too, not only admission's.
     pub fn note_limit_refusal(&self, decision: &'static str, frames_in_flight: usize) {
         let seen = Seen { frames_ahead: frames_in_flight, ..Seen::default() };
-        if let Some(mut e) = AdmissionEvent::new(UNREAD_FRAME_ID, 0, decision, Forecast::default(), seen, self.started)
-        {
-            e.end(Outcome::Refused);
-        }
+        AdmissionEvent::refused(UNREAD_FRAME_ID, 0, decision, Forecast::default(), seen, self.started);
     }
 
     /// What the frame gets, its forecast (before any compute), and what

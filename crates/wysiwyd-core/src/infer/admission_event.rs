@@ -113,6 +113,22 @@ impl AdmissionEvent {
         })
     }
 
+    /// Logs at once the record of a frame refused where it stands (with
+    /// the target on): the refusals made before a body was read, which
+    /// have no run to wait for.
+    pub fn refused(
+        frame_id: &str,
+        instances: usize,
+        decision: &'static str,
+        forecast: Forecast,
+        seen: Seen,
+        epoch: Instant,
+    ) {
+        if let Some(mut e) = Self::new(frame_id, instances, decision, forecast, seen, epoch) {
+            e.end(Outcome::Refused);
+        }
+    }
+
     pub fn end(&mut self, outcome: Outcome) {
         self.outcome = outcome;
     }
